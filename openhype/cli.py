@@ -1,0 +1,57 @@
+"""The `openhype` console script: one sub-command per verb.
+
+Each verb is a module `openhype.verbs.NAME` with a docstring (its help), `add_arguments(parser)` and
+`run(args) -> None`. A verb raises `InputError` for bad input; this module turns it into one line on
+stderr and exit code 2. Heavy imports stay inside each verb's `run`, so `openhype --help` is quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from openhype.errors import EXIT_BAD_INPUT, InputError
+
+# verb name -> module; the order is the order of `openhype --help`.
+VERBS: dict[str, str] = {
+    "train-ae": "openhype.verbs.train_ae",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="openhype",
+        description="Hierarchical open-vocabulary 3D scene understanding in hyperbolic space.",
+    )
+    subparsers = parser.add_subparsers(dest="verb", metavar="VERB")
+    subparsers.required = True
+    for name, module_name in VERBS.items():
+        module = importlib.import_module(module_name)
+        summary = (module.__doc__ or "").strip().splitlines()[0]
+        sub = subparsers.add_parser(name, help=summary, description=(module.__doc__ or "").strip(),
+                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+        sub.add_argument("--config", metavar="FILE.yaml", help="a config file (see configs/)")
+        sub.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                         dest="overrides", help="override one config key, e.g. field.kind=nerf (repeatable)")
+        module.add_arguments(sub)
+        sub.set_defaults(run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.run(args)
+    except InputError as error:
+        print(f"openhype {args.verb}: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"openhype {args.verb}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

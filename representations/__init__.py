@@ -1,0 +1,1 @@
+"""Scene representations behind one field interface (`representations.base`)."""

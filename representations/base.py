@@ -1,0 +1,163 @@
+"""The scene-field interface every representation implements.
+
+Conventions (stated once for the whole package):
+- A `Camera` holds pinhole intrinsics (fx, fy, cx, cy in pixels, pixel centres at +0.5) and a
+  camera-to-world 4x4 matrix in the OpenCV convention: x right, y down, z forward.
+- Pixels are addressed by flat index `row * width + col`.
+- A field renders `rgb (..., 3)`, a D-dimensional `feature (..., D)` (a plain vector: this package
+  knows nothing of hyperbolic geometry), `depth (...)` and `opacity (...)`. Without `pixels` the
+  leading shape is `(H, W)`; with `pixels (P,)` it is `(P,)`.
+- Fields are float32.
+
+A new representation is one new sub-package and one line in `FIELD_REGISTRY`.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import importlib
+from typing import Any, Callable
+
+import torch
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """A pinhole camera; `camera_to_world` (4, 4) is in the OpenCV convention."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    camera_to_world: torch.Tensor
+
+    def __post_init__(self) -> None:
+        c2w = torch.as_tensor(self.camera_to_world, dtype=torch.float32)
+        if c2w.shape != (4, 4):
+            raise ValueError(f"camera_to_world must be 4x4, got {tuple(c2w.shape)}")
+        if not (self.fx > 0 and self.fy > 0 and self.width > 0 and self.height > 0):
+            raise ValueError(
+                f"invalid intrinsics fx={self.fx} fy={self.fy} width={self.width} height={self.height}"
+            )
+        object.__setattr__(self, "camera_to_world", c2w)
+
+    @property
+    def world_to_camera(self) -> torch.Tensor:
+        """(4, 4) world-to-camera matrix (the inverse of a rigid pose)."""
+        rotation = self.camera_to_world[:3, :3]
+        translation = self.camera_to_world[:3, 3]
+        w2c = torch.eye(4, dtype=self.camera_to_world.dtype)
+        w2c[:3, :3] = rotation.T
+        w2c[:3, 3] = -rotation.T @ translation
+        return w2c
+
+    @property
+    def intrinsics(self) -> torch.Tensor:
+        """(3, 3) matrix K."""
+        return torch.tensor(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=torch.float32
+        )
+
+    def scaled(self, factor: float) -> "Camera":
+        """The same camera at `factor` times the resolution (coarse-to-fine training)."""
+        width = max(1, int(round(self.width * factor)))
+        height = max(1, int(round(self.height * factor)))
+        sx, sy = width / self.width, height / self.height
+        return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height,
+                      self.camera_to_world)
+
+    def rays(self, pixels: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """World-space ray origins and unit directions, each (P, 3) (P = H*W without `pixels`)."""
+        if pixels is None:
+            pixels = torch.arange(self.width * self.height)
+        rows = torch.div(pixels, self.width, rounding_mode="floor").to(torch.float32)
+        cols = (pixels % self.width).to(torch.float32)
+        x = (cols + 0.5 - self.cx) / self.fx
+        y = (rows + 0.5 - self.cy) / self.fy
+        directions_cam = torch.stack([x, y, torch.ones_like(x)], dim=-1)
+        directions = directions_cam @ self.camera_to_world[:3, :3].T
+        directions = directions / directions.norm(dim=-1, keepdim=True)
+        origins = self.camera_to_world[:3, 3].expand_as(directions)
+        return origins, directions
+
+
+@dataclasses.dataclass
+class SceneInit:
+    """What a field is built from.
+
+    bounds_min, bounds_max: (3,) axis-aligned scene box in world units.
+    points: optional (N, 3) surface points (COLMAP points3D or synthetic surface samples).
+    colors: optional (N, 3) in [0, 1], one per point.
+    """
+
+    bounds_min: torch.Tensor
+    bounds_max: torch.Tensor
+    points: torch.Tensor | None = None
+    colors: torch.Tensor | None = None
+
+    @property
+    def scene_scale(self) -> float:
+        """Half the diagonal of the scene box."""
+        return float((self.bounds_max - self.bounds_min).norm() / 2)
+
+
+@dataclasses.dataclass
+class RenderOutput:
+    """What `SceneField.render` returns; leading shape `(H, W)` or `(P,)`."""
+
+    rgb: torch.Tensor
+    feature: torch.Tensor
+    depth: torch.Tensor
+    opacity: torch.Tensor
+    extras: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+class SceneField(torch.nn.Module, abc.ABC):
+    """A 3D scene representation that renders colour and a D-dimensional feature per pixel."""
+
+    feature_dim: int
+
+    @abc.abstractmethod
+    def render(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
+        """Render `camera`; `pixels (P,)` flat indices select rays (all pixels when None)."""
+
+    @abc.abstractmethod
+    def param_groups(self) -> list[dict[str, Any]]:
+        """Parameter groups (with their learning rates) for the optimiser."""
+
+    def training_view(self, camera: Camera, step: int, generator: torch.Generator) -> tuple[Camera, torch.Tensor | None]:
+        """What one training step renders of `camera`: a (possibly down-scaled) camera and
+        flat `pixels` (or None for the whole image). The default renders the full image; a NeRF
+        samples a ray batch, a splat renders coarse-to-fine. The loop resizes targets to match."""
+        return camera, None
+
+    def before_backward(self, step: int, out: RenderOutput) -> None:
+        """Called after `render` and before `loss.backward()` (e.g. to retain 2D-mean gradients)."""
+
+    def after_backward(self, step: int, out: RenderOutput, optimizer: torch.optim.Optimizer | None = None) -> None:
+        """Called after `loss.backward()` and before `optimizer.step()` (densify, prune, occupancy)."""
+
+
+# kind -> "module:builder"; a builder is `builder(config, init) -> SceneField`.
+# Modules load lazily so that importing this file imports no representation.
+FIELD_REGISTRY: dict[str, str] = {
+    "splat": "representations.splat.field:build_splat_field",
+    "nerf": "representations.nerf.field:build_nerf_field",
+}
+
+
+def registered_fields() -> list[str]:
+    """Names of every registered field kind."""
+    return sorted(FIELD_REGISTRY)
+
+
+def build_field(kind: str, config: Any, init: SceneInit) -> SceneField:
+    """Build the field registered as `kind` from its config dataclass and a `SceneInit`."""
+    if kind not in FIELD_REGISTRY:
+        raise KeyError(f"unknown field kind {kind!r}; registered: {', '.join(registered_fields())}")
+    module_name, builder_name = FIELD_REGISTRY[kind].split(":")
+    builder: Callable[[Any, SceneInit], SceneField] = getattr(importlib.import_module(module_name), builder_name)
+    return builder(config, init)

@@ -1,0 +1,1 @@
+"""A NeRF field in pure PyTorch."""

@@ -1,0 +1,1 @@
+"""A Gaussian-splat field with a differentiable CPU rasteriser (gsplat on CUDA)."""
