@@ -30,6 +30,12 @@ class SynthConfig:
     test_views: int = 12
     width: int = 192
     height: int = 144
+    horizontal_fov_deg: float = 70.0
+    surface_points: int = 30000  # coloured surface samples for splat initialisation
+    object_point_share: float = 0.6  # share of them on the furniture (the rest on floor and walls)
+    # A prompt is listed in a test view when its region covers this share of the image's pixels
+    # (28 px at 192x144), so the threshold scales with the resolution.
+    min_prompt_area: float = 0.001
 
 
 @dataclasses.dataclass
@@ -48,6 +54,7 @@ class PreprocessConfig:
     label_noise_sigma: float | None = None  # set to override the calibration
     label_noise_seed: int = 0
     min_mask_pixels: int = 20
+    device: str = "auto"  # auto | cpu | cuda: where OpenCLIP runs
 
 
 @dataclasses.dataclass

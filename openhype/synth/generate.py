@@ -1,0 +1,131 @@
+"""Generate a synthetic scene directory: render every view and write every file.
+
+Layout of a scene directory `OUT/` (frame names `frame_00000` ..., training frames first):
+    transforms.json              nerfstudio: intrinsics, OpenGL c2w, train/val/test file lists, ply_file_path
+    images/NAME.png              RGB, 8-bit
+    ids/objects/NAME.png         object id per pixel, 16-bit (0 = room)
+    ids/parts/NAME.png           part id per pixel, 16-bit (0 = room)
+    depth/NAME.npy               ray-cast z-depth, float32, inf where nothing is hit
+    sparse/0/{cameras,images,points3D}.txt   COLMAP text model of the same cameras and surface points
+    points3D.ply                 the same surface points with colours
+    scene.json                   the tree group -> object -> part, labels, colours, part anchors
+    annotations/NAME.json        test frames: prompts with kind, ids, pixel count, box and RLE mask
+The directory is filled in a temporary sibling and renamed at the end (nothing half-written).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from openhype.atomic import atomic_dir
+from openhype.config import SynthConfig
+from openhype.errors import InputError
+from openhype.synth import writers
+from openhype.synth.annotate import view_prompts
+from openhype.synth.cameras import make_cameras
+from openhype.synth.layout import ROOM_HALF_X, ROOM_HALF_Y, ROOM_HEIGHT, default_layout
+from openhype.synth.model import build_model
+from openhype.synth.objects import COLORS
+from openhype.synth.points import part_anchor, surface_points
+from openhype.synth.render import Renderer
+
+SCENE_FORMAT = "openhype-synthetic"
+SCENE_VERSION = 1
+
+
+def check_config(config: SynthConfig) -> None:
+    """Raise `InputError` naming the field of an unusable setting."""
+    checks = [
+        (config.train_views >= 1, "synth.train_views must be at least 1"),
+        (config.test_views >= 1, "synth.test_views must be at least 1"),
+        (config.train_views + config.test_views <= 99999, "synth: at most 99999 views"),
+        (16 <= config.width <= 4096, "synth.width must be between 16 and 4096"),
+        (16 <= config.height <= 4096, "synth.height must be between 16 and 4096"),
+        (10.0 <= config.horizontal_fov_deg <= 150.0, "synth.horizontal_fov_deg must be in [10, 150]"),
+        (config.surface_points >= 100, "synth.surface_points must be at least 100"),
+        (0.0 < config.min_prompt_area < 1.0, "synth.min_prompt_area must be in (0, 1)"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise InputError(message)
+
+
+def min_prompt_pixels(config: SynthConfig) -> int:
+    """The minimum pixel count of a listed prompt: a fixed share of the image (28 px at 192x144)."""
+    return max(4, int(round(config.min_prompt_area * config.width * config.height)))
+
+
+def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) -> dict:
+    """Write the scene of `config` to `out` (replacing an earlier synthetic scene there).
+    Returns a summary: views, objects, parts, points, prompts, seconds."""
+    check_config(config)
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "scene.json").exists())):
+        raise InputError(f"{out}: exists and is not a synthetic scene; refusing to overwrite it")
+    start = time.perf_counter()
+    model = build_model(default_layout(config.seed))
+    renderer = Renderer(model)
+    train, test = make_cameras(config.train_views, config.test_views, config.width, config.height,
+                               config.horizontal_fov_deg, config.seed)
+    cameras = train + test
+    split = ["train"] * len(train) + ["test"] * len(test)
+    names = [f"frame_{index:05d}" for index in range(len(cameras))]
+    rng = np.random.default_rng(config.seed + 7)
+    points, colors = surface_points(model, renderer, config.surface_points, config.object_point_share, rng)
+    min_pixels = min_prompt_pixels(config)
+    prompt_count = 0
+    with atomic_dir(out) as folder:
+        for name, camera, role in tqdm(list(zip(names, cameras, split)), desc="synth: rendering",
+                                       disable=not progress, unit="view"):
+            view = renderer.render(camera)
+            writers.write_rgb_png(folder / "images" / f"{name}.png", view.rgb)
+            writers.write_id_png(folder / "ids" / "objects" / f"{name}.png", view.object_ids)
+            writers.write_id_png(folder / "ids" / "parts" / f"{name}.png", view.part_ids)
+            writers.write_depth(folder / "depth" / f"{name}.npy", view.depth)
+            if role == "test":
+                prompts = view_prompts(model, view.object_ids, view.part_ids, min_pixels)
+                prompt_count += len(prompts)
+                writers.write_json(folder / "annotations" / f"{name}.json",
+                                   {"frame": name, "width": camera.width, "height": camera.height,
+                                    "min_pixels": min_pixels, "prompts": prompts})
+        image_paths = [f"images/{name}.png" for name in names]
+        writers.write_transforms(folder / "transforms.json", cameras, image_paths, split, "points3D.ply")
+        writers.write_colmap_text(folder / "sparse" / "0", cameras, [f"{n}.png" for n in names],
+                                  points, colors)
+        writers.write_points_ply(folder / "points3D.ply", points, colors)
+        writers.write_json(folder / "scene.json", scene_description(model, renderer, config, min_pixels))
+    seconds = time.perf_counter() - start
+    return {"views": len(cameras), "objects": len(model.objects),
+            "parts": sum(len(o.parts) for o in model.objects), "points": len(points),
+            "prompts": prompt_count, "seconds": seconds}
+
+
+def scene_description(model, renderer: Renderer, config: SynthConfig, min_pixels: int) -> dict:
+    """scene.json: the tree group -> object -> part with labels, colours and part anchors."""
+    objects = []
+    for entry in model.objects:
+        parts = []
+        for part in entry.parts:
+            vertices = np.concatenate([p.mesh.vertices for p in model.part_pieces(part.id)])
+            parts.append({"id": part.id, "name": part.name, "label": part.label,
+                          "anchor": [round(float(v), 6) for v in part_anchor(model, renderer, part.id)],
+                          "bounds_min": vertices.min(axis=0).round(6).tolist(),
+                          "bounds_max": vertices.max(axis=0).round(6).tolist()})
+        objects.append({"id": entry.id, "class": entry.class_name, "label": entry.label,
+                        "color_name": entry.color_name, "color_rgb": list(COLORS[entry.color_name]),
+                        "group_id": entry.group_id, "parts": parts})
+    return {
+        "format": SCENE_FORMAT, "version": SCENE_VERSION,
+        "config": dataclasses.asdict(config),
+        "room": {"half_x": ROOM_HALF_X, "half_y": ROOM_HALF_Y, "height": ROOM_HEIGHT, "id": 0},
+        "id_maps": {"objects": "ids/objects/{name}.png", "parts": "ids/parts/{name}.png",
+                    "depth": "depth/{name}.npy", "annotations": "annotations/{name}.json"},
+        "min_prompt_pixels": min_pixels,
+        "groups": [{"id": g.id, "name": g.name, "object_ids": g.object_ids} for g in model.groups],
+        "objects": objects,
+    }
