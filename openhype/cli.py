@@ -15,6 +15,7 @@ from openhype.errors import EXIT_BAD_INPUT, InputError
 
 # verb name -> module; the order is the order of `openhype --help`.
 VERBS: dict[str, str] = {
+    "preprocess": "openhype.verbs.preprocess",
     "train-ae": "openhype.verbs.train_ae",
 }
 

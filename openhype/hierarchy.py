@@ -2,8 +2,9 @@
 
 Procedure (`reference/official-code-facts.md`, "Hierarchy from masks"):
 1. Every mask is cleaned by a 3x3 majority filter: a pixel stays set when >= 5 of the 9 pixels of its
-   3x3 neighbourhood are set (pixels outside the image count as unset). Masks left empty are dropped
-   (the release would keep an empty mask; an empty mask has no feature and no pixels to supervise).
+   3x3 neighbourhood are set (pixels outside the image count as unset). Masks left with fewer than
+   `min_area` pixels (default 1: empty ones) are dropped (the release would keep an empty mask; it has
+   no feature and no pixels to supervise).
 2. Masks are sorted by ascending area (stable, so equal areas keep their input order).
 3. For each mask j, small to large, and each larger mask i still alive: if IoU(i, j) > 0.95, or IoU of i
    with one of j's current parents > 0.95, then i is a duplicate and is dropped (the smaller is kept);
@@ -76,14 +77,15 @@ def check_masks(masks: np.ndarray, where: str = "masks") -> np.ndarray:
     return masks
 
 
-def build_hierarchy(masks: np.ndarray, clean: bool = True) -> Hierarchy:
+def build_hierarchy(masks: np.ndarray, clean: bool = True, min_area: int = 1) -> Hierarchy:
     """Build the containment tree of `masks` (N, H, W) bool; see the module docstring."""
     masks = check_masks(masks)
     cleaned = majority_filter(masks) if clean else masks
     areas = cleaned.reshape(len(cleaned), -1).sum(axis=1)
-    order = [int(i) for i in np.argsort(areas, kind="stable") if areas[i] > 0]
+    order = [int(i) for i in np.argsort(areas, kind="stable") if areas[i] >= max(int(min_area), 1)]
     if not order:
-        raise InputError("masks: every mask is empty after the 3x3 majority filter")
+        raise InputError(f"masks: no mask keeps {max(int(min_area), 1)} or more pixels after the 3x3 "
+                         "majority filter")
 
     flat = cleaned[order].reshape(len(order), -1).astype(np.float32)
     # All pairwise intersections at once; exact in float32 up to 2^24 pixels per mask.

@@ -36,6 +36,15 @@ class RunPaths:
         return self.root / "preprocess"
 
     @property
+    def preprocess_manifest(self) -> Path:
+        """What preprocess made, and the per-image files (layout: `openhype.preprocess`)."""
+        return self.preprocess / "manifest.json"
+
+    def preprocess_split(self, split: str) -> Path:
+        """RUN/preprocess/train or RUN/preprocess/test: one .npz per frame."""
+        return self.preprocess / split
+
+    @property
     def autoencoder(self) -> Path:
         return self.root / "autoencoder"
 

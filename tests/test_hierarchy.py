@@ -84,8 +84,12 @@ def test_masks_empty_after_cleaning_are_dropped_and_all_empty_is_an_error():
     line[3, :] = True
     result = build_hierarchy(np.stack([line, box(10, 20, 10, 20)]))
     assert result.source_index.tolist() == [1]
-    with pytest.raises(InputError, match="empty after the 3x3 majority filter"):
+    with pytest.raises(InputError, match="no mask keeps 1 or more pixels after the 3x3 majority filter"):
         build_hierarchy(line[None])
+    # min_area applies to the cleaned mask: the 10x10 box keeps 96 pixels.
+    assert len(build_hierarchy(box(10, 20, 10, 20)[None], min_area=96).masks) == 1
+    with pytest.raises(InputError, match="no mask keeps 97"):
+        build_hierarchy(box(10, 20, 10, 20)[None], min_area=97)
 
 
 @pytest.mark.parametrize("bad, message", [

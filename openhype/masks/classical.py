@@ -72,8 +72,8 @@ class ClassicalMasks(MaskGenerator):
 
     name = "classical"
 
-    def __init__(self, min_pixels: int = 20, scale: float = 50.0, sigma: float = 0.5,
-                 superpixel_min_size: int = 10,
+    def __init__(self, min_pixels: int = 20, scale: float = 100.0, sigma: float = 0.5,
+                 superpixel_min_size: int = 20,
                  thresholds: tuple[float, ...] = (0.04, 0.08, 0.15, 0.3)) -> None:
         self.min_pixels = int(min_pixels)
         self.scale = float(scale)

@@ -30,7 +30,7 @@ def describe(info: Any, level: str, region_id: int) -> str:
     if level == "object":
         return info.object(int(region_id)).label
     if level == "group":
-        group = next(g for g in info.groups if g.id == int(region_id))
+        group = info.group(int(region_id))
         return " and ".join(info.object(o).label for o in group.object_ids)
     if level == "room":
         return ROOM_DESCRIPTION

@@ -1,0 +1,51 @@
+"""Masks, containment trees and crop features for every frame of a scene.
+
+Writes RUN/preprocess (layout: `openhype.preprocess`), RUN/run.json (the scene path) and
+RUN/config.yaml. Train frames feed the auto-encoder; test frames are preprocessed separately for the
+2D baseline. A second run with the same scene files and settings reuses the outputs (content hash);
+a changed setting recomputes them.
+
+Mask generators: gt (a synthetic scene's parts, objects, groups and room), classical (weight-free
+superpixel merging, any scene), sam (segment-anything; needs --set preprocess.sam_checkpoint=PATH).
+Encoders: label (synthetic scenes: ground-truth descriptions embedded with all-MiniLM-L6-v2 plus
+noise calibrated to CLIP's similarity range), openclip (needs --set preprocess.openclip_checkpoint=PATH).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", metavar="SCENE", help="scene folder (nerfstudio, COLMAP or synthetic)")
+    parser.add_argument("run", metavar="RUN", help="run directory to write into")
+    parser.add_argument("--masks", choices=("gt", "classical", "sam"), help="mask generator (default: config)")
+    parser.add_argument("--encoder", choices=("label", "openclip"), help="crop encoder (default: config)")
+    parser.add_argument("--force", action="store_true", help="recompute even when the cache matches")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from openhype.data import load_scene
+    from openhype.preprocess import preprocess
+    from openhype.run_dir import RunPaths
+    from openhype.verbs.common import resolve_config, write_resolved_config
+
+    run_paths = RunPaths(Path(args.run))
+    flags = []
+    if args.masks:
+        flags.append(f"preprocess.masks={args.masks}")
+    if args.encoder:
+        flags.append(f"preprocess.encoder={args.encoder}")
+    config = resolve_config(args, run_paths, extra_overrides=flags)
+    scene = load_scene(Path(args.scene))
+    result = preprocess(scene, run_paths, config.preprocess, progress=not args.quiet, force=args.force)
+    write_resolved_config(run_paths, config)
+    splits = result.manifest["splits"]
+    masks = sum(entry["num_masks"] for entry in splits["train"])
+    state = "reused cached outputs" if result.reused else "wrote"
+    print(f"preprocess: {state} {run_paths.preprocess} ({len(splits['train'])} train / {len(splits['test'])} test "
+          f"images, {masks} train masks; masks: {result.manifest['mask_generator']['name']}; "
+          f"encoder: {result.manifest['encoder']['name']}; key {result.cache_key[:12]})")
