@@ -15,7 +15,9 @@ from openhype.errors import EXIT_BAD_INPUT, InputError
 
 # verb name -> module; the order is the order of `openhype --help`.
 VERBS: dict[str, str] = {
+    "synth": "openhype.verbs.synth",
     "preprocess": "openhype.verbs.preprocess",
+    "scene-info": "openhype.verbs.scene_info",
     "train-ae": "openhype.verbs.train_ae",
 }
 

@@ -45,7 +45,7 @@ def make_cameras(train_views: int, test_views: int, width: int, height: int,
                  horizontal_fov_deg: float, seed: int) -> tuple[list[Camera], list[Camera]]:
     """Training and test cameras, deterministic for a seed."""
     rng = np.random.default_rng(seed)
-    focal = width / (2.0 * np.tan(np.radians(horizontal_fov_deg) / 2.0))
+    focal = float(width / (2.0 * np.tan(np.radians(horizontal_fov_deg) / 2.0)))
     phase = rng.uniform(0.0, 2.0 * np.pi)
     train_azimuths = phase + 2.0 * np.pi * (np.arange(train_views) + rng.uniform(-0.2, 0.2, train_views)) / train_views
     test_azimuths = phase + 2.0 * np.pi * (np.arange(test_views) + 0.5) / test_views

@@ -76,7 +76,9 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
     split = ["train"] * len(train) + ["test"] * len(test)
     names = [f"frame_{index:05d}" for index in range(len(cameras))]
     rng = np.random.default_rng(config.seed + 7)
-    points, colors = surface_points(model, renderer, config.surface_points, config.object_point_share, rng)
+    interior = (np.array([-ROOM_HALF_X, -ROOM_HALF_Y, 0.0]), np.array([ROOM_HALF_X, ROOM_HALF_Y, ROOM_HEIGHT]))
+    points, colors = surface_points(model, renderer, config.surface_points, config.object_point_share,
+                                    interior, rng)
     min_pixels = min_prompt_pixels(config)
     prompt_count = 0
     with atomic_dir(out) as folder:

@@ -76,8 +76,12 @@ def cylinder(radius: float, height: float, bottom_center: tuple[float, float, fl
     angles = np.arange(8) * (2.0 * np.pi / 8) + np.pi / resolution  # mid-facet: exactly on the mesh
     inscribed = radius * np.cos(np.pi / resolution)
     side = np.stack([np.cos(angles), np.sin(angles), np.zeros(8)], axis=1)
-    anchors = np.concatenate([side * inscribed, [[0.0, 0.0, height / 2], [0.0, 0.0, -height / 2]]])
-    normals = np.concatenate([side, [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])
+    # Cap anchors: the centres and four points at half the radius (a pole may cover the centre).
+    cap = np.concatenate([[[0.0, 0.0]], 0.5 * radius * side[::2, :2]])
+    top = np.concatenate([cap, np.full((5, 1), height / 2)], axis=1)
+    bottom = top * [1.0, 1.0, -1.0]
+    anchors = np.concatenate([side * inscribed, top, bottom])
+    normals = np.concatenate([side, np.tile([0.0, 0.0, 1.0], (5, 1)), np.tile([0.0, 0.0, -1.0], (5, 1))])
     mesh = _outward(Mesh(vertices, np.asarray(legacy.triangles, dtype=np.int32), anchors, normals))
     offset = np.asarray(bottom_center, float) + np.array([0.0, 0.0, height / 2])
     return mesh.transformed(np.eye(3), offset)

@@ -150,7 +150,7 @@ def shelf(x: float, y: float, yaw: float, rng: np.random.Generator, color_name: 
             name = book_colors[int(rng.integers(len(book_colors)))]
             bottom = level + board / 2
             books.append(Piece(place.box((thickness - 0.006, 0.24, book_height),
-                                         (x_cursor + thickness / 2, -0.02, bottom + book_height / 2)),
+                                         (x_cursor + thickness / 2, 0.01, bottom + book_height / 2)),
                                _color(name, float(rng.uniform(0.8, 1.05))),
                                Texture("stripes", 0.03, 0.2, seed + len(books))))
             x_cursor += thickness

@@ -58,6 +58,11 @@ class Renderer:
         query = o3d.core.Tensor(points.astype(np.float32))
         return self.scene.compute_occupancy(query).numpy().astype(bool)
 
+    def free_distance(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """(N,) distance along unit `directions (N, 3)` from `origins (N, 3)` to the first hit."""
+        rays = o3d.core.Tensor(np.concatenate([origins, directions], axis=1).astype(np.float32))
+        return self.scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+
     def render(self, camera: Camera) -> ViewRender:
         width, height = camera.width, camera.height
         cols, rows = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)

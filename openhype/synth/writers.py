@@ -54,8 +54,8 @@ def write_transforms(path: Path, cameras: list[Camera], image_paths: list[str], 
     for camera, image_path in zip(cameras, image_paths):
         c2w_gl = camera.camera_to_world.numpy().astype(np.float64) @ OPENCV_TO_OPENGL
         frames.append({"file_path": image_path, "transform_matrix": c2w_gl.tolist()})
-    meta = {"camera_model": "PINHOLE", "fl_x": first.fx, "fl_y": first.fy, "cx": first.cx,
-            "cy": first.cy, "w": first.width, "h": first.height, "frames": frames,
+    meta = {"camera_model": "PINHOLE", "fl_x": float(first.fx), "fl_y": float(first.fy),
+            "cx": float(first.cx), "cy": float(first.cy), "w": first.width, "h": first.height, "frames": frames,
             "train_filenames": [p for p, s in zip(image_paths, split) if s == "train"],
             "val_filenames": [p for p, s in zip(image_paths, split) if s == "test"],
             "test_filenames": [p for p, s in zip(image_paths, split) if s == "test"]}
@@ -73,7 +73,8 @@ def write_colmap_text(folder: Path, cameras: list[Camera], image_names: list[str
     (folder / "cameras.txt").write_text(
         "# Camera list with one line of data per camera:\n"
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-        f"1 PINHOLE {first.width} {first.height} {first.fx!r} {first.fy!r} {first.cx!r} {first.cy!r}\n")
+        "1 PINHOLE {} {} {}\n".format(first.width, first.height,
+                                         " ".join(f"{float(v):.17g}" for v in (first.fx, first.fy, first.cx, first.cy))))
     lines = ["# Image list with two lines of data per image:",
              "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
              "#   POINTS2D[] as (X, Y, POINT3D_ID)"]

@@ -1,0 +1,12 @@
+"""Scene loading: nerfstudio transforms.json, COLMAP models and the project's synthetic scenes.
+
+`load_scene(path) -> Scene`; cameras are `representations.base.Camera` in the OpenCV convention.
+"""
+
+from openhype.data.loader import load_scene
+from openhype.data.scene import Frame, Scene
+from openhype.data.synthetic_info import (GroupInfo, ObjectInfo, PartInfo, PromptAnnotation,
+                                          SyntheticInfo)
+
+__all__ = ["Frame", "GroupInfo", "ObjectInfo", "PartInfo", "PromptAnnotation", "Scene",
+           "SyntheticInfo", "load_scene"]
