@@ -131,3 +131,60 @@ def test_unknown_generator_and_gt_without_synthetic_scene():
         build_mask_generator(PreprocessConfig(masks="magic"))
     with pytest.raises(InputError, match="not synthetic"):
         build_mask_generator(PreprocessConfig(masks="gt"), scene=None)
+
+
+# ------------------------------------------------------------------ on a real synthetic scene
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from openhype.config import SynthConfig
+    from openhype.data import load_scene
+    from openhype.synth.generate import generate_scene
+
+    root = tmp_path_factory.mktemp("scene") / "scene"
+    generate_scene(root, SynthConfig(train_views=2, test_views=1, width=96, height=72), progress=False)
+    return load_scene(root)
+
+
+def test_ground_truth_masks_are_the_id_map_regions_with_their_labels(scene):
+    frame = scene.split("train")[0]
+    generator = build_mask_generator(PreprocessConfig(masks="gt", min_mask_pixels=10), scene)
+    masks = generator.generate(scene.load_image(frame), frame)
+    object_ids, part_ids = scene.synthetic.load_ids(frame)
+    info = scene.synthetic
+    assert masks.described and set(masks.levels) == {"part", "object", "group", "room"}
+    for mask, level, region, text in zip(masks.masks, masks.levels, masks.region_ids, masks.descriptions):
+        assert mask.sum() >= 10
+        if level == "part":
+            assert (mask == (part_ids == region)).all() and text == info.part(region).label
+        elif level == "object":
+            assert (mask == (object_ids == region)).all() and text == info.object(region).label
+        elif level == "group":
+            members = info.group(region).object_ids
+            assert (mask == np.isin(object_ids, members)).all()
+            assert text == " and ".join(info.object(o).label for o in members)
+        else:
+            assert mask.all() and text == "room"
+    # Every visible part of >= 10 px is there; invisible ones are not.
+    visible = {int(p) for p in np.unique(part_ids) if p and (part_ids == p).sum() >= 10}
+    assert visible == {int(r) for lv, r in zip(masks.levels, masks.region_ids) if lv == "part"}
+
+
+def test_ground_truth_generator_needs_the_frame(scene):
+    generator = build_mask_generator(PreprocessConfig(masks="gt"), scene)
+    with pytest.raises(InputError, match="need the scene frame"):
+        generator.generate(np.zeros((72, 96, 3), np.uint8))
+
+
+def test_classical_masks_on_a_synthetic_view_nest_three_levels_and_match_regions(scene):
+    from openhype.masks.regions import describe_with_ground_truth
+
+    frame = scene.split("train")[0]
+    masks = ClassicalMasks().generate(scene.load_image(frame), frame)
+    assert tree_depth(build_hierarchy(masks.masks, min_area=20)) >= 3
+    object_ids, part_ids = scene.synthetic.load_ids(frame)
+    matched = describe_with_ground_truth(masks, scene.synthetic, object_ids, part_ids)
+    assert matched.described
+    for mask, level, region in zip(matched.masks, matched.levels, matched.region_ids):
+        id_map = {"part": part_ids, "object": object_ids}.get(level)
+        if id_map is not None:  # the matched region holds more than half of the mask
+            assert (id_map[mask] == region).mean() > 0.5

@@ -18,7 +18,8 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", metavar="SCENE", help="scene folder (nerfstudio, COLMAP or synthetic)")
-    parser.add_argument("run", metavar="RUN", help="run directory to write into")
+    # dest "run_dir": the CLI keeps the verb's function in args.run
+    parser.add_argument("run_dir", metavar="RUN", help="run directory to write into")
     parser.add_argument("--masks", choices=("gt", "classical", "sam"), help="mask generator (default: config)")
     parser.add_argument("--encoder", choices=("label", "openclip"), help="crop encoder (default: config)")
     parser.add_argument("--force", action="store_true", help="recompute even when the cache matches")
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.run_dir import RunPaths
     from openhype.verbs.common import resolve_config, write_resolved_config
 
-    run_paths = RunPaths(Path(args.run))
+    run_paths = RunPaths(Path(args.run_dir))
     flags = []
     if args.masks:
         flags.append(f"preprocess.masks={args.masks}")
