@@ -4,7 +4,8 @@ Convention: an object prompt is the object's label ("red chair"), a part prompt 
 ("legs of the red chair"). A prompt is listed only when its region covers at least `min_pixels`
 pixels of the view. Boxes are inclusive pixel bounds `(x0, y0, x1, y1)`. Masks are stored as COCO
 uncompressed run-length encodings (`{"size": [H, W], "counts": [...]}`, column-major, starting with
-a run of zeros), which pycocotools and other tools read.
+a run of zeros), which pycocotools and other tools read (`openhype.data.synthetic_info.decode_rle`
+reads them back).
 """
 
 from __future__ import annotations
@@ -28,16 +29,6 @@ def encode_rle(mask: np.ndarray) -> dict:
     if len(flat) and flat[0]:
         counts = [0] + counts  # COCO runs start with zeros
     return {"size": [int(mask.shape[0]), int(mask.shape[1])], "counts": [int(c) for c in counts]}
-
-
-def decode_rle(rle: dict) -> np.ndarray:
-    """The (H, W) bool mask of a COCO uncompressed RLE."""
-    height, width = rle["size"]
-    counts = np.asarray(rle["counts"], dtype=np.int64)
-    if counts.sum() != height * width:
-        raise ValueError(f"RLE counts sum to {counts.sum()}, expected {height * width}")
-    values = np.arange(len(counts)) % 2 == 1
-    return np.repeat(values, counts).reshape((width, height)).T
 
 
 def view_prompts(model: SceneModel, object_ids: np.ndarray, part_ids: np.ndarray,

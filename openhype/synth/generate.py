@@ -24,17 +24,17 @@ from tqdm import tqdm
 
 from openhype.atomic import atomic_dir
 from openhype.config import SynthConfig
+from openhype.data.synthetic_info import SCENE_FORMAT
 from openhype.errors import InputError
 from openhype.synth import writers
 from openhype.synth.annotate import view_prompts
 from openhype.synth.cameras import make_cameras
 from openhype.synth.layout import ROOM_HALF_X, ROOM_HALF_Y, ROOM_HEIGHT, default_layout
-from openhype.synth.model import build_model
+from openhype.synth.model import SceneModel, build_model
 from openhype.synth.objects import COLORS
 from openhype.synth.points import part_anchor, surface_points
 from openhype.synth.render import Renderer
 
-SCENE_FORMAT = "openhype-synthetic"
 SCENE_VERSION = 1
 
 
@@ -107,7 +107,7 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
             "prompts": prompt_count, "seconds": seconds}
 
 
-def scene_description(model, renderer: Renderer, config: SynthConfig, min_pixels: int) -> dict:
+def scene_description(model: SceneModel, renderer: Renderer, config: SynthConfig, min_pixels: int) -> dict:
     """scene.json: the tree group -> object -> part with labels, colours and part anchors."""
     objects = []
     for entry in model.objects:

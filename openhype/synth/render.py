@@ -35,22 +35,19 @@ class Renderer:
     def __init__(self, model: SceneModel):
         self.model = model
         self.scene = o3d.t.geometry.RaycastingScene()
-        self._piece_of_geometry: dict[int, int] = {}
-        for index, piece in enumerate(model.pieces):
-            geometry_id = self.scene.add_triangles(
-                o3d.core.Tensor(piece.mesh.vertices.astype(np.float32)),
-                o3d.core.Tensor(piece.mesh.triangles.astype(np.uint32)))
-            self._piece_of_geometry[int(geometry_id)] = index
+        geometry_ids = [int(self.scene.add_triangles(
+            o3d.core.Tensor(piece.mesh.vertices.astype(np.float32)),
+            o3d.core.Tensor(piece.mesh.triangles.astype(np.uint32)))) for piece in model.pieces]
+        # open3d geometry id -> index into `model.pieces`
+        self._piece_of_geometry = np.full(max(geometry_ids) + 1, -1, np.int64)
+        self._piece_of_geometry[geometry_ids] = np.arange(len(geometry_ids))
 
     def piece_index(self, geometry_ids: np.ndarray) -> np.ndarray:
         """Piece index per hit (-1 for a miss) from open3d geometry ids `(N,)`."""
-        lookup = np.full(max(self._piece_of_geometry) + 2, -1, np.int64)
-        for geometry_id, index in self._piece_of_geometry.items():
-            lookup[geometry_id] = index
         ids = geometry_ids.astype(np.int64)
         valid = ids != o3d.t.geometry.RaycastingScene.INVALID_ID
         out = np.full(len(ids), -1, np.int64)
-        out[valid] = lookup[ids[valid]]
+        out[valid] = self._piece_of_geometry[ids[valid]]
         return out
 
     def occupied(self, points: np.ndarray) -> np.ndarray:
