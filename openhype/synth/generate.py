@@ -48,6 +48,7 @@ def check_config(config: SynthConfig) -> None:
         (16 <= config.height <= 4096, "synth.height must be between 16 and 4096"),
         (10.0 <= config.horizontal_fov_deg <= 150.0, "synth.horizontal_fov_deg must be in [10, 150]"),
         (config.surface_points >= 100, "synth.surface_points must be at least 100"),
+        (0.0 < config.object_point_share < 1.0, "synth.object_point_share must be in (0, 1)"),
         (0.0 < config.min_prompt_area < 1.0, "synth.min_prompt_area must be in (0, 1)"),
     ]
     for ok, message in checks:
