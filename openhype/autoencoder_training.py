@@ -94,9 +94,12 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
     generator = torch.Generator().manual_seed(config.seed)
     batches_per_epoch = math.ceil(len(hierarchies) / config.images_per_batch)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    # OneCycleLR divides by the length of its warm-up phase: keep it >= 1 step on very short runs
+    total_steps = max(4, config.epochs * batches_per_epoch)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
-        optimizer, max_lr=config.max_lr, total_steps=max(1, config.epochs * batches_per_epoch),
-        pct_start=config.pct_start, div_factor=config.div_factor, final_div_factor=config.final_div_factor)
+        optimizer, max_lr=config.max_lr, total_steps=total_steps,
+        pct_start=max(config.pct_start, 2.0 / total_steps), div_factor=config.div_factor,
+        final_div_factor=config.final_div_factor)
 
     epoch_losses: list[float] = []
     best_loss, best_epoch, best_state = math.inf, -1, None
