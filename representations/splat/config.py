@@ -1,4 +1,4 @@
-"""Hyperparameters of the splat field (INRIA 3DGS constants where they apply)."""
+"""Hyperparameters of the splat field (INRIA 3DGS / gsplat DefaultStrategy constants where they apply)."""
 
 from __future__ import annotations
 
@@ -9,4 +9,37 @@ import dataclasses
 class SplatConfig:
     feature_dim: int = 32
     sh_degree: int = 3
-    backend: str = "auto"  # auto | cpu | gsplat
+    backend: str = "auto"  # auto | torch | gsplat (auto: gsplat for CUDA tensors when importable)
+    seed: int = 0
+    init_random_points: int = 10000  # used when SceneInit.points is None
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    # Learning rates (INRIA); means are multiplied by the scene scale and decay exponentially.
+    lr_means: float = 1.6e-4
+    lr_means_final: float = 1.6e-6
+    lr_means_decay_steps: int = 30000
+    lr_quats: float = 1e-3
+    lr_scales: float = 5e-3
+    lr_opacities: float = 5e-2
+    lr_sh0: float = 2.5e-3
+    lr_shN: float = 2.5e-3 / 20
+    lr_features: float = 2.5e-3
+
+    # Coarse-to-fine: render at `c2f_start_factor` of the resolution, doubling every
+    # `c2f_double_every` steps until full resolution (0 disables).
+    c2f_start_factor: float = 0.25
+    c2f_double_every: int = 500
+
+    # Densification (gsplat DefaultStrategy values; the opacity reset really fires here).
+    densify: bool = True
+    prune_opa: float = 0.005
+    grow_grad2d: float = 0.0002
+    grow_scale3d: float = 0.01
+    prune_scale3d: float = 0.1
+    refine_start_iter: int = 500
+    refine_stop_iter: int = 15000
+    refine_every: int = 100
+    reset_every: int = 3000
+    reset_opacity: float = 0.01
+    split_scale_divisor: float = 1.6
+    max_gaussians: int = 1_000_000

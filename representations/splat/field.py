@@ -1,0 +1,132 @@
+"""The Gaussian-splat scene field ("splat" in the registry).
+
+Convention: parameters are the raw Gaussians of `gaussians.py` in a ParameterDict `gaussians`
+(first dimension N, which densification changes); `render` draws colour (view-dependent SH) and
+the D feature channels in one rasteriser pass, plus the alpha-normalised expected depth (0 where
+the opacity is 0) and the opacity. Background colour fills the transparent part of `rgb` only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from representations.base import Camera, RenderOutput, SceneField, SceneInit
+from representations.splat.config import SplatConfig
+from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
+from representations.splat.rasterize import rasterize
+from representations.splat.sh import sh_to_rgb
+from representations.splat.strategy import DefaultStrategy
+
+
+class SplatField(SceneField):
+    def __init__(self, config: SplatConfig, gaussians: Gaussians, scene_scale: float) -> None:
+        super().__init__()
+        if gaussians.sh_degree != config.sh_degree or gaussians.features.shape[1] != config.feature_dim:
+            raise ValueError("Gaussians do not match the config's sh_degree / feature_dim")
+        if not (scene_scale > 0 and math.isfinite(scene_scale)):
+            raise ValueError(f"scene scale must be positive and finite, got {scene_scale}")
+        self.config = config
+        self.feature_dim = config.feature_dim
+        self.scene_scale = float(scene_scale)
+        self.gaussians = torch.nn.ParameterDict(
+            {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
+        self.strategy = DefaultStrategy.from_config(config)
+        self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed)
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.gaussians["means"].shape[0]
+
+    def to_gaussians(self) -> Gaussians:
+        """A detached copy of the current Gaussians (for PLY export)."""
+        return Gaussians(**{name: p.detach().cpu().clone() for name, p in self.gaussians.items()})
+
+    def render(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
+        if not isinstance(camera, Camera):
+            raise TypeError(f"render needs a Camera, got {type(camera).__name__}")
+        g = self.gaussians
+        device = g["means"].device
+        c2w = camera.camera_to_world.to(device)
+        directions = g["means"] - c2w[:3, 3]
+        coefficients = torch.cat([g["sh0"], g["shN"]], dim=1)
+        rgb = sh_to_rgb(coefficients, directions, self.config.sh_degree)
+        channels = torch.cat([rgb, g["features"]], dim=-1)
+        image, alpha, depth, meta = rasterize(
+            g["means"], g["quats"], torch.exp(g["log_scales"]), torch.sigmoid(g["opacity_logits"]),
+            channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
+            camera.width, camera.height, backend=self.config.backend)
+        background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
+        rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
+        expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))
+        out = RenderOutput(rgb=rgb_image, feature=image[..., 3:], depth=expected_depth, opacity=alpha,
+                           extras={"meta": meta, "means2d": meta["means2d"], "radii": meta["radii"]})
+        if pixels is not None:
+            pixels = torch.as_tensor(pixels, device=device).long().reshape(-1)
+            n_pixels = camera.width * camera.height
+            if pixels.numel() and (pixels.min() < 0 or pixels.max() >= n_pixels):
+                raise ValueError(f"pixels must be flat indices in [0, {n_pixels}), got range "
+                                 f"[{int(pixels.min())}, {int(pixels.max())}]")
+            for name in ("rgb", "feature", "depth", "opacity"):
+                value = getattr(out, name)
+                setattr(out, name, value.reshape(n_pixels, *value.shape[2:])[pixels])
+        return out
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        c = self.config
+        rates = {"means": c.lr_means * self.scene_scale, "quats": c.lr_quats, "log_scales": c.lr_scales,
+                 "opacity_logits": c.lr_opacities, "sh0": c.lr_sh0, "shN": c.lr_shN, "features": c.lr_features}
+        return [{"params": [self.gaussians[name]], "lr": rates[name], "name": name} for name in PARAMETER_NAMES]
+
+    def resolution_factor(self, step: int) -> float:
+        """Coarse-to-fine: the fraction of the full resolution rendered at `step`."""
+        c = self.config
+        if c.c2f_double_every <= 0 or c.c2f_start_factor >= 1:
+            return 1.0
+        return min(1.0, c.c2f_start_factor * 2 ** (step // c.c2f_double_every))
+
+    def training_view(self, camera: Camera, step: int, generator: torch.Generator) -> tuple[Camera, None]:
+        factor = self.resolution_factor(step)
+        return (camera.scaled(factor) if factor < 1.0 else camera), None
+
+    def before_backward(self, step: int, out: RenderOutput) -> None:
+        if self.config.densify:
+            self.strategy.step_pre_backward(out.extras["meta"])
+
+    def after_backward(self, step: int, out: RenderOutput, optimizer: torch.optim.Optimizer | None = None) -> None:
+        if self.config.densify:
+            self.strategy.step_post_backward(self.gaussians, optimizer, self.strategy_state, step,
+                                             out.extras["meta"])
+        if optimizer is not None:
+            for group in optimizer.param_groups:
+                if group.get("name") == "means":
+                    group["lr"] = self.means_lr(step)
+
+    def means_lr(self, step: int) -> float:
+        """Exponential decay from lr_means to lr_means_final (times the scene scale)."""
+        c = self.config
+        progress = min(max(step, 0) / max(c.lr_means_decay_steps, 1), 1.0)
+        return self.scene_scale * c.lr_means * (c.lr_means_final / c.lr_means) ** progress
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        # The number of Gaussians changes in training: resize parameters to the checkpoint first.
+        for name in PARAMETER_NAMES:
+            value = state_dict.get(f"gaussians.{name}")
+            if value is not None and value.shape != self.gaussians[name].shape:
+                self.gaussians[name] = torch.nn.Parameter(torch.empty_like(value, device=self.gaussians[name].device))
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed)
+        return result
+
+
+def build_splat_field(config: SplatConfig, init: SceneInit) -> SplatField:
+    """A splat field initialised from `init.points` (or random points in the bounds)."""
+    points, colors = init.points, init.colors
+    if points is None:
+        generator = torch.Generator().manual_seed(config.seed)
+        points, colors = random_points(init.bounds_min, init.bounds_max, config.init_random_points, generator)
+    gaussians = gaussians_from_points(torch.as_tensor(points), None if colors is None else torch.as_tensor(colors),
+                                      config.sh_degree, config.feature_dim)
+    return SplatField(config, gaussians, init.scene_scale)

@@ -1,0 +1,89 @@
+"""`rasterize`: one camera, N Gaussians -> colour channels, alpha and depth in one pass.
+
+A stateless function in the style of `gsplat.rasterization`: activated inputs, quaternions wxyz,
+world-to-camera `viewmat (4, 4)` (OpenCV convention), intrinsics `K (3, 3)` with pixel centres at
++0.5. `colors (N, C)` may carry any channel count (RGB + D features = 35 by default). The torch
+path (`projection.py` + `composite.py`) runs on any device; with CUDA tensors and gsplat
+importable, `backend="auto"` (or "gsplat") calls `gsplat.rasterization` with the same constants.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from representations.splat.composite import composite
+from representations.splat.projection import EPS2D, NEAR_PLANE, project_gaussians
+
+BACKENDS = ("auto", "torch", "gsplat")
+
+
+def _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height) -> None:
+    n = means.shape[0] if means.ndim == 2 else -1
+    expected = {"means": (means, (n, 3)), "quats": (quats, (n, 4)), "scales": (scales, (n, 3)),
+                "opacities": (opacities, (n,)), "viewmat": (viewmat, (4, 4)), "K": (K, (3, 3))}
+    for name, (tensor, shape) in expected.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"rasterize: {name} must have shape {shape} (N = {n}), got {tuple(tensor.shape)}")
+    if colors.ndim != 2 or colors.shape[0] != n:
+        raise ValueError(f"rasterize: colors must have shape (N={n}, C), got {tuple(colors.shape)}")
+    if int(width) <= 0 or int(height) <= 0:
+        raise ValueError(f"rasterize: image size must be positive, got {width}x{height}")
+    for name, tensor in (("means", means), ("quats", quats), ("scales", scales),
+                         ("opacities", opacities), ("colors", colors), ("viewmat", viewmat), ("K", K)):
+        if not torch.isfinite(tensor).all():
+            raise ValueError(f"rasterize: {name} contains NaN or infinite values")
+    if (scales < 0).any() or (opacities < 0).any() or (opacities > 1).any():
+        raise ValueError("rasterize: scales must be >= 0 and opacities in [0, 1] (activated values)")
+
+
+def _use_gsplat(backend: str, device: torch.device) -> bool:
+    if backend not in BACKENDS:
+        raise ValueError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "torch" or device.type != "cuda":
+        if backend == "gsplat":
+            raise ValueError("rasterize: the gsplat backend needs CUDA tensors")
+        return False
+    try:
+        import gsplat  # noqa: F401  (optional `gpu` extra; imported only here)
+    except ImportError:
+        if backend == "gsplat":
+            raise ImportError("the gsplat backend needs gsplat: pip install 'openhype[gpu]'") from None
+        return False
+    return True
+
+
+def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
+              colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
+              *, backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+    """Render one image.
+
+    means (N, 3), quats (N, 4), scales (N, 3), opacities (N,), colors (N, C), viewmat (4, 4),
+    K (3, 3) -> image (H, W, C), alpha (H, W), depth (H, W) (accumulated camera z, i.e. the
+    alpha-weighted sum; divide by alpha for the expected depth), meta with means2d (N, 2) (keep its
+    gradient for densification), radii (N, 2), depths (N,), width, height.
+    """
+    _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
+    width, height = int(width), int(height)
+    if _use_gsplat(backend, means.device):
+        return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height)
+    projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
+    channels = torch.cat([colors, projected["depths"][:, None].to(colors.dtype)], dim=-1)
+    image, alpha, stats = composite(projected["means2d"], projected["conics"], opacities, channels,
+                                    projected["depths"], projected["radii"], width, height)
+    meta = {**projected, **stats, "width": width, "height": height}
+    return image[..., :-1], alpha, image[..., -1], meta
+
+
+def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height):
+    import gsplat
+
+    image, alphas, meta = gsplat.rasterization(
+        means, quats, scales, opacities, colors, viewmats=viewmat[None], Ks=K[None],
+        width=width, height=height, near_plane=NEAR_PLANE, eps2d=EPS2D, packed=False,
+        render_mode="RGB+D", rasterize_mode="classic", radius_clip=0.0)
+    radii = meta["radii"][0]
+    if radii.ndim == 1:  # older gsplat: one radius per Gaussian
+        radii = radii[:, None].expand(-1, 2)
+    out_meta = {"means2d": meta["means2d"], "radii": radii, "depths": meta["depths"][0],
+                "width": width, "height": height}
+    return image[0, ..., :-1], alphas[0, ..., 0], image[0, ..., -1], out_meta

@@ -1,0 +1,56 @@
+"""Real spherical harmonics up to degree 3 for view-dependent colour (INRIA 3DGS constants).
+
+Convention: coefficients `(N, K, 3)` with K = (degree + 1)² bases in the INRIA order (band by band),
+directions `(N, 3)` from the camera centre to each Gaussian (normalised here). The colour is
+clamp(SH(dir) + 0.5, min=0) as in INRIA 3DGS and gsplat.
+"""
+
+from __future__ import annotations
+
+import torch
+
+SH_C0 = 0.28209479177387814
+SH_C1 = 0.4886025119029199
+SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792,
+         0.5462742152960396)
+SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
+         -0.4570457994644658, 1.445305721320277, -0.5900435899266435)
+
+
+def num_sh_bases(degree: int) -> int:
+    """Number of bases K of an SH expansion of `degree` (0..3)."""
+    if not 0 <= degree <= 3:
+        raise ValueError(f"SH degree must be in 0..3, got {degree}")
+    return (degree + 1) ** 2
+
+
+def sh_basis(directions: torch.Tensor, degree: int) -> torch.Tensor:
+    """(N, 3) directions -> (N, K) basis values."""
+    d = directions / directions.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    x, y, z = d.unbind(-1)
+    bases = [torch.full_like(x, SH_C0)]
+    if degree >= 1:
+        bases += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        bases += [SH_C2[0] * xy, SH_C2[1] * yz, SH_C2[2] * (2 * zz - xx - yy), SH_C2[3] * xz,
+                  SH_C2[4] * (xx - yy)]
+    if degree >= 3:
+        bases += [SH_C3[0] * y * (3 * xx - yy), SH_C3[1] * xy * z, SH_C3[2] * y * (4 * zz - xx - yy),
+                  SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy), SH_C3[4] * x * (4 * zz - xx - yy),
+                  SH_C3[5] * z * (xx - yy), SH_C3[6] * x * (xx - 3 * yy)]
+    return torch.stack(bases, dim=-1)
+
+
+def sh_to_rgb(coefficients: torch.Tensor, directions: torch.Tensor, degree: int) -> torch.Tensor:
+    """(N, K, 3) coefficients (K >= bases of `degree`), (N, 3) directions -> (N, 3) colour >= 0."""
+    k = num_sh_bases(degree)
+    if coefficients.shape[-2] < k:
+        raise ValueError(f"need {k} SH bases for degree {degree}, got {coefficients.shape[-2]}")
+    basis = sh_basis(directions, degree)
+    return torch.clamp_min(torch.einsum("nk,nkc->nc", basis, coefficients[:, :k]) + 0.5, 0.0)
+
+
+def rgb_to_sh0(rgb: torch.Tensor) -> torch.Tensor:
+    """(N, 3) colour in [0, 1] -> (N, 3) DC coefficients."""
+    return (rgb - 0.5) / SH_C0
