@@ -1,0 +1,115 @@
+"""3DGS PLY export and import with per-Gaussian features.
+
+Convention (INRIA 3DGS, what splat viewers read): one `vertex` element, binary little-endian,
+float32 properties in this order: x, y, z, nx, ny, nz, f_dc_0..2, f_rest_0..(3(K-1)-1)
+(channel-major: all bands of R, then G, then B), opacity (logit), scale_0..2 (log), rot_0..3
+(wxyz, unnormalised), then this project's f_hyp_0..f_hyp_{D-1}. Metadata (e.g. curvature, feature
+model) is stored as header comment lines `comment openhype <key>=<value>`; viewers ignore them.
+Writes are atomic: a temporary file in the same folder, then `os.replace`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from plyfile import PlyData, PlyElement
+
+from representations.splat.gaussians import Gaussians
+
+COMMENT_PREFIX = "openhype "
+FEATURE_PREFIX = "f_hyp_"
+
+
+def property_names(sh_degree: int, feature_dim: int) -> list[str]:
+    """The vertex property names in file order."""
+    n_rest = 3 * ((sh_degree + 1) ** 2 - 1)
+    return (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+            + [f"f_rest_{i}" for i in range(n_rest)] + ["opacity", "scale_0", "scale_1", "scale_2"]
+            + [f"rot_{i}" for i in range(4)] + [f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)])
+
+
+def _check_comments(comments: dict[str, object]) -> list[str]:
+    lines = []
+    for key, value in comments.items():
+        text = str(value)
+        if not key or any(ch in key for ch in "= \n\r") or any(ch in text for ch in "\n\r"):
+            raise ValueError(f"PLY comment {key!r}={text!r}: keys need no spaces/'='; no newlines anywhere")
+        lines.append(f"{COMMENT_PREFIX}{key}={text}")
+    return lines
+
+
+def write_splat_ply(path: str | Path, gaussians: Gaussians, comments: dict[str, object] | None = None) -> None:
+    """Write `gaussians` to `path` atomically; `comments` values are stored as text."""
+    path = Path(path)
+    n = len(gaussians)
+    rest = gaussians.shN.detach().cpu().float().transpose(1, 2).reshape(n, -1)  # (N, 3 (K-1)) channel-major
+    columns = torch.cat([
+        gaussians.means.detach().cpu().float(), torch.zeros(n, 3),
+        gaussians.sh0.detach().cpu().float().reshape(n, 3), rest,
+        gaussians.opacity_logits.detach().cpu().float()[:, None],
+        gaussians.log_scales.detach().cpu().float(), gaussians.quats.detach().cpu().float(),
+        gaussians.features.detach().cpu().float(),
+    ], dim=1).numpy()
+    if not np.isfinite(columns).all():
+        raise ValueError("refusing to write Gaussians with NaN or infinite values")
+    names = property_names(gaussians.sh_degree, gaussians.features.shape[1])
+    records = np.empty(n, dtype=[(name, "<f4") for name in names])
+    for index, name in enumerate(names):
+        records[name] = columns[:, index]
+    data = PlyData([PlyElement.describe(records, "vertex")], text=False, byte_order="<",
+                   comments=_check_comments(comments or {}))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            data.write(stream)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def read_splat_ply(path: str | Path) -> tuple[Gaussians, dict[str, str]]:
+    """Read a file written by `write_splat_ply` (or a plain INRIA 3DGS PLY: no features then).
+
+    Returns the Gaussians and the `openhype` header comments as a dict of strings.
+    """
+    path = Path(path)
+    try:
+        ply = PlyData.read(str(path))
+        vertex = ply["vertex"]
+    except Exception as error:  # plyfile raises its own header/parse errors
+        raise ValueError(f"{path}: not a readable splat PLY ({error})") from None
+    names = [p.name for p in vertex.properties]
+    n_rest = sum(name.startswith("f_rest_") for name in names)
+    feature_dim = sum(name.startswith(FEATURE_PREFIX) for name in names)
+    degree = int(round((n_rest / 3 + 1) ** 0.5)) - 1
+    expected = property_names(degree, feature_dim)
+    missing = [name for name in expected if name not in names]
+    if missing or 3 * ((degree + 1) ** 2 - 1) != n_rest:
+        raise ValueError(f"{path}: not a 3DGS PLY (missing {missing[:3]}, {n_rest} f_rest properties)")
+
+    def column(*keys: str) -> torch.Tensor:
+        return torch.from_numpy(np.stack([np.asarray(vertex[k], dtype=np.float32) for k in keys], -1).copy())
+
+    n = len(vertex.data)
+    rest = column(*[f"f_rest_{i}" for i in range(n_rest)]) if n_rest else torch.zeros(n, 0)
+    gaussians = Gaussians(
+        means=column("x", "y", "z"),
+        quats=column(*[f"rot_{i}" for i in range(4)]),
+        log_scales=column("scale_0", "scale_1", "scale_2"),
+        opacity_logits=column("opacity")[:, 0],
+        sh0=column("f_dc_0", "f_dc_1", "f_dc_2")[:, None, :],
+        shN=rest.reshape(n, 3, -1).transpose(1, 2).contiguous(),
+        features=column(*[f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)]) if feature_dim else torch.zeros(n, 0),
+    )
+    comments = {}
+    for line in ply.comments:
+        if line.startswith(COMMENT_PREFIX) and "=" in line:
+            key, value = line[len(COMMENT_PREFIX):].split("=", 1)
+            comments[key] = value
+    return gaussians, comments
