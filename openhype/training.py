@@ -117,8 +117,9 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
         target_rgb = _select(_resized(images[frame.name], camera), pixels)
         loss = rgb_loss(out.rgb, target_rgb, whole_image=pixels is None)
         history["rgb_loss"].append(float(loss.detach()))
-        if supervision is not None:
-            index = _select(_resized_index(supervision.index_maps[frame.name], camera), pixels)
+        index_map = None if supervision is None else supervision.index_maps.get(frame.name)
+        if index_map is not None:
+            index = _select(_resized_index(index_map, camera), pixels)
             supervised = index >= 0
             if supervised.any():
                 predicted = out.feature[supervised]

@@ -1,0 +1,122 @@
+"""Open-vocabulary queries by geodesic traversal of a rendered hyperbolic feature map.
+
+Convention: a view's feature map is `(H, W, D)` tangent vectors at the origin (what a field renders).
+Traversal maps each pixel to the hyperboloid and samples `steps` points on the geodesic from its
+boundary point toward the origin, boundary (finest level) first (`hyperbolic.lorentz.geodesic_to_origin`).
+Each sample is decoded to a unit language feature. Relevancy of a prompt at a step is the authors':
+min over canonical phrases j of softmax(temperature * [s_prompt, s_j])[prompt], with s the cosine
+similarities; the steps are then aggregated per pixel (softmax-weighted by default).
+
+The decoded features of a view and their canonical-phrase similarities do not depend on the prompt: a
+`DecodedView` holds them, so every prompt of a view costs one matrix-vector product.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from hyperbolic import lorentz
+from hyperbolic.autoencoder import HyperbolicAutoencoder
+from openhype.config import QueryConfig
+from openhype.errors import InputError
+
+
+def _softmax_weighted(relevancy: torch.Tensor) -> torch.Tensor:
+    return (torch.softmax(relevancy, dim=-1) * relevancy).sum(-1)
+
+
+# name -> (..., T) -> (...); open: add an entry to add an aggregation.
+AGGREGATIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "softmax": _softmax_weighted,
+    "max": lambda relevancy: relevancy.max(dim=-1).values,
+    "mean": lambda relevancy: relevancy.mean(dim=-1),
+    "sum": lambda relevancy: relevancy.sum(dim=-1),
+}
+
+
+def aggregate(relevancy: torch.Tensor, name: str) -> torch.Tensor:
+    """(..., T) per-step relevancy -> (...)."""
+    if name not in AGGREGATIONS:
+        raise InputError(f"query.aggregation: unknown {name!r} (choose {', '.join(AGGREGATIONS)})")
+    return AGGREGATIONS[name](relevancy)
+
+
+@dataclasses.dataclass
+class DecodedView:
+    """The prompt-independent part of a view's query.
+
+    decoded: (H*W, T, F) float16 unit features along each pixel's geodesic;
+    canonical_max: (H*W, T) float32 max over canonical phrases of their cosine similarity;
+    timings: seconds of traversal and decoding.
+    """
+
+    height: int
+    width: int
+    decoded: torch.Tensor
+    canonical_max: torch.Tensor
+    timings: dict[str, float]
+
+
+class QueryEngine:
+    """Traversal, decoding and relevancy for one auto-encoder and one text encoder."""
+
+    def __init__(self, autoencoder: HyperbolicAutoencoder, encode_text: Callable[[list[str]], np.ndarray],
+                 config: QueryConfig):
+        self.autoencoder = autoencoder.eval()
+        self.encode_text = encode_text
+        self.config = config
+        self._text_cache: dict[str, torch.Tensor] = {}
+        self._canonical = self.text_features(list(config.canonical_phrases))  # (J, F)
+
+    def text_features(self, prompts: list[str]) -> torch.Tensor:
+        """(M, F) unit text features, each prompt embedded once."""
+        missing = [p for p in prompts if p not in self._text_cache]
+        if missing:
+            features = torch.as_tensor(np.asarray(self.encode_text(missing)), dtype=torch.float32)
+            for prompt, feature in zip(missing, torch.nn.functional.normalize(features, dim=-1)):
+                self._text_cache[prompt] = feature
+        return torch.stack([self._text_cache[p] for p in prompts])
+
+    @torch.no_grad()
+    def decode_view(self, tangent_map: torch.Tensor) -> DecodedView:
+        """(H, W, D) tangent map -> DecodedView (traversal and decoding in batches of pixels)."""
+        if tangent_map.ndim != 3:
+            raise InputError(f"feature map must be (H, W, D), got {tuple(tangent_map.shape)}")
+        if not torch.isfinite(tangent_map).all():
+            raise InputError("feature map contains NaN or infinite values")
+        height, width, _ = tangent_map.shape
+        flat = tangent_map.reshape(height * width, -1).float()
+        curvature = self.autoencoder.curvature
+        steps = self.config.steps
+        batch = max(1, self.config.decode_batch // steps)
+        decoded, canonical_max = [], []
+        traversal_s = decoding_s = 0.0
+        for chunk in flat.split(batch):
+            started = time.perf_counter()
+            points = lorentz.geodesic_to_origin(lorentz.expmap0(chunk, c=curvature), steps, c=curvature)
+            traversal_s += time.perf_counter() - started
+            started = time.perf_counter()
+            features = self.autoencoder.decode(points)  # (P, T, F)
+            canonical_max.append((features @ self._canonical.T).max(dim=-1).values)
+            decoded.append(features.half())
+            decoding_s += time.perf_counter() - started
+        return DecodedView(height, width, torch.cat(decoded), torch.cat(canonical_max),
+                           {"traversal_s": traversal_s, "decoding_s": decoding_s})
+
+    @torch.no_grad()
+    def step_relevancy(self, view: DecodedView, prompt: str) -> torch.Tensor:
+        """(H, W, T) relevancy of `prompt` at every geodesic step, finest level first."""
+        text = self.text_features([prompt])[0]
+        similarity = torch.cat([chunk.float() @ text for chunk in view.decoded.split(65536)])  # (H*W, T)
+        # min_j softmax(tau [s_p, s_j])[0] = sigmoid(tau (s_p - max_j s_j))
+        relevancy = torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max))
+        return relevancy.reshape(view.height, view.width, -1)
+
+    def relevancy(self, view: DecodedView, prompt: str, aggregation: str | None = None) -> torch.Tensor:
+        """(H, W) aggregated relevancy of `prompt`."""
+        return aggregate(self.step_relevancy(view, prompt), aggregation or self.config.aggregation)
