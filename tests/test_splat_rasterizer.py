@@ -1,0 +1,152 @@
+"""The CPU rasteriser against an independent dense reference (`splat_dense_reference.py`)."""
+
+import pytest
+import torch
+
+from representations.splat.composite import build_pair_list
+from representations.splat.projection import project_gaussians
+from representations.splat.rasterize import rasterize
+from tests.splat_dense_reference import dense_rasterize
+
+WIDTH, HEIGHT = 20, 16
+
+
+def camera(dtype=torch.float32):
+    K = torch.tensor([[24.0, 0, 10.5], [0, 26.0, 7.5], [0, 0, 1]], dtype=dtype)
+    angle = torch.tensor(0.2, dtype=dtype)
+    view = torch.eye(4, dtype=dtype)  # a small rotation about y and a translation
+    view[0, 0], view[0, 2], view[2, 0], view[2, 2] = angle.cos(), angle.sin(), -angle.sin(), angle.cos()
+    view[:3, 3] = torch.tensor([0.1, -0.05, 0.3], dtype=dtype)
+    return view, K
+
+
+def random_scene(seed, n=40, channels=6, dtype=torch.float32, opacity_max=0.99):
+    g = torch.Generator().manual_seed(seed)
+    means = torch.randn(n, 3, generator=g, dtype=dtype) * 0.5 + torch.tensor([0, 0, 2.5], dtype=dtype)
+    quats = torch.randn(n, 4, generator=g, dtype=dtype)
+    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.25 + 0.01
+    opacities = torch.rand(n, generator=g, dtype=dtype) * (opacity_max - 0.05) + 0.05
+    colors = torch.rand(n, channels, generator=g, dtype=dtype)
+    return [t.requires_grad_() for t in (means, quats, scales, opacities, colors)]
+
+
+def both(params, dtype=torch.float32):
+    view, K = camera(dtype)
+    image, alpha, depth, _ = rasterize(*params, view, K, WIDTH, HEIGHT)
+    return (image, alpha, depth), dense_rasterize(*params, view, K, WIDTH, HEIGHT)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_images_features_depth_alpha_match_dense_reference(seed):
+    params = random_scene(seed, channels=3 + 8)  # RGB + an 8-dim feature
+    ours, reference = both(params)
+    assert reference[1].max() > 0.5  # the scene really covers the image
+    for name, a, b in zip(("image", "alpha", "depth"), ours, reference):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0, msg=name)
+
+
+def test_early_termination_matches_dense_reference():
+    # Many nearly opaque layers: most pixels stop well before the last Gaussian.
+    params = random_scene(3, n=120, opacity_max=0.99)
+    with torch.no_grad():
+        params[2].mul_(3.0)
+        params[3].clamp_(min=0.9)
+    ours, reference = both(params)
+    view, K = camera()
+    p = project_gaussians(*[t.detach() for t in params[:3]], view, K, WIDTH, HEIGHT)
+    pairs = build_pair_list(p["means2d"], p["conics"], params[3].detach(), p["depths"], p["radii"], WIDTH, HEIGHT)
+    assert pairs["final_transmittance"].min() < 1e-3  # the stop rule is exercised
+    for a, b in zip(ours, reference):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_gradients_of_every_parameter_match_dense_reference(seed):
+    params = random_scene(seed, dtype=torch.float64)
+    ours, reference = both(params, torch.float64)
+    weights = [torch.randn(t.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(i))
+               for i, t in enumerate(reference)]
+    grads_ours = torch.autograd.grad(sum((o * w).sum() for o, w in zip(ours, weights)), params)
+    grads_ref = torch.autograd.grad(sum((r * w).sum() for r, w in zip(reference, weights)), params)
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "colors"), grads_ours, grads_ref):
+        assert b.abs().max() > 0, name
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=0, msg=name)
+
+
+def test_float32_gradients_close_to_dense_reference():
+    params = random_scene(5)
+    ours, reference = both(params)
+    loss_ours = sum(o.square().sum() for o in ours)
+    loss_ref = sum(r.square().sum() for r in reference)
+    for a, b in zip(torch.autograd.grad(loss_ours, params), torch.autograd.grad(loss_ref, params)):
+        torch.testing.assert_close(a, b, atol=1e-4 * max(1.0, float(b.abs().max())), rtol=0)
+
+
+def test_gradcheck_float64_tiny():
+    params = random_scene(7, n=3, channels=2, dtype=torch.float64, opacity_max=0.8)
+    view, K = camera(torch.float64)
+
+    def render(*tensors):
+        image, alpha, depth, _ = rasterize(*tensors, view, K, 8, 6)
+        return image, alpha, depth
+
+    K = K.clone()
+    K[0, 2], K[1, 2], K[0, 0], K[1, 1] = 4.0, 3.0, 6.0, 6.0
+    assert torch.autograd.gradcheck(render, tuple(params), eps=1e-6, atol=1e-5)
+
+
+def test_chunked_pair_list_equals_single_chunk():
+    params = [t.detach() for t in random_scene(8, n=80)]
+    view, K = camera()
+    p = project_gaussians(*params[:3], view, K, WIDTH, HEIGHT)
+    args = (p["means2d"], p["conics"], params[3], p["depths"], p["radii"], WIDTH, HEIGHT)
+    single, chunked = build_pair_list(*args, chunk_pairs=10**9), build_pair_list(*args, chunk_pairs=7)
+    for key in ("pix", "rank", "t_pix", "t_rank"):
+        assert torch.equal(single[key], chunked[key]), key
+    for key in ("weight", "final_transmittance", "t_weight"):
+        torch.testing.assert_close(single[key], chunked[key], atol=1e-6, rtol=0)
+
+
+def test_degenerate_gaussians_stay_finite():
+    _, K = camera()
+    view = torch.eye(4)  # world = camera coordinates
+    means = torch.tensor([[0.0, 0.0, -1.0],   # behind the camera
+                          [0.0, 0.0, 0.01],   # exactly at the near plane: culled
+                          [0.1, 0.0, 2.0],    # zero-size scale
+                          [0.2, 0.1, 2.0], [0.2, 0.1, 2.0],  # coincident means
+                          [30.0, 0.0, 2.0],   # far outside the frustum
+                          [0.0, 0.0, 0.0101]])  # just in front of the near plane: huge footprint
+    means = means.requires_grad_()
+    quats = torch.tensor([[1.0, 0, 0, 0]] * 7).requires_grad_()
+    scales = torch.tensor([[0.2] * 3, [0.2] * 3, [0.0] * 3, [0.1] * 3, [0.1] * 3, [0.5] * 3,
+                           [0.001] * 3]).requires_grad_()
+    opacities = torch.full((7,), 0.7).requires_grad_()
+    colors = torch.rand(7, 4).requires_grad_()
+    params = [means, quats, scales, opacities, colors]
+    image, alpha, depth, meta = rasterize(*params, view, K, WIDTH, HEIGHT)
+    reference = dense_rasterize(*params, view, K, WIDTH, HEIGHT)
+    for a, b in zip((image, alpha, depth), reference):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+    assert int(meta["radii"][0].max()) == 0 and int(meta["radii"][1].max()) == 0
+    grads = torch.autograd.grad(image.sum() + alpha.sum() + depth.sum(), params)
+    assert all(torch.isfinite(g).all() for g in grads)
+    assert grads[0][3].abs().sum() > 0  # coincident Gaussians still receive gradients
+
+
+def test_bad_input_is_rejected():
+    params = [t.detach() for t in random_scene(0, n=4)]
+    view, K = camera()
+    with pytest.raises(ValueError, match="quats"):
+        rasterize(params[0], params[1][:, :3], *params[2:], view, K, WIDTH, HEIGHT)
+    with pytest.raises(ValueError, match="colors"):
+        rasterize(*params[:4], params[4][:2], view, K, WIDTH, HEIGHT)
+    bad = params[0].clone()
+    bad[1, 2] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        rasterize(bad, *params[1:], view, K, WIDTH, HEIGHT)
+    with pytest.raises(ValueError, match="opacities"):
+        rasterize(*params[:3], params[3] + 2, params[4], view, K, WIDTH, HEIGHT)
+    with pytest.raises(ValueError, match="backend"):
+        rasterize(*params, view, K, WIDTH, HEIGHT, backend="vulkan")
+    with pytest.raises(ValueError, match="CUDA"):
+        rasterize(*params, view, K, WIDTH, HEIGHT, backend="gsplat")
