@@ -85,7 +85,8 @@ class SplatField(SceneField):
         c = self.config
         if c.c2f_double_every <= 0 or c.c2f_start_factor >= 1:
             return 1.0
-        return min(1.0, c.c2f_start_factor * 2 ** (step // c.c2f_double_every))
+        doublings = min(step // c.c2f_double_every, 64)  # capped: 2**64 already reaches full size
+        return min(1.0, c.c2f_start_factor * 2.0**doublings)
 
     def training_view(self, camera: Camera, step: int, generator: torch.Generator) -> tuple[Camera, None]:
         factor = self.resolution_factor(step)
