@@ -45,6 +45,9 @@ def test_render_shapes_with_and_without_pixels(kind):
 @pytest.mark.parametrize("kind", registered_fields())
 def test_gradients_reach_every_trainable_parameter(kind):
     field = make(kind)
+    with torch.no_grad():  # leave symmetric initial values (e.g. isotropic Gaussians ignore rotation)
+        for p in field.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
     out = field.render(tiny_camera())
     field.before_backward(0, out)
     g = torch.Generator().manual_seed(1)
