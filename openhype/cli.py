@@ -19,6 +19,10 @@ VERBS: dict[str, str] = {
     "preprocess": "openhype.verbs.preprocess",
     "scene-info": "openhype.verbs.scene_info",
     "train-ae": "openhype.verbs.train_ae",
+    "train": "openhype.verbs.train",
+    "eval": "openhype.verbs.eval",
+    "query": "openhype.verbs.query",
+    "render": "openhype.verbs.render",
 }
 
 

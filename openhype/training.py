@@ -72,7 +72,7 @@ def rgb_loss(predicted: torch.Tensor, target: torch.Tensor, whole_image: bool) -
 
 def load_images(scene: Scene, frames: list[Frame]) -> dict[str, torch.Tensor]:
     """Frame name -> (H, W, 3) float32 in [0, 1]."""
-    return {frame.name: torch.from_numpy(scene.load_image(frame)).float() / 255.0 for frame in frames}
+    return {frame.name: torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0 for frame in frames}
 
 
 def _save_checkpoint(path: Path, field: SceneField, optimizer: torch.optim.Optimizer, step: int,

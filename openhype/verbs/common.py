@@ -31,3 +31,26 @@ def _merged_with_defaults(saved: dict) -> dict:
 
 def write_resolved_config(run: RunPaths, config: Config) -> None:
     atomic.write_text(run.config, dump_config(config))
+
+
+def open_run(args: argparse.Namespace, extra_overrides: list[str] | None = None, write_config: bool = True):
+    """The `openhype.pipeline.Run` of `args.run_dir` with the resolved config (written back)."""
+    from pathlib import Path
+
+    from openhype.pipeline import Run
+
+    paths = RunPaths(Path(args.run_dir))
+    if not paths.root.is_dir():
+        raise InputError(f"{paths.root}: no such run directory")
+    config = resolve_config(args, paths, extra_overrides)
+    if write_config:
+        write_resolved_config(paths, config)
+    return Run(paths, config)
+
+
+def test_frame(run, index: int):
+    """Test frame `index` of the run's scene, or an InputError naming the valid range."""
+    frames = run.scene.split("test")
+    if not 0 <= index < len(frames):
+        raise InputError(f"--view {index}: the scene has {len(frames)} test views (0..{len(frames) - 1})")
+    return frames[index]
