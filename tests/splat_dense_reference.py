@@ -27,8 +27,9 @@ def _rotation(quats: torch.Tensor) -> torch.Tensor:
             + 2 * v[:, :, None] * v[:, None, :] + 2 * w[..., None] * cross)
 
 
-def dense_rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height):
-    """-> image (H, W, C), alpha (H, W), accumulated depth (H, W)."""
+def dense_rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, rows=None):
+    """-> image (H, W, C), alpha (H, W), accumulated depth (H, W); `rows=(first, stop)` renders
+    only that band of pixel rows (leading size stop - first), to bound memory on big images."""
     dtype = means.dtype
     cam = torch.einsum("ij,nj->ni", viewmat[:3, :3], means) + viewmat[:3, 3]
     rot = _rotation(quats)
@@ -51,8 +52,10 @@ def dense_rasterize(means, quats, scales, opacities, colors, viewmat, K, width, 
     inv = torch.linalg.inv(torch.where(valid[:, None, None], cov2, torch.eye(2, dtype=dtype)))
     centre = torch.stack([fx * cam[:, 0] / z + cx, fy * cam[:, 1] / z + cy], -1)
 
-    rows, cols = torch.meshgrid(torch.arange(height, dtype=dtype), torch.arange(width, dtype=dtype), indexing="ij")
-    pixel = torch.stack([cols.reshape(-1) + 0.5, rows.reshape(-1) + 0.5], -1)  # (P, 2)
+    first, stop = rows if rows is not None else (0, height)
+    band = stop - first
+    ys, xs = torch.meshgrid(torch.arange(first, stop, dtype=dtype), torch.arange(width, dtype=dtype), indexing="ij")
+    pixel = torch.stack([xs.reshape(-1) + 0.5, ys.reshape(-1) + 0.5], -1)  # (P, 2)
     d = pixel[:, None, :] - centre[None]  # (P, N, 2)
     maha = 0.5 * torch.einsum("pni,nij,pnj->pn", d, inv, d)
     alpha = torch.clamp(opacities[None] * torch.exp(-maha), max=0.99)
@@ -68,5 +71,5 @@ def dense_rasterize(means, quats, scales, opacities, colors, viewmat, K, width, 
     weights = alpha * before
     out = weights @ channels
     final_alpha = 1 - torch.prod(keep, dim=1)
-    return (out[:, :-1].reshape(height, width, -1), final_alpha.reshape(height, width),
-            out[:, -1].reshape(height, width))
+    return (out[:, :-1].reshape(band, width, -1), final_alpha.reshape(band, width),
+            out[:, -1].reshape(band, width))
