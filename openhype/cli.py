@@ -23,6 +23,7 @@ VERBS: dict[str, str] = {
     "eval": "openhype.verbs.eval",
     "query": "openhype.verbs.query",
     "render": "openhype.verbs.render",
+    "export": "openhype.verbs.export",
 }
 
 
