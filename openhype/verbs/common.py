@@ -33,8 +33,9 @@ def write_resolved_config(run: RunPaths, config: Config) -> None:
     atomic.write_text(run.config, dump_config(config))
 
 
-def open_run(args: argparse.Namespace, extra_overrides: list[str] | None = None, write_config: bool = True):
-    """The `openhype.pipeline.Run` of `args.run_dir` with the resolved config (written back)."""
+def open_run(args: argparse.Namespace, extra_overrides: list[str] | None = None):
+    """The `openhype.pipeline.Run` of `args.run_dir` with the resolved config. Verbs write the config
+    back (`write_resolved_config`) only once they succeed, so a failure leaves the run as it was."""
     from pathlib import Path
 
     from openhype.pipeline import Run
@@ -42,10 +43,7 @@ def open_run(args: argparse.Namespace, extra_overrides: list[str] | None = None,
     paths = RunPaths(Path(args.run_dir))
     if not paths.root.is_dir():
         raise InputError(f"{paths.root}: no such run directory")
-    config = resolve_config(args, paths, extra_overrides)
-    if write_config:
-        write_resolved_config(paths, config)
-    return Run(paths, config)
+    return Run(paths, resolve_config(args, paths, extra_overrides))
 
 
 def test_frame(run, index: int):

@@ -20,12 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from openhype import atomic
     from openhype.pipeline import evaluate_run
-    from openhype.verbs.common import open_run
+    from openhype.verbs.common import open_run, write_resolved_config
 
     run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [])
     kind = run_state.config.field.kind
     results = evaluate_run(run_state, kind, progress=not args.quiet)[run_state.config.query.aggregation]
     atomic.write_json(run_state.paths.results, results)
+    write_resolved_config(run_state.paths, run_state.config)
     summary = results["summary"]
     print(f"eval: {kind} field, {summary['overall']['count']} prompts; "
           f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "

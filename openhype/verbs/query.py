@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> None:
         from openhype.errors import InputError
 
         raise InputError("PROMPT is empty")
-    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [], write_config=False)
+    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [])
     frame = test_frame(run_state, args.view)
     field = load_trained_field(run_state, run_state.config.field.kind)
     engine = run_state.query_engine()

@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.pipeline import load_trained_field
     from openhype.verbs.common import open_run, test_frame
 
-    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [], write_config=False)
+    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [])
     frame = test_frame(run_state, args.view)
     field = load_trained_field(run_state, run_state.config.field.kind)
     with torch.no_grad():

@@ -21,11 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> None:
     from openhype.pipeline import train_run_field
-    from openhype.verbs.common import open_run
+    from openhype.verbs.common import open_run, write_resolved_config
 
     flags = [f"field.kind={args.field}"] if args.field else []
     flags += [f"train.steps={args.steps}"] if args.steps is not None else []
     run_state = open_run(args, flags)
     summary = train_run_field(run_state, run_state.config.field.kind, progress=not args.quiet)
+    write_resolved_config(run_state.paths, run_state.config)
     print(f"train: {summary['kind']} field, {summary['steps']} steps in {summary['train_s']:.1f} s; "
           f"wrote {run_state.paths.field(summary['kind'])}")
