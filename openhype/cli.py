@@ -24,6 +24,8 @@ VERBS: dict[str, str] = {
     "query": "openhype.verbs.query",
     "render": "openhype.verbs.render",
     "export": "openhype.verbs.export",
+    "compare": "openhype.verbs.compare",
+    "demo": "openhype.verbs.demo",
 }
 
 

@@ -63,6 +63,14 @@ class Run:
             raise InputError(f"{self.paths.autoencoder_checkpoint}: missing; run `openhype train-ae RUN` first")
         return HyperbolicAutoencoder.load(self.paths.autoencoder_checkpoint)[0]
 
+    def with_config(self, config: Config) -> "Run":
+        """The same run under another config (an ablation), sharing what was already loaded."""
+        other = Run(self.paths, config)
+        for name in ("info", "scene", "mask_data", "autoencoder"):
+            if name in self.__dict__:  # functools.cached_property keeps its value in the instance dict
+                other.__dict__[name] = self.__dict__[name]
+        return other
+
     def query_engine(self, **query_overrides: Any) -> QueryEngine:
         query = dataclasses.replace(self.config.query, **query_overrides)
         return QueryEngine(self.autoencoder, self.mask_data.encode_text, query)
@@ -79,16 +87,41 @@ def new_field(run: Run, kind: str) -> SceneField:
     return build_field(kind, _field_config(run.config, kind), run.scene.scene_init())
 
 
-def train_run_field(run: Run, kind: str, progress: bool = True) -> dict[str, Any]:
+def train_run_autoencoder(run: Run, progress: bool = True) -> dict[str, Any]:
+    """Train the auto-encoder on the run's train masks; write its checkpoint and every mask's latent and
+    extrapolated target (RUN/autoencoder)."""
+    from openhype.autoencoder_training import ImageHierarchy, train_autoencoder
+    from openhype.latents import compute_mask_latents, save_mask_latents
+
+    mask_data = load_mask_data(run.paths, splits=("train",))
+    hierarchies = [ImageHierarchy(record.features, record.parent) for record in mask_data.train if len(record)]
+    result = train_autoencoder(hierarchies, run.config.autoencoder, progress=progress)
+    result.model.save(run.paths.autoencoder_checkpoint, metadata={
+        "encoder": mask_data.encoder_name, "best_epoch": result.best_epoch,
+        "epoch_losses": result.epoch_losses, "seconds_per_epoch": result.seconds_per_epoch})
+    latents = compute_mask_latents(result.model, [r.name for r in mask_data.train],
+                                   [r.features for r in mask_data.train])
+    save_mask_latents(run.paths.latents, latents)
+    run.__dict__.pop("autoencoder", None)  # a cached older model must not outlive its retraining
+    return {"images": len(hierarchies), "masks": len(latents.latents), "best_loss": min(result.epoch_losses),
+            "best_epoch": result.best_epoch, "seconds_per_epoch": result.seconds_per_epoch}
+
+
+def field_dir(run: Run, kind: str, variant: str | None = None) -> Path:
+    """RUN/field/KIND, or RUN/field/KIND-VARIANT for an ablation trained beside it."""
+    return run.paths.field(kind if variant is None else f"{kind}-{variant}")
+
+
+def train_run_field(run: Run, kind: str, progress: bool = True, variant: str | None = None) -> dict[str, Any]:
     """Train field `kind` with RGB + feature supervision; resumes from RUN/field/KIND/checkpoint.pt."""
     latents = load_mask_latents(run.paths.latents)
     supervision = build_supervision(run.mask_data, latents, run.config.train)
     field = new_field(run, kind)
     history = train_field(field, run.scene, run.config.train.steps, seed=run.config.train.seed,
                           supervision=supervision, progress=progress,
-                          checkpoint_path=run.paths.field_checkpoint(kind),
+                          checkpoint_path=field_dir(run, kind, variant) / "checkpoint.pt",
                           checkpoint_every=run.config.train.checkpoint_every)
-    torch_path = run.paths.field(kind) / "field.pt"
+    torch_path = field_dir(run, kind, variant) / "field.pt"
     with atomic.atomic_path(torch_path) as temporary:
         torch.save({"kind": kind, "config": to_dict(_field_config(run.config, kind)),
                     "state_dict": field.state_dict()}, temporary)
@@ -96,12 +129,12 @@ def train_run_field(run: Run, kind: str, progress: bool = True) -> dict[str, Any
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
                "target": run.config.train.target, "feature_loss": run.config.train.feature_loss}
-    atomic.write_json(run.paths.field(kind) / "train.json", summary)
+    atomic.write_json(field_dir(run, kind, variant) / "train.json", summary)
     return summary
 
 
-def load_trained_field(run: Run, kind: str) -> SceneField:
-    path = run.paths.field(kind) / "field.pt"
+def load_trained_field(run: Run, kind: str, variant: str | None = None) -> SceneField:
+    path = field_dir(run, kind, variant) / "field.pt"
     if not path.exists():
         raise InputError(f"{path}: missing; run `openhype train RUN --field {kind}` first")
     saved = torch.load(path, map_location="cpu", weights_only=False)
@@ -154,11 +187,11 @@ def results_record(kind: str, encoder: str, protocol: Protocol, prompts: list[di
 
 
 def evaluate_run(run: Run, kind: str, aggregations: tuple[str, ...] | None = None,
-                 progress: bool = True) -> dict[str, dict[str, Any]]:
+                 progress: bool = True, variant: str | None = None) -> dict[str, dict[str, Any]]:
     """results.json contents for the trained field `kind`, one per aggregation (default: the config's).
     Views are rendered and decoded one at a time (a decoded view holds H*W*T features)."""
     aggregations = tuple(aggregations or (run.config.query.aggregation,))
-    field = load_trained_field(run, kind)
+    field = load_trained_field(run, kind, variant)
     engine = run.query_engine()
     frames = run.scene.split("test")
     if not frames:
@@ -175,13 +208,64 @@ def evaluate_run(run: Run, kind: str, aggregations: tuple[str, ...] | None = Non
         decoding_s.append(view.decoded.timings["decoding_s"])
         for name in aggregations:
             prompts[name] += score_view(engine, run.scene, frame, view.decoded, protocols[name])
-    train_info_path = run.paths.field(kind) / "train.json"
+    train_info_path = field_dir(run, kind, variant) / "train.json"
     train_info = json.loads(train_info_path.read_text()) if train_info_path.exists() else {}
     timings = {"train_s": train_info.get("train_s"),
                "query_ms_per_view": 1000 * float(np.mean(np.add(np.add(render_s, traversal_s), decoding_s))),
                "render_ms_per_view": 1000 * float(np.mean(render_s)),
                "traversal_ms_per_view": 1000 * float(np.mean(traversal_s)),
                "decoding_ms_per_view": 1000 * float(np.mean(decoding_s))}
-    extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss")}}
+    extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss")},
+             "field_megabytes": field_megabytes(field)}
     return {name: results_record(kind, run.mask_data.encoder_name, protocols[name], prompts[name], timings,
                                  float(np.mean(psnrs)), extra) for name in aggregations}
+
+
+def field_megabytes(field: SceneField) -> float:
+    """Size of the field's parameters and buffers in MB (its memory as a scene representation)."""
+    tensors = list(field.parameters()) + list(field.buffers())
+    return sum(t.numel() * t.element_size() for t in tensors) / 1e6
+
+
+@torch.no_grad()
+def baseline_2d_tangent_map(run: Run, record) -> torch.Tensor:
+    """(H, W, D) tangent map of a test view WITHOUT a 3D field: each pixel takes the extrapolated latent of
+    the smallest test-view mask covering it (the same mask generator, encoder and auto-encoder); pixels no
+    mask covers get the zero vector (the origin). The paper's "2D" row."""
+    from hyperbolic import lorentz
+
+    model = run.autoencoder
+    height, width = record.mask_shape[1:]
+    tangent_map = torch.zeros(height, width, model.spec.latent_dim)
+    if len(record) == 0:
+        return tangent_map
+    latents = model.encode(torch.from_numpy(record.features).float())
+    targets = lorentz.to_boundary(lorentz.logmap0(latents, c=model.curvature), c=model.curvature)
+    smallest = torch.from_numpy(record.smallest_covering())
+    covered = smallest >= 0
+    tangent_map[covered] = targets[smallest[covered]]
+    return tangent_map
+
+
+def evaluate_baseline_2d(run: Run, aggregations: tuple[str, ...] | None = None,
+                         progress: bool = True) -> dict[str, dict[str, Any]]:
+    """results.json contents of the 2D baseline on the test views."""
+    aggregations = tuple(aggregations or (run.config.query.aggregation,))
+    engine = run.query_engine()
+    records = {record.name: record for record in run.mask_data.test}
+    frames = run.scene.split("test")
+    if not frames:
+        raise InputError(f"{run.scene.root}: no test views to evaluate")
+    protocols = protocols_for(engine, frames[0].camera.width, aggregations)
+    prompts: dict[str, list] = {name: [] for name in aggregations}
+    query_s = []
+    for frame in tqdm(frames, desc="eval 2D baseline", unit="view", disable=not progress):
+        if frame.name not in records:
+            raise InputError(f"{run.paths.preprocess}: no test-view masks for {frame.name}; run preprocess again")
+        decoded = engine.decode_view(baseline_2d_tangent_map(run, records[frame.name]))
+        query_s.append(decoded.timings["traversal_s"] + decoded.timings["decoding_s"])
+        for name in aggregations:
+            prompts[name] += score_view(engine, run.scene, frame, decoded, protocols[name])
+    timings = {"train_s": None, "query_ms_per_view": 1000 * float(np.mean(query_s))}
+    return {name: results_record("2d-baseline", run.mask_data.encoder_name, protocols[name], prompts[name],
+                                 timings, None, {"field_megabytes": None}) for name in aggregations}

@@ -18,27 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from pathlib import Path
+    from openhype.pipeline import train_run_autoencoder
+    from openhype.verbs.common import open_run, write_resolved_config
 
-    from openhype.autoencoder_training import ImageHierarchy, train_autoencoder
-    from openhype.latents import compute_mask_latents, save_mask_latents
-    from openhype.preprocess import load_mask_data
-    from openhype.run_dir import RunPaths
-    from openhype.verbs.common import resolve_config, write_resolved_config
-
-    run_paths = RunPaths(Path(args.run_dir))
-    flags = [f"autoencoder.epochs={args.epochs}"] if args.epochs is not None else []
-    config = resolve_config(args, run_paths, extra_overrides=flags)
-    mask_data = load_mask_data(run_paths, splits=("train",))
-    hierarchies = [ImageHierarchy(record.features, record.parent) for record in mask_data.train if len(record)]
-    result = train_autoencoder(hierarchies, config.autoencoder, progress=not args.quiet)
-    result.model.save(run_paths.autoencoder_checkpoint, metadata={
-        "encoder": mask_data.encoder_name, "best_epoch": result.best_epoch,
-        "epoch_losses": result.epoch_losses, "seconds_per_epoch": result.seconds_per_epoch})
-    latents = compute_mask_latents(result.model, [r.name for r in mask_data.train],
-                                   [r.features for r in mask_data.train])
-    save_mask_latents(run_paths.latents, latents)
-    write_resolved_config(run_paths, config)
-    print(f"train-ae: {len(hierarchies)} images, {len(latents.latents)} masks, best loss "
-          f"{min(result.epoch_losses):.3f} at epoch {result.best_epoch + 1}; "
-          f"{result.seconds_per_epoch:.2f} s/epoch; wrote {run_paths.autoencoder}")
+    run_state = open_run(args, [f"autoencoder.epochs={args.epochs}"] if args.epochs is not None else [])
+    summary = train_run_autoencoder(run_state, progress=not args.quiet)
+    write_resolved_config(run_state.paths, run_state.config)
+    print(f"train-ae: {summary['images']} images, {summary['masks']} masks, best loss "
+          f"{summary['best_loss']:.3f} at epoch {summary['best_epoch'] + 1}; "
+          f"{summary['seconds_per_epoch']:.2f} s/epoch; wrote {run_state.paths.autoencoder}")

@@ -1,0 +1,40 @@
+"""Compare fields (and ablations, and the 2D baseline) on one scene: OUT/compare.md and OUT/compare.json.
+
+The preprocessing and the auto-encoder are computed once per encoder-noise seed and shared by every
+row. Rows: each field with the full method; --ablations adds no-extrapolation and tangent-mse
+(retrained per field) and max / mean / sum aggregation (same fields, other aggregation); the 2D
+baseline applies the same masks, encoder and auto-encoder directly to the test views (no 3D field).
+--seeds N repeats everything with N noise seeds of the label encoder and reports mean ± std.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", metavar="SCENE", help="scene folder (synthetic: it has prompt annotations)")
+    parser.add_argument("out", metavar="OUT", help="output folder")
+    parser.add_argument("--fields", default="splat,nerf", help="comma-separated field kinds (default splat,nerf)")
+    parser.add_argument("--ablations", default="",
+                        help="comma-separated: no-extrapolation, tangent-mse, max, mean, sum (default none)")
+    parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
+    parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from openhype.compare import run_compare
+    from openhype.verbs.common import resolve_config
+
+    out = Path(args.out)
+    config = resolve_config(args)
+    fields = [f.strip() for f in args.fields.split(",") if f.strip()]
+    ablations = [a.strip() for a in args.ablations.split(",") if a.strip()]
+    table = run_compare(Path(args.scene), out, config, fields, ablations, baseline=not args.no_baseline,
+                        seeds=args.seeds, progress=not args.quiet)
+    print((out / "compare.md").read_text())
+    print(f"compare: {len(table['rows'])} rows over {args.seeds} seed(s); wrote {out / 'compare.md'} and "
+          f"{out / 'compare.json'}")

@@ -1,0 +1,33 @@
+"""compare on a tiny scene: both fields, an ablation, the 2D baseline, two seeds."""
+
+import json
+
+from openhype.cli import main
+
+
+def test_compare_writes_one_row_per_field_and_variant(tmp_path):
+    scene, out = tmp_path / "scene", tmp_path / "out"
+    assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
+                 "--height", "30", "--set", "synth.surface_points=800"]) == 0
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,no-extrapolation",
+                 "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
+                 "--set", "field.nerf.rays_per_batch=128"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    names = [row["name"] for row in table["rows"]]
+    assert names == ["splat", "splat (max aggregation)", "splat (no-extrapolation)", "nerf",
+                     "nerf (max aggregation)", "nerf (no-extrapolation)", "2D baseline", "2D baseline (max aggregation)"]
+    assert table["seeds"] == 2 and all(len(v) == 2 for v in table["per_seed"].values())
+    splat = table["rows"][0]
+    assert 0 <= splat["part_miou"]["mean"] <= 100 and splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0
+    assert table["rows"][-2]["psnr"] is None  # the 2D baseline renders nothing
+    markdown = (out / "compare.md").read_text()
+    assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
+    assert (out / "seed-0" / "field" / "nerf-no-extrapolation" / "field.pt").exists()
+
+
+def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["compare", str(tmp_path), str(out), "--fields", "mesh"]) == 2
+    assert "mesh" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path), str(out), "--ablations", "dropout"]) == 2
+    assert not out.exists()
