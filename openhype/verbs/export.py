@@ -1,0 +1,33 @@
+"""Export the trained field as a PLY with per-point hyperbolic features (f_hyp_*).
+
+With a splat field: the 3DGS PLY that splat viewers read (INRIA layout), one vertex per Gaussian, plus
+f_hyp_0..D-1. With a NeRF field: a point cloud (x y z, red green blue, f_hyp_*) of surface points from
+the train views' expected depth. The features are tangent vectors at the origin of the Lorentz model;
+the header comments name the curvature (from the auto-encoder checkpoint) and the feature model.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run_dir", metavar="RUN", help="run directory (after `openhype train`)")
+    parser.add_argument("out", metavar="OUT.ply", help="output PLY file")
+    parser.add_argument("--field", help="field kind (default: config field.kind)")
+    parser.add_argument("--max-points", type=int, default=None,
+                        help="NeRF only: the most surface points to keep (default 50000)")
+    parser.add_argument("--seed", type=int, default=0, help="NeRF only: seed of the ray sampling (default 0)")
+
+
+def run(args: argparse.Namespace) -> None:
+    from openhype.export import DEFAULT_MAX_POINTS, check_output_path, export_run
+    from openhype.verbs.common import open_run
+
+    check_output_path(args.out)
+    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [])
+    summary = export_run(run_state, args.out, run_state.config.field.kind,
+                         max_points=DEFAULT_MAX_POINTS if args.max_points is None else args.max_points, seed=args.seed)
+    what = "Gaussians" if summary["format"] == "3dgs" else "surface points"
+    print(f"export: {summary['points']} {what} of the {summary['field']} field with {summary['feature_dim']} "
+          f"f_hyp_* features; wrote {summary['path']}")
