@@ -11,7 +11,7 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
                  "--height", "30", "--set", "synth.surface_points=800"]) == 0
     assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,no-extrapolation",
                  "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
-                 "--set", "field.nerf.rays_per_batch=128"]) == 0
+                 "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
     table = json.loads((out / "compare.json").read_text())
     names = [row["name"] for row in table["rows"]]
     assert names == ["splat", "splat (max aggregation)", "splat (no-extrapolation)", "nerf",

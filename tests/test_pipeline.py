@@ -19,7 +19,7 @@ from representations.base import registered_fields
 
 TINY_FIELDS = {
     "splat": [],
-    "nerf": ["field.nerf.rays_per_batch=256"],
+    "nerf": ["field.nerf.rays_per_batch=256", "field.nerf.compile=false"],
 }
 
 
