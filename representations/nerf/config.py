@@ -29,9 +29,11 @@ class NerfConfig:
     density_hidden_layers: int = 1
     geometry_feature_dim: int = 15
     color_hidden_dim: int = 64
-    color_hidden_layers: int = 2
+    color_hidden_layers: int = 1
     direction_sh_degree: int = 4
-    density_bias: float = -1.0  # raw density offset: exp(-1) ~ 0.37 so a fresh field is thin
+    # Raw density offset: a fresh field has density exp(-7) ~ 1e-3, below the occupancy threshold of
+    # a typical step, so space that the training has not yet reached is skipped rather than sampled.
+    density_bias: float = -7.0
 
     # Feature branch (the release's language field): its own hash grid and MLP, positions
     # detached; two 12-level grids and a 256-wide MLP in the release, smaller here for the CPU.
@@ -43,16 +45,24 @@ class NerfConfig:
     feature_hidden_dim: int = 64
     feature_hidden_layers: int = 1
     feature_top_k: int = 24  # the feature is the weighted sum over the top-24 samples by weight
+    # Of those, samples below this share of the ray's largest weight are not evaluated (together
+    # they move the sum by at most top_k * this * |f|); saves most evaluations on a trained field.
+    feature_min_weight: float = 1e-4
 
     # Ray marching and empty-space skipping.
-    samples_per_diagonal: int = 512  # step = box diagonal / this
-    occupancy_resolution: int = 64
+    samples_per_diagonal: int = 256  # step = box diagonal / this
+    occupancy_resolution: int = 128
     occupancy_update_every: int = 16
-    occupancy_warmup_steps: int = 0  # with SceneInit points the grid starts from them until then
-    occupancy_alpha_threshold: float = 1e-3
-    occupancy_decay: float = 0.95
+    occupancy_probe_fraction: float = 0.125  # share of empty cells re-measured per update
+    occupancy_warmup_steps: int = 256  # with SceneInit points the grid keeps to them until then
+    # A cell is skipped when one sample in it would have alpha below this: n skipped samples move a
+    # pixel by at most about n * this.
+    occupancy_alpha_threshold: float = 1e-4
+    # Per-update decay of a cell's remembered density (Instant-NGP: 0.95); faster here so the few
+    # hundred steps of a CPU run can empty a cell: a dense surface cell is still kept for ~10 updates.
+    occupancy_decay: float = 0.5
     occupancy_dilation: int = 1
-    occupancy_point_dilation: int = 2
+    occupancy_point_dilation: int = 1
     use_occupancy_grid: bool = True
 
     # Optimiser (Adam; the training loop sets eps = 1e-15).

@@ -69,7 +69,6 @@ def hash_grid_lookup(positions: torch.Tensor, table: torch.Tensor, resolutions: 
     positions (N, 3) in [0, 1]; table (T_total, F); per-level tensors (L,); corner_offsets (8, 3).
     Returns (N, L * F).
     """
-    num_points = positions.shape[0]
     res = resolutions.view(1, -1, 1)                                   # (1, L, 1)
     scaled = positions.clamp(0.0, 1.0).unsqueeze(1) * res              # (N, L, 3)
     cell = torch.floor(scaled).clamp(max=res - 1)                      # x = 1 stays in the last cell
@@ -85,7 +84,7 @@ def hash_grid_lookup(positions: torch.Tensor, table: torch.Tensor, resolutions: 
     axis_weights = torch.where(corner_offsets.view(1, 1, 8, 3).bool(), frac.unsqueeze(2), 1.0 - frac.unsqueeze(2))
     weights = axis_weights.prod(dim=-1)                                # (N, L, 8)
     features = (corner_features * weights.unsqueeze(-1)).sum(dim=2)    # (N, L, F)
-    return features.reshape(num_points, -1)
+    return features.flatten(1)
 
 
 class CompiledOrEager:

@@ -104,7 +104,9 @@ class NerfField(SceneField):
         depth = expected_depth(weights, samples.t_mid, opacity)
 
         top_weights, top_index = top_k_samples(weights, self.config.feature_top_k)   # (R, K)
-        chosen = top_weights > 0
+        # Skip samples far below the ray's largest weight (relative, so a faint fresh field keeps
+        # all of them); together they move the feature by at most top_k * feature_min_weight * |f|.
+        chosen = (top_weights > 0) & (top_weights >= self.config.feature_min_weight * top_weights[:, :1])
         feature_ray = torch.arange(num_rays).unsqueeze(-1).expand_as(top_index)[chosen]
         feature_t = samples.t_mid.gather(1, top_index)[chosen]
         feature_positions = origins[feature_ray] + directions[feature_ray] * feature_t.unsqueeze(-1)
@@ -156,7 +158,8 @@ class NerfField(SceneField):
     @torch.no_grad()
     def update_occupancy(self) -> None:
         """Measure the current density in every grid cell and refresh the occupied set."""
-        self.occupancy.update(lambda x: self.density(x)[0], self.step_size, self._generator)
+        self.occupancy.update(lambda x: self.density(x)[0], self.step_size, self._generator,
+                              self.config.occupancy_probe_fraction)
 
 
 def _to_output(values: dict[str, torch.Tensor], image_shape: tuple[int, int] | None) -> RenderOutput:

@@ -85,21 +85,28 @@ class OccupancyGrid(torch.nn.Module):
 
     @torch.no_grad()
     def update(self, density_fn: Callable[[torch.Tensor], torch.Tensor], step_size: float,
-               generator: torch.Generator | None = None, chunk: int = 65536) -> None:
-        """Measure `density_fn (N, 3) -> (N,)` at one random point per cell and refresh the grid."""
-        cells = torch.stack(torch.meshgrid(*[torch.arange(self.resolution)] * 3, indexing="ij"), dim=-1)
-        cells = cells.reshape(-1, 3).to(torch.float32)
+               generator: torch.Generator | None = None, probe_fraction: float = 1.0,
+               chunk: int = 65536) -> None:
+        """Measure `density_fn (N, 3) -> (N,)` at one random point in every occupied cell and in a
+        random `probe_fraction` of the others, then refresh the occupied set. Unprobed cells keep
+        their value (they are empty, and are re-probed within about 1 / probe_fraction updates)."""
+        probe = torch.rand(self.occupied.shape, generator=generator) < probe_fraction
+        probe |= self.occupied
+        cells = probe.nonzero()                                                    # (M, 3)
         jitter = torch.rand(cells.shape, generator=generator)
         positions = self.aabb_min + (cells + jitter) / self.resolution * (self.aabb_max - self.aabb_min)
         measured = torch.cat([density_fn(positions[i:i + chunk]) for i in range(0, len(positions), chunk)])
-        measured = measured.reshape(self.density.shape)
-        previous = torch.where(torch.isinf(self.density), torch.zeros_like(self.density), self.density)
-        self.density.copy_(torch.maximum(previous * self.decay, measured))
-        # The density whose sample alpha reaches the threshold; never above the mean, so a grid of
-        # a barely trained field cannot become empty (Instant-NGP's rule).
+        density = torch.where(torch.isinf(self.density), torch.zeros_like(self.density), self.density)
+        index = (cells[:, 0], cells[:, 1], cells[:, 2])
+        density[index] = torch.maximum(density[index] * self.decay, measured.to(density.dtype))
+        self.density.copy_(density)
+        # The density at which one sample's alpha reaches the threshold.
         threshold = -math.log(1.0 - self.alpha_threshold) / step_size
-        threshold = min(threshold, float(self.density.mean()))
-        self.occupied.copy_(_dilate(self.density > threshold, self.dilation))
+        occupied = _dilate(self.density > threshold, self.dilation)
+        # A field that is transparent everywhere would get no samples, hence no gradient, and
+        # could never recover: keep the previous cells then.
+        if bool(occupied.any()):
+            self.occupied.copy_(occupied)
 
     def fill(self) -> None:
         """Mark every cell occupied (rendering then evaluates every sample in the box)."""
@@ -139,10 +146,7 @@ def march_rays(origins: torch.Tensor, directions: torch.Tensor, grid: OccupancyG
     used = int(mask.any(dim=0).nonzero().max()) + 1 if bool(mask.any()) else 1
     t_mid, mask = t_mid[:, :used], mask[:, :used]
     if grid is not None:
-        ray, sample = mask.nonzero(as_tuple=True)
-        points = origins[ray] + directions[ray] * t_mid[ray, sample].unsqueeze(-1)
-        keep = grid.is_occupied(points)
-        mask = mask.clone()
-        mask[ray[~keep], sample[~keep]] = False
+        points = origins.unsqueeze(1) + directions.unsqueeze(1) * t_mid.unsqueeze(-1)   # (R, S, 3)
+        mask = mask & grid.is_occupied(points.reshape(-1, 3)).reshape(mask.shape)
     deltas = torch.where(mask, torch.full_like(t_mid, step_size), torch.zeros_like(t_mid))
     return RaySamples(t_mid=t_mid, deltas=deltas, mask=mask)
