@@ -105,7 +105,7 @@ def strip_steps(steps: int, levels: int) -> np.ndarray:
 
 def strip_inches(height: int, width: int, panels: int) -> tuple[float, float]:
     """Figure size of a geodesic strip of `panels` image panels of aspect height/width, in inches."""
-    return 1.8 * panels + 0.6, 1.8 * height / width + 0.9
+    return 2.0 * panels + 0.6, 2.0 * height / width + 0.9
 
 
 def geodesic_strip(rgb: np.ndarray, step_relevancy: np.ndarray, final: np.ndarray, levels: int = 5, *,
@@ -225,11 +225,14 @@ def poincare_disk(latents: np.ndarray, levels: list[str], curvature: float, path
         f"radial distance: radius d / d_max (d_max = {d_max:.3g})": (distance / d_max, lambda d: d / d_max),
     }
     figure = _new_figure(*DISK_INCHES, dpi)
+    figure.subplots_adjust(left=0.02, right=0.98, top=0.86, bottom=0.02, wspace=0.08)
     level_array = np.asarray(levels)
     for index, (title, (radius, to_radius)) in enumerate(panels.items()):
         axis = figure.add_subplot(1, 2, index + 1)
         circle = np.linspace(0, 2 * np.pi, 256)
         axis.plot(np.cos(circle), np.sin(circle), color="black", linewidth=1.0)
+        axis.text(0.0, -1.04, "ideal boundary (d = inf)" if index == 0 else "d = d_max",
+                  fontsize=6, ha="center", va="top")
         ring_limit = d_max if index else min(2 * d_max, lorentz.BOUNDARY_RADIUS / np.sqrt(curvature))
         for ring in _ring_distances(ring_limit):
             ring_radius = float(to_radius(ring))
@@ -246,7 +249,7 @@ def poincare_disk(latents: np.ndarray, levels: list[str], curvature: float, path
                              s=9, color=colour, label=f"{level} ({int(chosen.sum())})", alpha=0.8,
                              linewidths=0)
         axis.set_xlim(-1.05, 1.05)
-        axis.set_ylim(-1.05, 1.05)
+        axis.set_ylim(-1.12, 1.05)
         axis.set_aspect("equal")
         axis.set_axis_off()
         axis.set_title(title, fontsize=8)

@@ -1,5 +1,6 @@
 """`openhype export`: a splat run as a 3DGS PLY with f_hyp_*, a NeRF run as a surface point cloud, bad input."""
 
+import argparse
 import shutil
 
 import numpy as np
@@ -8,10 +9,10 @@ import torch
 from plyfile import PlyData
 
 from openhype.cli import main
-from openhype.config import load_config
 from openhype.export import surface_points
 from openhype.pipeline import Run, load_trained_field
 from openhype.run_dir import RunPaths
+from openhype.verbs.common import resolve_config
 from representations.base import Camera, RenderOutput
 from tests.tiny_run import FAST_FIELDS, build_tiny_run, overrides_for
 
@@ -25,7 +26,9 @@ def tiny_run(tmp_path_factory):
 
 
 def run_of(run_dir, kind):
-    return Run(RunPaths(run_dir), load_config(None, FAST_FIELDS[kind]))
+    """The run as the CLI sees it: RUN/config.yaml (what `train` resolved) plus the fast overrides."""
+    paths = RunPaths(run_dir)
+    return Run(paths, resolve_config(argparse.Namespace(overrides=FAST_FIELDS[kind]), paths))
 
 
 def header_comments(ply):

@@ -1,5 +1,6 @@
 """Pictures: the Poincare projection keeps radii and distances; strips and disks are real PNGs; a run's pictures."""
 
+import argparse
 import math
 
 import numpy as np
@@ -9,10 +10,10 @@ from PIL import Image
 
 from hyperbolic import lorentz
 from openhype import pictures
-from openhype.config import load_config
 from openhype.errors import InputError
 from openhype.pipeline import Run
 from openhype.run_dir import RunPaths
+from openhype.verbs.common import resolve_config
 from tests.tiny_run import build_tiny_run
 
 
@@ -102,7 +103,8 @@ def test_poincare_disk_writes_a_png_of_the_figure_size(tmp_path):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     run_dir = build_tiny_run(tmp_path_factory.mktemp("pictures"), ("splat",))
-    return Run(RunPaths(run_dir), load_config(None, []))
+    paths = RunPaths(run_dir)
+    return Run(paths, resolve_config(argparse.Namespace(), paths))
 
 
 def test_write_run_pictures(tiny_run):
