@@ -183,6 +183,11 @@ def _from_dict(cls: type, data: dict, where: str) -> Any:
     return cls(**kwargs)
 
 
+def section_from_dict(cls: type, data: dict, where: str = "") -> Any:
+    """One config dataclass (a section) from a mapping, checked like a whole config."""
+    return _from_dict(cls, data, where)
+
+
 def config_from_dict(data: dict | None) -> Config:
     """A `Config` from nested mappings; unknown keys raise `InputError`."""
     return _from_dict(Config, data or {}, "")

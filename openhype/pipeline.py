@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 
 from hyperbolic.autoencoder import HyperbolicAutoencoder
 from openhype import atomic
-from openhype.config import Config, to_dict
+from openhype.config import Config, section_from_dict, to_dict
 from openhype.data import Scene, load_scene
 from openhype.errors import InputError
 from openhype.evaluation import Protocol, hit, iou, localisation_peaks, segment, summarise
@@ -138,7 +138,10 @@ def load_trained_field(run: Run, kind: str, variant: str | None = None) -> Scene
     if not path.exists():
         raise InputError(f"{path}: missing; run `openhype train RUN --field {kind}` first")
     saved = torch.load(path, map_location="cpu", weights_only=False)
-    field = new_field(run, kind)
+    # the field is rebuilt with the settings it was trained with, not today's defaults
+    field_config = section_from_dict(type(_field_config(run.config, kind)), saved["config"], f"{path}: config")
+    torch.manual_seed(run.config.train.seed)
+    field = build_field(kind, field_config, run.scene.scene_init())
     field.load_state_dict(saved["state_dict"])
     return field.eval()
 
