@@ -2,7 +2,8 @@
 
 1. Forward + backward time per iteration of `rasterize` at 20k Gaussians, 35 channels
    (RGB + 32 features) and depth, for 128² and 256² images, and the ratio to the dense reference
-   of `tests/splat_dense_reference.py` (evaluated in bands of rows so it fits in memory).
+   of `tests/splat_dense_reference.py` (timed on a band of rows and scaled to the image: it
+   evaluates every Gaussian at every pixel, so its cost per row is uniform).
    Scene: 20k Gaussians initialised INRIA-style (KD-tree scales) from points on the surface of a
    cube [-1, 1]³ seen from 3.5 units, opacities uniform in [0.1, 0.9].
 2. RGB-only training of the splat field on a synthetic scene (`openhype synth`), test PSNR and time.
@@ -57,35 +58,40 @@ def iteration(params, view, K, size):
     return meta
 
 
-def dense_iteration(params, view, K, size, band=8):
+def dense_iteration(params, view, K, size, rows, band=4):
+    """The dense reference over the first `rows` pixel rows (all rows when rows >= size)."""
     means, quats, log_scales, opacities, colors = params
-    for first in range(0, size, band):
+    for first in range(0, min(rows, size), band):
         image, alpha, depth = dense_rasterize(means, quats, log_scales.exp(), opacities, colors, view, K,
                                               size, size, rows=(first, min(size, first + band)))
         (image.sum() + alpha.sum() + depth.sum()).backward()
 
 
-def timing(dense_iters: int) -> None:
+def timing(dense_iters: int, dense_rows: int) -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     for size in (128, 256):
         params = cube_surface_scene(20_000, 35)
         view, K = camera(size)
         meta = iteration(params, view, K, size)  # warm-up
-        times = []
+        times, cpu = [], []
         for _ in range(5):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             iteration(params, view, K, size)
             times.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
         best, median = min(times), sorted(times)[len(times) // 2]
-        line = (f"rasterize fwd+bwd  20k Gaussians  {size}x{size}  35 ch + depth: best {best:.3f} s, "
-                f"median {median:.3f} s  ({meta['n_pairs']} composited pairs)")
+        line = (f"rasterize fwd+bwd  20k Gaussians  {size}x{size}  35 ch + depth: wall best {best:.3f} s, "
+                f"median {median:.3f} s, CPU time best {min(cpu):.3f} s  ({meta['n_pairs']} composited pairs)")
+        print(line, flush=True)
         if dense_iters > 0:
+            rows = min(dense_rows, size)
             start = time.perf_counter()
             for _ in range(dense_iters):
-                dense_iteration(params, view, K, size)
-            dense = (time.perf_counter() - start) / dense_iters
-            line += f"; dense reference {dense:.2f} s -> {dense / median:.0f}x slower"
-        print(line, flush=True)
+                dense_iteration(params, view, K, size, rows)
+            # Per-pixel cost of the dense reference is uniform, so a band of rows extrapolates.
+            dense = (time.perf_counter() - start) / dense_iters * size / rows
+            print(f"  dense reference {size}x{size}: {dense:.1f} s per iteration (timed on {rows} rows, "
+                  f"scaled to {size}) -> ratio {dense / median:.0f}x", flush=True)
 
 
 def psnr_run(scene_dir: str, steps: int) -> None:
@@ -115,9 +121,13 @@ def main() -> None:
     parser.add_argument("--scene", default=None, help="synthetic scene folder (made with `openhype synth`)")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--dense-iters", type=int, default=1)
+    parser.add_argument("--dense-rows", type=int, default=8, help="rows the dense reference is timed on")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (on a shared 2-core machine 2 threads oversubscribe badly)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     if args.part in ("timing", "all"):
-        timing(args.dense_iters)
+        timing(args.dense_iters, args.dense_rows)
     if args.part in ("psnr", "all"):
         if args.scene is None:
             parser.error("--scene is needed for the PSNR run (make one with `openhype synth DIR`)")
