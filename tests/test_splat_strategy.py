@@ -124,7 +124,7 @@ def test_prune_low_opacity_and_reset_fires():
 def test_field_hooks_densify_and_decay_means_lr():
     from representations.base import Camera
 
-    field = tiny_field(n=200, refine_start_iter=0, refine_every=2, grow_grad2d=0.0)
+    field = tiny_field(n=200, strategy=DefaultStrategy(refine_start_iter=0, refine_every=2, grow_grad2d=0.0))
     optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)
     c2w = torch.eye(4)
     c2w[2, 3] = -3.0

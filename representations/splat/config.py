@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from representations.splat.strategy import DefaultStrategy
+
 
 @dataclasses.dataclass
 class SplatConfig:
@@ -30,16 +32,7 @@ class SplatConfig:
     c2f_start_factor: float = 0.25
     c2f_double_every: int = 500
 
-    # Densification (gsplat DefaultStrategy values; the opacity reset really fires here).
+    # Densification: the strategy's hyperparameters (gsplat DefaultStrategy values; the opacity reset
+    # really fires here), set as field.splat.strategy.KEY.
     densify: bool = True
-    prune_opa: float = 0.005
-    grow_grad2d: float = 0.0002
-    grow_scale3d: float = 0.01
-    prune_scale3d: float = 0.1
-    refine_start_iter: int = 500
-    refine_stop_iter: int = 15000
-    refine_every: int = 100
-    reset_every: int = 3000
-    reset_opacity: float = 0.01
-    split_scale_divisor: float = 1.6
-    max_gaussians: int = 1_000_000
+    strategy: DefaultStrategy = dataclasses.field(default_factory=DefaultStrategy)

@@ -18,7 +18,6 @@ from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.rasterize import rasterize
 from representations.splat.sh import sh_to_rgb
-from representations.splat.strategy import DefaultStrategy
 
 
 class SplatField(SceneField):
@@ -33,7 +32,7 @@ class SplatField(SceneField):
         self.scene_scale = float(scene_scale)
         self.gaussians = torch.nn.ParameterDict(
             {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
-        self.strategy = DefaultStrategy.from_config(config)
+        self.strategy = config.strategy
         self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed)
 
     @property

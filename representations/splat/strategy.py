@@ -31,11 +31,6 @@ class DefaultStrategy:
     split_scale_divisor: float = 1.6
     max_gaussians: int = 1_000_000
 
-    @classmethod
-    def from_config(cls, config: Any) -> "DefaultStrategy":
-        """Take the fields of this class from a config object (e.g. SplatConfig)."""
-        return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls)})
-
     def initialize_state(self, n_gaussians: int, scene_scale: float, seed: int = 0) -> dict[str, Any]:
         generator = torch.Generator().manual_seed(seed)
         return {"grad2d": torch.zeros(n_gaussians), "count": torch.zeros(n_gaussians),
