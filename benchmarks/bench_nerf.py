@@ -94,7 +94,7 @@ def main() -> None:
             return
         from openhype.training import evaluate_psnr, train_field
         start = time.perf_counter()
-        train_field(field, scene, args.steps, seed=0, supervision=None, progress=False)
+        train_field(field, scene, args.steps, seed=0, supervision=None, progress=True)
         train_seconds = time.perf_counter() - start
         start = time.perf_counter()
         psnr = evaluate_psnr(field, scene, split="test")

@@ -89,7 +89,11 @@ def hash_grid_lookup(positions: torch.Tensor, table: torch.Tensor, resolutions: 
 
 class CompiledOrEager:
     """Calls `torch.compile(function)` and falls back to `function` for good if the first call
-    (where compilation happens) raises; a field stays usable where no C++ compiler exists."""
+    (where compilation happens) raises; a field stays usable where no C++ compiler exists.
+
+    Only calls with gradients (training) are compiled: no-grad calls (whole-image renders, grid
+    updates) would need a second compilation, and on this CPU a compiled no-grad render was
+    measured far slower than eager (209 s against about 8 s for a 192x144 view)."""
 
     def __init__(self, function: Callable, enabled: bool):
         self.function = function
@@ -98,6 +102,8 @@ class CompiledOrEager:
         self.error: str | None = None
 
     def __call__(self, *args, **kwargs):
+        if not torch.is_grad_enabled():
+            return self.function(*args, **kwargs)
         if self.state == "pending":
             try:
                 self.compiled = torch.compile(self.function, dynamic=True)

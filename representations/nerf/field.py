@@ -94,7 +94,7 @@ class NerfField(SceneField):
         ray, sample = samples.mask.nonzero(as_tuple=True)
         positions = origins[ray] + directions[ray] * samples.t_mid[ray, sample].unsqueeze(-1)
         sigma, geometry = self.density(positions)
-        view = spherical_harmonics(directions[ray], self.config.direction_sh_degree)
+        view = spherical_harmonics(directions, self.config.direction_sh_degree)[ray]  # once per ray
         colors = torch.sigmoid(self.color_mlp(torch.cat([geometry, view], dim=-1)))
 
         sigmas = torch.zeros_like(samples.t_mid).index_put((ray, sample), sigma)
