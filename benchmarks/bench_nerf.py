@@ -5,6 +5,7 @@
 3. an RGB-only run of the shared training loop, then the test PSNR and the time it took.
 
     .venv/bin/python benchmarks/bench_nerf.py [--scene DIR] [--steps N] [--no-compile]
+        [--occupancy-warmup N]
 
 Without --scene the default synthetic scene is generated into a temporary folder.
 """
@@ -82,13 +83,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500, help="training steps of the PSNR run")
     parser.add_argument("--no-compile", action="store_true", help="run the encodings eagerly")
     parser.add_argument("--skip-train", action="store_true", help="only the timings")
+    parser.add_argument("--occupancy-warmup", type=int, default=None,
+                        help="steps the grid keeps to the SceneInit points (default: the config's)")
     args = parser.parse_args()
     compile_ = not args.no_compile
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, compile={compile_}")
     with tempfile.TemporaryDirectory() as folder:
         scene = load_or_make_scene(args.scene, Path(folder))
         time_iterations(scene, compile_)
-        field = make_field(scene, compile_)
+        overrides = {} if args.occupancy_warmup is None else {"occupancy_warmup_steps": args.occupancy_warmup}
+        field = make_field(scene, compile_, **overrides)
         time_render(field, scene, "fresh field")
         if args.skip_train:
             return
