@@ -87,9 +87,9 @@ class FieldConfig:
 
 @dataclasses.dataclass
 class TrainConfig:
-    """The shared field-training loop."""
+    """The shared field-training loop (defaults sized for the demo on a 2-core CPU)."""
 
-    steps: int = 3000
+    steps: int = 1500
     feature_loss_weight: float = 0.05
     target: str = "extrapolated"  # extrapolated | latent (ablation: no extrapolation)
     feature_loss: str = "geodesic"  # geodesic | tangent_mse (ablation)

@@ -151,6 +151,6 @@ def evaluate_psnr(field: SceneField, scene: Scene, split: str = "test") -> float
     field.eval()
     values = []
     for frame in scene.split(split):
-        target = torch.from_numpy(scene.load_image(frame)).float() / 255.0
+        target = torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0
         values.append(psnr(field.render(frame.camera).rgb, target))
     return float(np.mean(values))
