@@ -25,7 +25,10 @@ class SplatConfig:
     lr_opacities: float = 5e-2
     lr_sh0: float = 2.5e-3
     lr_shN: float = 2.5e-3 / 20
-    lr_features: float = 2.5e-3
+    # The feature targets are tangent vectors of norm ~11 (the boundary radius), ~20x the scale of
+    # colours: 2.5e-3 (LangSplat's rate for unit-scale features) left the feature loss at 36 after 400
+    # demo steps, 2.5e-2 at 19.7 and 6e-2 at 19.1, with a lower RGB loss too (measured on the demo scene).
+    lr_features: float = 5e-2
 
     # Coarse-to-fine: render at `c2f_start_factor` of the resolution, doubling every
     # `c2f_double_every` steps until full resolution (0 disables).
