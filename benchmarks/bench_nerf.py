@@ -4,8 +4,8 @@
 2. seconds to render a whole 192x144 test view;
 3. an RGB-only run of the shared training loop, then the test PSNR and the time it took.
 
-    .venv/bin/python benchmarks/bench_nerf.py [--scene DIR] [--steps N] [--no-compile]
-        [--occupancy-warmup N]
+    .venv/bin/python benchmarks/bench_nerf.py [--scene DIR] [--steps N] [--compile | --no-compile]
+        [--occupancy-warmup N] [--threads N]
 
 Without --scene the default synthetic scene is generated into a temporary folder.
 """
@@ -81,12 +81,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default=None, help="scene folder (default: generate the synthetic one)")
     parser.add_argument("--steps", type=int, default=1500, help="training steps of the PSNR run")
-    parser.add_argument("--no-compile", action="store_true", help="run the encodings eagerly")
+    parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                        help="torch.compile the encodings (default: the config's)")
     parser.add_argument("--skip-train", action="store_true", help="only the timings")
     parser.add_argument("--occupancy-warmup", type=int, default=None,
                         help="steps the grid keeps to the SceneInit points (default: the config's)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (default 1: the 2-core machine is shared)")
     args = parser.parse_args()
-    compile_ = not args.no_compile
+    torch.set_num_threads(args.threads)
+    compile_ = FieldConfig().nerf.compile if args.compile is None else args.compile
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, compile={compile_}")
     with tempfile.TemporaryDirectory() as folder:
         scene = load_or_make_scene(args.scene, Path(folder))

@@ -131,6 +131,7 @@ def train_briefly(field: NerfField, steps: int) -> None:
 
 
 def test_empty_space_skipping_keeps_the_image():
+    torch.manual_seed(0)  # the networks' initialisation draws from the global RNG: reproducible
     field = NerfField(tiny_config(occupancy_update_every=8, rays_per_batch=192, samples_per_diagonal=64,
                                   lr_encoding=3e-2, lr_network=3e-2), room_init())
     train_briefly(field, 96)

@@ -12,7 +12,7 @@ import dataclasses
 @dataclasses.dataclass
 class NerfConfig:
     feature_dim: int = 32
-    rays_per_batch: int = 4096
+    rays_per_batch: int = 2048  # CPU: more, cheaper steps beat fewer large ones in a few minutes
     seed: int = 0  # jitter of the ray samples and the occupancy-grid probes
 
     # Scene box: SceneInit's box grown by this fraction of its size on every side.
@@ -31,9 +31,10 @@ class NerfConfig:
     color_hidden_dim: int = 64
     color_hidden_layers: int = 1
     direction_sh_degree: int = 4
-    # Raw density offset: a fresh field has density exp(-7) ~ 1e-3, below the occupancy threshold of
-    # a typical step, so space that the training has not yet reached is skipped rather than sampled.
-    density_bias: float = -7.0
+    # Raw density offset (nerfstudio's -1): a fresh field has density e^-1 ~ 0.37. The density's
+    # gradient through exp is the density itself, so a very negative offset (it was -7) starves the
+    # density of gradient next to the colour's in the shared layers: opacity grew far too slowly.
+    density_bias: float = -1.0
 
     # Feature branch (the release's language field): its own hash grid and MLP, positions
     # detached; two 12-level grids and a 256-wide MLP in the release, smaller here for the CPU.
@@ -51,13 +52,18 @@ class NerfConfig:
 
     # Ray marching and empty-space skipping.
     samples_per_diagonal: int = 256  # step = box diagonal / this
-    occupancy_resolution: int = 128
+    # 64^3 seeded from the points (dilated by one cell) leaves ~0.1% of rays without a sample on
+    # the synthetic room; 128^3 left 6% (the points are too sparse for its cells).
+    occupancy_resolution: int = 64
     occupancy_update_every: int = 16
     occupancy_probe_fraction: float = 0.125  # share of empty cells re-measured per update
     occupancy_warmup_steps: int = 256  # with SceneInit points the grid keeps to them until then
-    # A cell is skipped when one sample in it would have alpha below this: n skipped samples move a
-    # pixel by at most about n * this.
-    occupancy_alpha_threshold: float = 1e-4
+    # A sample whose alpha (~ density * step) is below the cut-off is dropped from rendering; a cell
+    # is skipped when its measured density gives alpha below the grid's threshold, set lower than
+    # the cut-off so a cell's density underestimated by the probes still stays below the cut-off.
+    render_alpha_cutoff: float = 1e-4
+    occupancy_alpha_threshold: float = 5e-5
+    occupancy_points_per_cell: int = 2  # random density probes per cell and update (their max)
     # Per-update decay of a cell's remembered density (Instant-NGP: 0.95); faster here so the few
     # hundred steps of a CPU run can empty a cell: a dense surface cell is still kept for ~10 updates.
     occupancy_decay: float = 0.5
@@ -70,5 +76,8 @@ class NerfConfig:
     lr_network: float = 1e-2
     lr_feature: float = 1e-2
 
-    compile: bool = True  # torch.compile the encodings; falls back to eager if compiling fails
+    # torch.compile the hash-grid lookup (falls back to eager if compiling fails). Off by default:
+    # on the 2-core CPU it took ~45 s to compile and made the lookup ~1.4x faster, i.e. a training
+    # step ~1.2x, which pays back only after ~1000 steps; a user's whole run is rarely longer.
+    compile: bool = False
     render_chunk: int = 8192  # rays per chunk when rendering a whole image

@@ -66,25 +66,58 @@ def hash_grid_lookup(positions: torch.Tensor, table: torch.Tensor, resolutions: 
                      corner_offsets: torch.Tensor) -> torch.Tensor:
     """Trilinear interpolation of every level's table; a pure function so it can be compiled.
 
-    positions (N, 3) in [0, 1]; table (T_total, F); per-level tensors (L,); corner_offsets (8, 3).
-    Returns (N, L * F).
+    positions (N, 3) in [0, 1]; table (T_total, F); per-level tensors (L,); corner_offsets (8, 3)
+    (kept in the signature; the corners are built per axis). Returns (N, L * F).
     """
+    count, levels = positions.shape[0], resolutions.shape[0]
     res = resolutions.view(1, -1, 1)                                   # (1, L, 1)
     scaled = positions.clamp(0.0, 1.0).unsqueeze(1) * res              # (N, L, 3)
     cell = torch.floor(scaled).clamp(max=res - 1)                      # x = 1 stays in the last cell
     frac = scaled - cell                                               # (N, L, 3) in [0, 1]
-    vertex = cell.long().unsqueeze(2) + corner_offsets.view(1, 1, 8, 3)  # (N, L, 8, 3)
-    side = resolutions.long().view(1, -1, 1) + 1                       # vertices per axis
-    dense_index = vertex[..., 0] + side * (vertex[..., 1] + side * vertex[..., 2])
-    hashed_index = (vertex[..., 0] * _PRIMES[0]) ^ (vertex[..., 1] * _PRIMES[1]) ^ (vertex[..., 2] * _PRIMES[2])
-    hashed_index = hashed_index & (level_sizes.view(1, -1, 1) - 1)     # table sizes are powers of two
-    index = torch.where(level_dense.view(1, -1, 1), dense_index, hashed_index) + level_offsets.view(1, -1, 1)
-    corner_features = table[index]                                     # (N, L, 8, F)
-    # Trilinear weight of a corner: product over axes of frac (offset 1) or 1 - frac (offset 0).
-    axis_weights = torch.where(corner_offsets.view(1, 1, 8, 3).bool(), frac.unsqueeze(2), 1.0 - frac.unsqueeze(2))
-    weights = axis_weights.prod(dim=-1)                                # (N, L, 8)
-    features = (corner_features * weights.unsqueeze(-1)).sum(dim=2)    # (N, L, F)
-    return features.flatten(1)
+    # Per axis the two vertex coordinates (N, L, 2); the 8 corners are their broadcast
+    # (z, y, x) -> corner c = x + 2y + 4z. int32 and per-axis terms: the (N, L, 8, 3) int64
+    # tensor of a direct version made the lookup memory bound (measured 1.7x slower).
+    x, y, z = torch.stack([cell, cell + 1], dim=-1).to(torch.int32).unbind(2)
+    side = (resolutions.to(torch.int32) + 1).view(1, -1, 1)            # vertices per axis
+    dense = x[..., None, None, :] + (y * side)[..., None, :, None] + (z * side * side)[..., :, None, None]
+    # The hash keeps the low log2(size) bits; primes reduced modulo the (power-of-two) size give
+    # the same bits without int32 overflow.
+    size = table_size_of(level_sizes)
+    p0, p1, p2 = (prime % size for prime in _PRIMES)
+    hashed = ((x * p0)[..., None, None, :] ^ (y * p1)[..., None, :, None] ^ (z * p2)[..., :, None, None]) & (size - 1)
+    index = torch.where(level_dense.view(1, -1, 1, 1, 1), dense, hashed) + level_offsets.view(1, -1, 1, 1, 1).to(torch.int32)
+    axis = torch.stack([1.0 - frac, frac], dim=-1)                     # (N, L, 3, 2)
+    weights = axis[:, :, 2, :, None, None] * axis[:, :, 1, None, :, None] * axis[:, :, 0, None, None, :]
+    features = _WeightedGather.apply(table, index.reshape(count * levels, 8).long(),
+                                     weights.reshape(count * levels, 8))  # (N * L, F)
+    return features.reshape(count, levels * table.shape[1])
+
+
+def table_size_of(level_sizes: torch.Tensor) -> int:
+    """The hashed levels' table size: the largest level size (a power of two)."""
+    return int(level_sizes.max())
+
+
+class _WeightedGather(torch.autograd.Function):
+    """table (T, F), index (B, 8), weights (B, 8) -> (B, F) = sum_c weights[:, c] table[index[:, c]].
+
+    The gradient flows to the table only (positions are not optimised). Forward by embedding_bag,
+    backward by one index_add: autograd's own backward of table[index] (a sorting scatter) was
+    measured 2x slower on the CPU."""
+
+    @staticmethod
+    def forward(ctx, table, index, weights):
+        ctx.save_for_backward(index, weights)
+        ctx.rows = table.shape[0]
+        return torch.nn.functional.embedding_bag(index, table, per_sample_weights=weights, mode="sum")
+
+    @staticmethod
+    def backward(ctx, grad_output):
+        index, weights = ctx.saved_tensors
+        contributions = (grad_output.unsqueeze(1) * weights.unsqueeze(-1)).reshape(-1, grad_output.shape[-1])
+        grad_table = grad_output.new_zeros(ctx.rows, grad_output.shape[-1])
+        grad_table.index_add_(0, index.reshape(-1), contributions)
+        return grad_table, None, None
 
 
 class CompiledOrEager:

@@ -94,6 +94,9 @@ class NerfField(SceneField):
         ray, sample = samples.mask.nonzero(as_tuple=True)
         positions = origins[ray] + directions[ray] * samples.t_mid[ray, sample].unsqueeze(-1)
         sigma, geometry = self.density(positions)
+        # Samples of alpha below the cut-off are dropped, so skipping a cell whose samples all lie
+        # below it (the grid's threshold is lower still) leaves the image exactly as it was.
+        sigma = torch.where(sigma * self.step_size < self.config.render_alpha_cutoff, torch.zeros_like(sigma), sigma)
         view = spherical_harmonics(directions, self.config.direction_sh_degree)[ray]  # once per ray
         colors = torch.sigmoid(self.color_mlp(torch.cat([geometry, view], dim=-1)))
 
@@ -159,7 +162,8 @@ class NerfField(SceneField):
     def update_occupancy(self) -> None:
         """Measure the current density in every grid cell and refresh the occupied set."""
         self.occupancy.update(lambda x: self.density(x)[0], self.step_size, self._generator,
-                              self.config.occupancy_probe_fraction)
+                              self.config.occupancy_probe_fraction,
+                              points_per_cell=self.config.occupancy_points_per_cell)
 
 
 def _to_output(values: dict[str, torch.Tensor], image_shape: tuple[int, int] | None) -> RenderOutput:

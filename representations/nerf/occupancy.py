@@ -62,6 +62,10 @@ class OccupancyGrid(torch.nn.Module):
         # Running maximum density per cell; starts "unknown" (inf), i.e. every cell occupied.
         self.register_buffer("density", torch.full((resolution,) * 3, float("inf")))
         self.register_buffer("occupied", torch.ones((resolution,) * 3, dtype=torch.bool))
+        # Cells that may ever be occupied: all, or the (dilated) cells of SceneInit's surface
+        # points. Updates only prune inside it: an unseen cell keeps its fresh density (never
+        # sampled, never trained), which would otherwise mark free space occupied.
+        self.register_buffer("candidates", torch.ones((resolution,) * 3, dtype=torch.bool))
 
     def cell_indices(self, positions: torch.Tensor) -> torch.Tensor:
         """positions (N, 3) -> (N, 3) integer cell indices, clamped into the grid."""
@@ -82,27 +86,32 @@ class OccupancyGrid(torch.nn.Module):
         seeded = _dilate(seeded, dilation)
         self.density.copy_(torch.where(seeded, float("inf"), 0.0))
         self.occupied.copy_(seeded)
+        self.candidates.copy_(seeded)
 
     @torch.no_grad()
     def update(self, density_fn: Callable[[torch.Tensor], torch.Tensor], step_size: float,
                generator: torch.Generator | None = None, probe_fraction: float = 1.0,
-               chunk: int = 65536) -> None:
-        """Measure `density_fn (N, 3) -> (N,)` at one random point in every occupied cell and in a
+               chunk: int = 65536, points_per_cell: int = 1) -> None:
+        """Measure `density_fn (N, 3) -> (N,)` at `points_per_cell` random points in every occupied cell and in a
         random `probe_fraction` of the others, then refresh the occupied set. Unprobed cells keep
         their value (they are empty, and are re-probed within about 1 / probe_fraction updates)."""
         probe = torch.rand(self.occupied.shape, generator=generator) < probe_fraction
-        probe |= self.occupied
+        probe = (probe & self.candidates) | self.occupied
         cells = probe.nonzero()                                                    # (M, 3)
-        jitter = torch.rand(cells.shape, generator=generator)
-        positions = self.aabb_min + (cells + jitter) / self.resolution * (self.aabb_max - self.aabb_min)
+        # Several random points per cell: the cell's maximum is what matters, and one point
+        # underestimates it (measured: pruned cells then moved a pixel's opacity by 1.5e-3).
+        cells_rep = cells.repeat(points_per_cell, 1)                              # (P*M, 3)
+        jitter = torch.rand(cells_rep.shape, generator=generator)
+        positions = self.aabb_min + (cells_rep + jitter) / self.resolution * (self.aabb_max - self.aabb_min)
         measured = torch.cat([density_fn(positions[i:i + chunk]) for i in range(0, len(positions), chunk)])
+        measured = measured.reshape(points_per_cell, -1).amax(dim=0)              # (M,)
         density = torch.where(torch.isinf(self.density), torch.zeros_like(self.density), self.density)
         index = (cells[:, 0], cells[:, 1], cells[:, 2])
         density[index] = torch.maximum(density[index] * self.decay, measured.to(density.dtype))
         self.density.copy_(density)
         # The density at which one sample's alpha reaches the threshold.
         threshold = -math.log(1.0 - self.alpha_threshold) / step_size
-        occupied = _dilate(self.density > threshold, self.dilation)
+        occupied = _dilate(self.density > threshold, self.dilation) & self.candidates
         # A field that is transparent everywhere would get no samples, hence no gradient, and
         # could never recover: keep the previous cells then.
         if bool(occupied.any()):
@@ -112,6 +121,7 @@ class OccupancyGrid(torch.nn.Module):
         """Mark every cell occupied (rendering then evaluates every sample in the box)."""
         self.density.fill_(float("inf"))
         self.occupied.fill_(True)
+        self.candidates.fill_(True)
 
     @property
     def occupied_fraction(self) -> float:
