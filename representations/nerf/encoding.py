@@ -78,14 +78,18 @@ def hash_grid_lookup(positions: torch.Tensor, table: torch.Tensor, resolutions: 
     # (z, y, x) -> corner c = x + 2y + 4z. int32 and per-axis terms: the (N, L, 8, 3) int64
     # tensor of a direct version made the lookup memory bound (measured 1.7x slower).
     x, y, z = torch.stack([cell, cell + 1], dim=-1).to(torch.int32).unbind(2)
-    side = (resolutions.to(torch.int32) + 1).view(1, -1, 1)            # vertices per axis
-    dense = x[..., None, None, :] + (y * side)[..., None, :, None] + (z * side * side)[..., :, None, None]
+    # Levels are dense first, then hashed (resolution grows): each kind is indexed only its way.
+    dense_levels = int(level_dense.sum())
+    side = (resolutions[:dense_levels].to(torch.int32) + 1).view(1, -1, 1)  # vertices per axis
+    xd, yd, zd = x[:, :dense_levels], y[:, :dense_levels], z[:, :dense_levels]
+    dense = xd[..., None, None, :] + (yd * side)[..., None, :, None] + (zd * side * side)[..., :, None, None]
     # The hash keeps the low log2(size) bits; primes reduced modulo the (power-of-two) size give
     # the same bits without int32 overflow.
     size = table_size_of(level_sizes)
     p0, p1, p2 = (prime % size for prime in _PRIMES)
-    hashed = ((x * p0)[..., None, None, :] ^ (y * p1)[..., None, :, None] ^ (z * p2)[..., :, None, None]) & (size - 1)
-    index = torch.where(level_dense.view(1, -1, 1, 1, 1), dense, hashed) + level_offsets.view(1, -1, 1, 1, 1).to(torch.int32)
+    xh, yh, zh = x[:, dense_levels:] * p0, y[:, dense_levels:] * p1, z[:, dense_levels:] * p2
+    hashed = (xh[..., None, None, :] ^ yh[..., None, :, None] ^ zh[..., :, None, None]) & (size - 1)
+    index = torch.cat([dense, hashed], dim=1) + level_offsets.view(1, -1, 1, 1, 1).to(torch.int32)
     axis = torch.stack([1.0 - frac, frac], dim=-1)                     # (N, L, 3, 2)
     weights = axis[:, :, 2, :, None, None] * axis[:, :, 1, None, :, None] * axis[:, :, 0, None, None, :]
     features = _WeightedGather.apply(table, index.reshape(count * levels, 8).long(),

@@ -8,6 +8,9 @@ others: the image with skipping equals the image without it wherever the skipped
 A cell is kept occupied (conservatively) if the density seen there, held as a decaying running
 maximum over random points per update, could give a sample an alpha above `alpha_threshold`; the
 occupied set is then dilated by `dilation` cells, as thin surfaces can fall between sample points.
+A grid seeded from surface points only ever prunes inside the seeded cells (`candidates`). The
+field drops samples below a render alpha cut-off above the grid's threshold, so a skipped cell
+(whose samples all lie below the cut-off) leaves the image unchanged.
 """
 
 from __future__ import annotations
