@@ -80,7 +80,7 @@ def time_render(field, scene, label: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default=None, help="scene folder (default: generate the synthetic one)")
-    parser.add_argument("--steps", type=int, default=600, help="training steps of the PSNR run")
+    parser.add_argument("--steps", type=int, default=800, help="training steps of the PSNR run")
     parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                         help="torch.compile the encodings (default: the config's)")
     parser.add_argument("--skip-train", action="store_true", help="only the timings")

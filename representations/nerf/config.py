@@ -78,6 +78,6 @@ class NerfConfig:
 
     # torch.compile the hash-grid lookup (falls back to eager if compiling fails). Off by default:
     # on the 2-core CPU it took ~45 s to compile and made the lookup ~1.4x faster (a training step
-    # ~1.2x), which pays back only after ~1000 steps; a run that reaches 26 dB is 600.
+    # ~1.2x), which pays back only after ~1000 steps; a run that reaches 26 dB is 600-800.
     compile: bool = False
     render_chunk: int = 8192  # rays per chunk when rendering a whole image
