@@ -84,8 +84,11 @@ def segment(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
 
 
 def localisation_peaks(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """(H, W) bool: the pixel(s) of maximum box-filtered smoothed relevancy."""
+    """(H, W) bool: the pixel(s) of maximum box-filtered smoothed relevancy. A flat map localises
+    nothing (every pixel would be a maximum and hit every box)."""
     value = _box(smoothed(relevancy, protocol), protocol.box_filter)
+    if value.max() - value.min() <= 1e-9:
+        return np.zeros(value.shape, dtype=bool)
     return value >= value.max() - 1e-12
 
 

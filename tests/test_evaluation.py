@@ -56,6 +56,8 @@ def test_localisation_and_metrics():
     peaks = localisation_peaks(relevancy, _protocol(1, 1))
     assert peaks.sum() == 1 and peaks[4, 1]
     assert hit(peaks, (0, 3, 2, 5)) and hit(peaks, (1, 4, 1, 4)) and not hit(peaks, (2, 0, 5, 5))
+    flat = localisation_peaks(np.full((6, 6), 0.3), _protocol(3, 1))
+    assert not flat.any() and not hit(flat, (0, 0, 5, 5))
     a = np.zeros((4, 4), bool)
     b = np.zeros((4, 4), bool)
     a[:2] = True
