@@ -61,8 +61,10 @@ def test_distance_is_a_metric(dtype, c):
     assert distances.diagonal().abs().max() < 1e-3
     triangle = distances[:, None, :] <= distances[:, :, None] + distances[None, :, :] + 1e-4
     assert triangle.all()
-    # the matrix-product form resolves near-coincident pairs to ~sqrt(1e-16 |x|^2) (its docstring)
-    torch.testing.assert_close(lorentz.dist(x[:, None], x[None], c=c), distances, rtol=1e-4, atol=1e-4)
+    # the matrix-product form resolves near-coincident pairs to ~sqrt(1e-16 |x|^2) (its docstring); the
+    # rounding of the product differs between BLAS kernels, so the bound is allowed with a factor of 4
+    resolution = max(1e-4, 4 * math.sqrt(1e-16) * float(x.double().norm(dim=-1).max()))
+    torch.testing.assert_close(lorentz.dist(x[:, None], x[None], c=c), distances, rtol=1e-4, atol=resolution)
 
 
 @pytest.mark.parametrize("c", CURVATURES)
