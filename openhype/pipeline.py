@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -112,6 +113,15 @@ def field_dir(run: Run, kind: str, variant: str | None = None) -> Path:
     return run.paths.field(kind if variant is None else f"{kind}-{variant}")
 
 
+def training_fingerprint(run: Run, kind: str, targets: torch.Tensor) -> str:
+    """What a resumed training must share with its checkpoint: the field and training settings (all but
+    the step count, so training can be extended), the scene and the feature targets."""
+    train = {k: v for k, v in to_dict(run.config.train).items() if k not in ("steps", "checkpoint_every")}
+    payload = json.dumps({"kind": kind, "field": to_dict(_field_config(run.config, kind)), "train": train,
+                          "scene": str(run.info.get("scene"))}, sort_keys=True, default=str).encode()
+    return hashlib.sha256(payload + targets.numpy().tobytes()).hexdigest()
+
+
 def train_run_field(run: Run, kind: str, progress: bool = True, variant: str | None = None) -> dict[str, Any]:
     """Train field `kind` with RGB + feature supervision; resumes from RUN/field/KIND/checkpoint.pt."""
     latents = load_mask_latents(run.paths.latents)
@@ -120,7 +130,8 @@ def train_run_field(run: Run, kind: str, progress: bool = True, variant: str | N
     history = train_field(field, run.scene, run.config.train.steps, seed=run.config.train.seed,
                           supervision=supervision, progress=progress,
                           checkpoint_path=field_dir(run, kind, variant) / "checkpoint.pt",
-                          checkpoint_every=run.config.train.checkpoint_every)
+                          checkpoint_every=run.config.train.checkpoint_every,
+                          fingerprint=training_fingerprint(run, kind, supervision.targets))
     torch_path = field_dir(run, kind, variant) / "field.pt"
     with atomic.atomic_path(torch_path) as temporary:
         torch.save({"kind": kind, "config": to_dict(_field_config(run.config, kind)),

@@ -11,6 +11,7 @@ started again continues where its last checkpoint left off.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -76,19 +77,22 @@ def load_images(scene: Scene, frames: list[Frame]) -> dict[str, torch.Tensor]:
 
 
 def _save_checkpoint(path: Path, field: SceneField, optimizer: torch.optim.Optimizer, step: int,
-                     generator: torch.Generator, history: dict) -> None:
+                     generator: torch.Generator, history: dict, fingerprint: str | None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.name}.tmp")
     torch.save({"step": step, "field": field.state_dict(), "optimizer": optimizer.state_dict(),
-                "generator": generator.get_state(), "history": history}, temporary)
+                "generator": generator.get_state(), "history": history, "fingerprint": fingerprint}, temporary)
     temporary.replace(path)
 
 
 def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
                 supervision: FeatureSupervision | None = None, progress: bool = True,
-                checkpoint_path: str | Path | None = None, checkpoint_every: int = 500) -> dict:
+                checkpoint_path: str | Path | None = None, checkpoint_every: int = 500,
+                fingerprint: str | None = None) -> dict:
     """Optimise `field` on the train frames of `scene` for `steps` steps (resuming from
-    `checkpoint_path` when it exists). Returns the history: losses every step, seconds, final step."""
+    `checkpoint_path` when it exists and was saved under the same `fingerprint` of the settings and
+    targets; a checkpoint of other settings is ignored, with a warning). Returns the history: losses
+    every step, seconds, final step."""
     frames = scene.split("train")
     if not frames:
         raise ValueError("the scene has no train frames")
@@ -98,8 +102,14 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
     history: dict = {"rgb_loss": [], "feature_loss": [], "seconds": 0.0}
     start_step = 0
     checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
+    saved = None
     if checkpoint_path is not None and checkpoint_path.exists():
         saved = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
+        if saved.get("fingerprint") != fingerprint:
+            print(f"warning: {checkpoint_path} was saved under other settings or targets; training from scratch",
+                  file=sys.stderr)
+            saved = None
+    if saved is not None:
         field.load_state_dict(saved["field"])
         optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)  # the field may have resized
         optimizer.load_state_dict(saved["optimizer"])
@@ -139,7 +149,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             bar.set_postfix(postfix)
         done = step + 1
         if checkpoint_path is not None and (done % checkpoint_every == 0 or done == steps):
-            _save_checkpoint(checkpoint_path, field, optimizer, done, generator, history)
+            _save_checkpoint(checkpoint_path, field, optimizer, done, generator, history, fingerprint)
     field.eval()
     history["final_step"] = steps
     return history

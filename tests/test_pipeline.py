@@ -82,6 +82,21 @@ def test_resume_continues_from_the_checkpoint(tiny_run, tmp_path):
     assert resumed["rgb_loss"][2:] == pytest.approx(straight["rgb_loss"][2:], rel=1e-4)
 
 
+def test_a_checkpoint_of_other_settings_is_not_resumed(tiny_run, tmp_path, capsys):
+    _, run_dir = tiny_run
+    run = Run(RunPaths(run_dir), load_config(None, TINY_FIELDS["splat"]))
+    checkpoint = tmp_path / "checkpoint.pt"
+    from openhype.pipeline import new_field
+
+    train_field(new_field(run, "splat"), run.scene, 2, checkpoint_path=checkpoint, progress=False, fingerprint="a")
+    again = train_field(new_field(run, "splat"), run.scene, 3, checkpoint_path=checkpoint, progress=False,
+                        fingerprint="b")
+    assert "training from scratch" in capsys.readouterr().err
+    straight = train_field(new_field(run, "splat"), run.scene, 3, progress=False)
+    assert again["rgb_loss"] == pytest.approx(straight["rgb_loss"], rel=1e-4)
+    assert torch.load(checkpoint, weights_only=False)["fingerprint"] == "b"
+
+
 def test_killed_training_continues_when_started_again(tiny_run):
     _, run = tiny_run
     command = [sys.executable, "-m", "openhype.cli", "train", str(run), "--field", "splat", "--steps", "40",
