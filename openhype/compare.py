@@ -5,18 +5,23 @@ auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/f
 A row is a field with the full method (hyperbolic targets extrapolated to the boundary, geodesic loss,
 softmax aggregation), an ablation of one of those choices, or the 2D baseline (no 3D field). Metrics are
 averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
+Each finished unit of work (the auto-encoder, a field or ablation with its rows, the 2D baseline) is
+recorded in `OUT/seed-S/compare/UNIT.json` with the config it ran under, so a compare that is killed
+keeps what it finished, and running it again with the same settings redoes only the rest.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from openhype import atomic
-from openhype.config import Config
+from openhype.config import Config, to_dict
 from openhype.errors import InputError
 from openhype.pipeline import Run, evaluate_baseline_2d, evaluate_run, train_run_autoencoder, train_run_field
 from openhype.run_dir import RunPaths
@@ -73,30 +78,69 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
     per_seed: dict[str, list[dict[str, Any]]] = {}
     for seed in range(seeds):
         run = _seed_run(out, config, seed)
-        preprocess(scene, run.paths, run.config.preprocess, progress=progress)
+        masks_key = preprocess(scene, run.paths, run.config.preprocess, progress=progress).cache_key
         write_resolved_config(run.paths, run.config)
-        train_run_autoencoder(run, progress=progress)
+        recorded = functools.partial(_recorded, masks_key=masks_key)
+
+        def train_autoencoder() -> dict[str, dict]:
+            train_run_autoencoder(run, progress=progress)
+            return {}  # no rows: the record only says the auto-encoder of these settings is trained
+
+        recorded(run, "autoencoder", (), train_autoencoder)
         for kind in fields:
-            train_run_field(run, kind, progress=progress)
-            for name, results in evaluate_run(run, kind, aggregations, progress).items():
-                label = kind if name == "softmax" else f"{kind} ({name} aggregation)"
-                per_seed.setdefault(label, []).append(row_metrics(results))
+            def train_and_evaluate(kind=kind) -> dict[str, dict]:
+                train_run_field(run, kind, progress=progress)
+                return {(kind if name == "softmax" else f"{kind} ({name} aggregation)"): row_metrics(results)
+                        for name, results in evaluate_run(run, kind, aggregations, progress).items()}
+
+            rows = recorded(run, kind, aggregations, train_and_evaluate)
             for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
                 train_config = dataclasses.replace(run.config.train, **TRAINING_ABLATIONS[ablation])
                 variant_run = run.with_config(dataclasses.replace(run.config, train=train_config))
-                train_run_field(variant_run, kind, progress=progress, variant=ablation)
-                results = evaluate_run(variant_run, kind, progress=progress, variant=ablation)["softmax"]
-                per_seed.setdefault(f"{kind} ({ablation})", []).append(row_metrics(results))
+
+                def train_and_evaluate_variant(kind=kind, ablation=ablation, variant_run=variant_run):
+                    train_run_field(variant_run, kind, progress=progress, variant=ablation)
+                    results = evaluate_run(variant_run, kind, progress=progress, variant=ablation)["softmax"]
+                    return {f"{kind} ({ablation})": row_metrics(results)}
+
+                rows.update(recorded(variant_run, f"{kind}-{ablation}", ("softmax",), train_and_evaluate_variant))
+            for label, metrics in rows.items():
+                per_seed.setdefault(label, []).append(metrics)
         if baseline:
-            for name, results in evaluate_baseline_2d(run, aggregations, progress).items():
-                label = "2D baseline" if name == "softmax" else f"2D baseline ({name} aggregation)"
-                per_seed.setdefault(label, []).append(row_metrics(results))
+            def evaluate_baseline() -> dict[str, dict]:
+                return {("2D baseline" if name == "softmax" else f"2D baseline ({name} aggregation)"):
+                        row_metrics(results) for name, results in evaluate_baseline_2d(run, aggregations, progress).items()}
+
+            for label, metrics in recorded(run, "2d-baseline", aggregations, evaluate_baseline).items():
+                per_seed.setdefault(label, []).append(metrics)
     table = {"scene": str(scene_path), "seeds": seeds, "encoder": run.mask_data.encoder_name,
              "rows": [{"name": name, **_mean_std(values)} for name, values in per_seed.items()],
              "per_seed": per_seed}
     atomic.write_json(out / "compare.json", table)
     atomic.write_text(out / "compare.md", compare_markdown(table))
     return table
+
+
+def _recorded(run: Run, unit: str, aggregations: tuple[str, ...], compute: Callable[[], dict[str, dict]],
+              masks_key: str) -> dict[str, dict]:
+    """The rows of one unit of work: recorded ones when RUN/compare/UNIT.json was written under the same
+    config, aggregations and preprocessed masks (and, for rows, the same auto-encoder), else computed now
+    and recorded."""
+    record_path = run.paths.root / "compare" / f"{unit}.json"
+    autoencoder = run.paths.autoencoder_checkpoint
+    key = {"config": json.loads(json.dumps(to_dict(run.config), default=str)), "aggregations": list(aggregations),
+           "masks": masks_key,
+           "autoencoder_mtime_ns": None if unit == "autoencoder" or not autoencoder.exists()
+           else autoencoder.stat().st_mtime_ns}
+    try:
+        recorded = json.loads(record_path.read_text())
+        if recorded["key"] == key:
+            return dict(recorded["rows"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError):
+        pass  # no usable record: compute
+    rows = compute()
+    atomic.write_json(record_path, {"key": key, "rows": rows})
+    return dict(rows)
 
 
 def _mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:

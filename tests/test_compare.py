@@ -24,6 +24,19 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
     assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
     assert (out / "seed-0" / "field" / "nerf-no-extrapolation" / "field.pt").exists()
 
+    # a second run with the same settings reuses every recorded unit; a lost record redoes only its unit
+    fields = sorted((out / "seed-0" / "field").glob("*/field.pt"))
+    written = {path: path.stat().st_mtime_ns for path in fields}
+    (out / "seed-1" / "compare" / "nerf-no-extrapolation.json").unlink()
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,no-extrapolation",
+                 "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
+                 "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
+    assert {path: path.stat().st_mtime_ns for path in fields} == written
+    again = json.loads((out / "compare.json").read_text())
+    assert [row["name"] for row in again["rows"]] == names
+    assert again["per_seed"]["splat"] == table["per_seed"]["splat"]
+    assert (out / "seed-1" / "compare" / "nerf-no-extrapolation.json").exists()
+
 
 def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):
     out = tmp_path / "out"
