@@ -9,6 +9,7 @@ resolved config as `RUN/config.yaml` (see `openhype.run_dir`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -121,6 +122,17 @@ class Config:
     query: QueryConfig = dataclasses.field(default_factory=QueryConfig)
 
 
+def _float_from_text(text: str, where: str) -> float:
+    """YAML 1.1 (PyYAML) reads 3e-2 without a dot as a string; such a number is still a number."""
+    try:
+        number = float(text)
+    except ValueError:
+        raise InputError(f"{where}: expected a number, got {text!r}") from None
+    if math.isnan(number):
+        raise InputError(f"{where}: expected a number, got {text!r}")
+    return number
+
+
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
     """Check `value` against a field annotation, converting lists to tuples and ints to floats."""
     origin = typing.get_origin(annotation)
@@ -148,6 +160,8 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             raise InputError(f"{where}: expected a mapping, got {value!r}")
         return _from_dict(annotation, value, where)
     if annotation is float:
+        if isinstance(value, str):
+            value = _float_from_text(value, where)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"{where}: expected a number, got {value!r}")
         return float(value)

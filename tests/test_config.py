@@ -20,6 +20,16 @@ def test_defaults_and_overrides(tmp_path):
     assert config.autoencoder == Config().autoencoder
 
 
+def test_exponents_without_a_dot_are_numbers(tmp_path):
+    # PyYAML reads 3e-2 as a string (YAML 1.1 wants 3.0e-2); users write it either way
+    path = tmp_path / "run.yaml"
+    path.write_text("field:\n  nerf:\n    lr_feature: 3e-2\n")
+    config = load_config(path, ["field.splat.lr_features=5E-2"])
+    assert config.field.nerf.lr_feature == 0.03 and config.field.splat.lr_features == 0.05
+    with pytest.raises(InputError, match="field.nerf.lr_feature"):
+        load_config(None, ["field.nerf.lr_feature=nan"])
+
+
 @pytest.mark.parametrize("text, message", [
     ("train:\n  stepz: 3\n", "stepz"),
     ("nonsense: 1\n", "nonsense"),
