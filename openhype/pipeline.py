@@ -29,7 +29,7 @@ from openhype.evaluation import Protocol, hit, iou, localisation_peaks, segment,
 from openhype.image_metrics import psnr
 from openhype.latents import load_mask_latents
 from openhype.preprocess import MaskData, load_mask_data
-from openhype.query import DecodedView, QueryEngine
+from openhype.query import DecodedView, QueryEngine, aggregate
 from openhype.run_dir import RunPaths
 from openhype.supervision import build_supervision
 from openhype.training import train_field
@@ -174,18 +174,29 @@ def query_view(field: SceneField, engine: QueryEngine, camera) -> ViewQuery:
     return ViewQuery(out.rgb.clamp(0, 1).numpy(), engine.decode_view(out.feature), render_s)
 
 
+# prompts scored together are limited so that their (M, H, W, T) relevancies stay near 256 MB
+_RELEVANCY_BUDGET = 1 << 26
+
+
 def score_view(engine: QueryEngine, scene: Scene, frame, decoded: DecodedView,
-               protocol: Protocol) -> list[dict[str, Any]]:
-    """IoU and localisation hit of every annotated prompt of one test view."""
+               protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
+    """IoU and localisation hit of every annotated prompt of one test view, for each protocol (they
+    differ in aggregation); each prompt's step relevancy is computed once for all of them."""
     if scene.synthetic is None:
         raise InputError(f"{scene.root}: no prompt annotations (evaluation needs a synthetic scene)")
-    prompts = []
-    for annotation in scene.synthetic.annotations(frame):
-        relevancy = engine.relevancy(decoded, annotation.prompt, protocol.aggregation).numpy()
-        prompts.append({"prompt": annotation.prompt, "kind": annotation.kind, "view": frame.name,
-                        "iou": iou(segment(relevancy, protocol), annotation.mask),
-                        "hit": hit(localisation_peaks(relevancy, protocol), annotation.box)})
-    return prompts
+    annotations = scene.synthetic.annotations(frame)
+    group = max(1, _RELEVANCY_BUDGET // max(1, decoded.decoded.shape[0] * decoded.decoded.shape[1]))
+    scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
+    for start in range(0, len(annotations), group):
+        chunk = annotations[start:start + group]
+        steps = engine.step_relevancies(decoded, [a.prompt for a in chunk])
+        for annotation, step_relevancy in zip(chunk, steps):
+            for name, protocol in protocols.items():
+                relevancy = aggregate(step_relevancy, protocol.aggregation).numpy()
+                scored[name].append({"prompt": annotation.prompt, "kind": annotation.kind, "view": frame.name,
+                                     "iou": iou(segment(relevancy, protocol), annotation.mask),
+                                     "hit": hit(localisation_peaks(relevancy, protocol), annotation.box)})
+    return scored
 
 
 def protocols_for(engine: QueryEngine, width: int, aggregations: tuple[str, ...]) -> dict[str, Protocol]:
@@ -220,8 +231,8 @@ def evaluate_run(run: Run, kind: str, aggregations: tuple[str, ...] | None = Non
         render_s.append(view.render_s)
         traversal_s.append(view.decoded.timings["traversal_s"])
         decoding_s.append(view.decoded.timings["decoding_s"])
-        for name in aggregations:
-            prompts[name] += score_view(engine, run.scene, frame, view.decoded, protocols[name])
+        for name, scored in score_view(engine, run.scene, frame, view.decoded, protocols).items():
+            prompts[name] += scored
     train_info_path = field_dir(run, kind, variant) / "train.json"
     train_info = json.loads(train_info_path.read_text()) if train_info_path.exists() else {}
     timings = {"train_s": train_info.get("train_s"),
@@ -278,8 +289,8 @@ def evaluate_baseline_2d(run: Run, aggregations: tuple[str, ...] | None = None,
             raise InputError(f"{run.paths.preprocess}: no test-view masks for {frame.name}; run preprocess again")
         decoded = engine.decode_view(baseline_2d_tangent_map(run, records[frame.name]))
         query_s.append(decoded.timings["traversal_s"] + decoded.timings["decoding_s"])
-        for name in aggregations:
-            prompts[name] += score_view(engine, run.scene, frame, decoded, protocols[name])
+        for name, scored in score_view(engine, run.scene, frame, decoded, protocols).items():
+            prompts[name] += scored
     timings = {"train_s": None, "query_ms_per_view": 1000 * float(np.mean(query_s))}
     return {name: results_record("2d-baseline", run.mask_data.encoder_name, protocols[name], prompts[name],
                                  timings, None, {"field_megabytes": None}) for name in aggregations}

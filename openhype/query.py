@@ -109,13 +109,20 @@ class QueryEngine:
                            {"traversal_s": traversal_s, "decoding_s": decoding_s})
 
     @torch.no_grad()
+    def step_relevancies(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
+        """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first: one pass
+        over the view's decoded features serves every prompt (converting them from float16 dominates)."""
+        texts = self.text_features(prompts)  # (M, F)
+        flat = view.decoded.reshape(-1, view.decoded.shape[-1])  # (H*W*T, F)
+        similarity = torch.cat([chunk.float() @ texts.T for chunk in flat.split(65536)])  # (H*W*T, M)
+        similarity = similarity.reshape(view.height * view.width, -1, len(prompts))
+        # min_j softmax(tau [s_p, s_j])[0] = sigmoid(tau (s_p - max_j s_j))
+        relevancy = torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max[..., None]))
+        return relevancy.permute(2, 0, 1).reshape(len(prompts), view.height, view.width, -1)
+
     def step_relevancy(self, view: DecodedView, prompt: str) -> torch.Tensor:
         """(H, W, T) relevancy of `prompt` at every geodesic step, finest level first."""
-        text = self.text_features([prompt])[0]
-        similarity = torch.cat([chunk.float() @ text for chunk in view.decoded.split(65536)])  # (H*W, T)
-        # min_j softmax(tau [s_p, s_j])[0] = sigmoid(tau (s_p - max_j s_j))
-        relevancy = torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max))
-        return relevancy.reshape(view.height, view.width, -1)
+        return self.step_relevancies(view, [prompt])[0]
 
     def relevancy(self, view: DecodedView, prompt: str, aggregation: str | None = None) -> torch.Tensor:
         """(H, W) aggregated relevancy of `prompt`."""

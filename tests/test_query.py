@@ -119,6 +119,19 @@ def test_relevancy_matches_the_release_formula(world):
     torch.testing.assert_close(engine.step_relevancy(view, "chair").reshape(2, -1), expected, rtol=1e-3, atol=1e-3)
 
 
+def test_prompts_scored_together_match_one_at_a_time(world):
+    engine, feature_map, _ = world
+    view = engine.decode_view(feature_map)
+    prompts = ["chair", "leg of the chair", "table"]
+    together = engine.step_relevancies(view, prompts)
+    assert together.shape == (len(prompts), *feature_map.shape[:2], engine.config.steps)
+    for prompt, relevancy in zip(prompts, together):
+        torch.testing.assert_close(relevancy, engine.step_relevancy(view, prompt))
+        alone = torch.stack([torch.sigmoid(10 * (view.decoded[p].float() @ engine.text_features([prompt])[0]
+                                                 - view.canonical_max[p])) for p in range(view.decoded.shape[0])])
+        torch.testing.assert_close(relevancy.reshape(-1, engine.config.steps), alone, rtol=1e-5, atol=1e-5)
+
+
 def test_bad_feature_maps_are_input_errors(world):
     engine, feature_map, _ = world
     with pytest.raises(InputError, match="NaN"):
