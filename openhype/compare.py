@@ -13,7 +13,6 @@ keeps what it finished, and running it again with the same settings redoes only 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 from pathlib import Path
 from typing import Any, Callable
@@ -80,39 +79,22 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
         run = _seed_run(out, config, seed)
         masks_key = preprocess(scene, run.paths, run.config.preprocess, progress=progress).cache_key
         write_resolved_config(run.paths, run.config)
-        recorded = functools.partial(_recorded, masks_key=masks_key)
-
-        def train_autoencoder() -> dict[str, dict]:
-            train_run_autoencoder(run, progress=progress)
-            return {}  # no rows: the record only says the auto-encoder of these settings is trained
-
-        recorded(run, "autoencoder", (), train_autoencoder)
+        _recorded(run, "autoencoder", (), masks_key, lambda: _trained_autoencoder(run, progress))
+        rows: dict[str, dict] = {}
         for kind in fields:
-            def train_and_evaluate(kind=kind) -> dict[str, dict]:
-                train_run_field(run, kind, progress=progress)
-                return {(kind if name == "softmax" else f"{kind} ({name} aggregation)"): row_metrics(results)
-                        for name, results in evaluate_run(run, kind, aggregations, progress).items()}
-
-            rows = recorded(run, kind, aggregations, train_and_evaluate)
+            rows.update(_recorded(run, kind, aggregations, masks_key,
+                                  lambda: _field_rows(run, kind, aggregations, progress)))
             for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
                 train_config = dataclasses.replace(run.config.train, **TRAINING_ABLATIONS[ablation])
                 variant_run = run.with_config(dataclasses.replace(run.config, train=train_config))
-
-                def train_and_evaluate_variant(kind=kind, ablation=ablation, variant_run=variant_run):
-                    train_run_field(variant_run, kind, progress=progress, variant=ablation)
-                    results = evaluate_run(variant_run, kind, progress=progress, variant=ablation)["softmax"]
-                    return {f"{kind} ({ablation})": row_metrics(results)}
-
-                rows.update(recorded(variant_run, f"{kind}-{ablation}", ("softmax",), train_and_evaluate_variant))
-            for label, metrics in rows.items():
-                per_seed.setdefault(label, []).append(metrics)
+                rows.update(_recorded(variant_run, f"{kind}-{ablation}", ("softmax",), masks_key,
+                                      lambda: _field_rows(variant_run, kind, ("softmax",), progress, ablation)))
         if baseline:
-            def evaluate_baseline() -> dict[str, dict]:
-                return {("2D baseline" if name == "softmax" else f"2D baseline ({name} aggregation)"):
-                        row_metrics(results) for name, results in evaluate_baseline_2d(run, aggregations, progress).items()}
-
-            for label, metrics in recorded(run, "2d-baseline", aggregations, evaluate_baseline).items():
-                per_seed.setdefault(label, []).append(metrics)
+            rows.update(_recorded(run, "2d-baseline", aggregations, masks_key, lambda: {
+                _row_label("2D baseline", name): row_metrics(results)
+                for name, results in evaluate_baseline_2d(run, aggregations, progress).items()}))
+        for label, metrics in rows.items():
+            per_seed.setdefault(label, []).append(metrics)
     table = {"scene": str(scene_path), "seeds": seeds, "encoder": run.mask_data.encoder_name,
              "rows": [{"name": name, **_mean_std(values)} for name, values in per_seed.items()],
              "per_seed": per_seed}
@@ -121,8 +103,27 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
     return table
 
 
-def _recorded(run: Run, unit: str, aggregations: tuple[str, ...], compute: Callable[[], dict[str, dict]],
-              masks_key: str) -> dict[str, dict]:
+def _row_label(base: str, aggregation: str) -> str:
+    return base if aggregation == "softmax" else f"{base} ({aggregation} aggregation)"
+
+
+def _trained_autoencoder(run: Run, progress: bool) -> dict[str, dict]:
+    """Train the seed's auto-encoder; no rows (its record only says these settings' model is trained)."""
+    train_run_autoencoder(run, progress=progress)
+    return {}
+
+
+def _field_rows(run: Run, kind: str, aggregations: tuple[str, ...], progress: bool,
+                variant: str | None = None) -> dict[str, dict]:
+    """Train field `kind` (or its ablation `variant`) and evaluate it: one row per aggregation."""
+    train_run_field(run, kind, progress=progress, variant=variant)
+    base = kind if variant is None else f"{kind} ({variant})"
+    return {_row_label(base, name): row_metrics(results)
+            for name, results in evaluate_run(run, kind, aggregations, progress, variant).items()}
+
+
+def _recorded(run: Run, unit: str, aggregations: tuple[str, ...], masks_key: str,
+              compute: Callable[[], dict[str, dict]]) -> dict[str, dict]:
     """The rows of one unit of work: recorded ones when RUN/compare/UNIT.json was written under the same
     config, aggregations and preprocessed masks (and, for rows, the same auto-encoder), else computed now
     and recorded."""
