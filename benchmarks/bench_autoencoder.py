@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from openhype.autoencoder_training import train_autoencoder  # noqa: E402
 from openhype.config import AutoencoderConfig  # noqa: E402
-from tests.synthetic_trees import random_tree_hierarchies  # noqa: E402
+from openhype.synth.trees import random_tree_hierarchies  # noqa: E402
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 1. Forward + backward time per iteration of `rasterize` at 20k Gaussians, 35 channels
    (RGB + 32 features) and depth, for 128² and 256² images, and the ratio to the dense reference
-   of `tests/splat_dense_reference.py` (timed on a band of rows and scaled to the image: it
+   of `representations/splat/dense_reference.py` (timed on a band of rows and scaled to the image: it
    evaluates every Gaussian at every pixel, so its cost per row is uniform).
    Scene: 20k Gaussians initialised INRIA-style (KD-tree scales) from points on the surface of a
    cube [-1, 1]³ seen from 3.5 units, opacities uniform in [0.1, 0.9].
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from representations.splat.gaussians import gaussians_from_points  # noqa: E402
 from representations.splat.rasterize import rasterize  # noqa: E402
-from tests.splat_dense_reference import dense_rasterize  # noqa: E402
+from representations.splat.dense_reference import dense_rasterize  # noqa: E402
 
 
 def cube_surface_scene(n: int, channels: int, seed: int = 0):

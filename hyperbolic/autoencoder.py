@@ -4,13 +4,12 @@ Convention: inputs are language-aligned features `(N, input_dim)` (L2-normalised
 space components of hyperboloid points `(N, latent_dim)` (see `hyperbolic.lorentz`); decoded features
 are unit vectors `(N, input_dim)`. Layer sizes follow the authors' release (512 -> 512 -> 256 -> 128 ->
 64 -> 32 by default); the input dimension is a parameter (the sentence model gives 384). The checkpoint
-stores the architecture and the curvature, and every later stage reads the curvature from it.
+(`to_checkpoint`) stores the architecture and the curvature, and every later stage reads the curvature from it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -80,22 +79,19 @@ class HyperbolicAutoencoder(nn.Module):
         latents = self.encode(features)
         return latents, self.decode(latents)
 
-    def save(self, path: str | Path, metadata: dict[str, Any] | None = None) -> None:
-        """Write architecture, curvature, weights and `metadata` atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        temporary = path.with_name(f".{path.name}.tmp")
-        torch.save({"spec": dataclasses.asdict(self.spec), "state_dict": self.state_dict(),
-                    "metadata": dict(metadata or {})}, temporary)
-        temporary.replace(path)
+    def to_checkpoint(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Architecture, curvature, weights and `metadata` as one mapping (what `torch.save` stores;
+        the caller writes it, atomically)."""
+        return {"spec": dataclasses.asdict(self.spec), "state_dict": self.state_dict(),
+                "metadata": dict(metadata or {})}
 
     @classmethod
-    def load(cls, path: str | Path) -> tuple["HyperbolicAutoencoder", dict[str, Any]]:
-        """The auto-encoder saved at `path` (in eval mode) and its metadata."""
-        checkpoint = torch.load(Path(path), map_location="cpu", weights_only=True)
+    def from_checkpoint(cls, checkpoint: dict[str, Any]) -> tuple["HyperbolicAutoencoder", dict[str, Any]]:
+        """The auto-encoder of a `to_checkpoint` mapping (in eval mode) and its metadata.
+        Raises KeyError / TypeError / RuntimeError when the mapping is not such a checkpoint."""
         spec_fields = dict(checkpoint["spec"])
         spec_fields["hidden_dims"] = tuple(spec_fields["hidden_dims"])
         model = cls(AutoencoderSpec(**spec_fields))
         model.load_state_dict(checkpoint["state_dict"])
         model.eval()
-        return model, checkpoint.get("metadata", {})
+        return model, dict(checkpoint.get("metadata", {}))

@@ -27,9 +27,9 @@ import torch
 # asinh(2^15) ~ 11.0904: the clamp of sqrt(c)|v| in expmap0 (the authors' release).
 BOUNDARY_RADIUS = math.asinh(2.0**15)
 
-# Radius step of the query-time geodesic sampling: 11.1 / steps (slightly above the boundary radius so
-# that the outermost sample is clamped onto the boundary; authors' release).
-_GEODESIC_SPAN = 11.1
+# Radius step of the query-time geodesic sampling: GEODESIC_SPAN / steps (slightly above the boundary
+# radius so that the outermost sample is clamped onto the boundary; authors' release).
+GEODESIC_SPAN = 11.1
 
 _EPS = 1e-8
 
@@ -166,7 +166,7 @@ def to_boundary(v: torch.Tensor, *, c: float = 1.0) -> torch.Tensor:
 def geodesic_to_origin(x: torch.Tensor, steps: int, *, c: float = 1.0) -> torch.Tensor:
     """`steps` points on the geodesic through x, from its boundary point to near the origin.
 
-    x (..., D) -> (..., steps, D), boundary first. Radii are k * 11.1 / (steps sqrt(c)) for
+    x (..., D) -> (..., steps, D), boundary first. Radii are k * GEODESIC_SPAN / (steps sqrt(c)) for
     k = steps..1 along x's direction; the first radius at or beyond dist0(x) is replaced by x itself;
     radii beyond x extrapolate outward and the outermost is clamped onto the boundary. The origin is not
     a sample. Computed in float64 (authors' release), returned in x's dtype.
@@ -175,7 +175,7 @@ def geodesic_to_origin(x: torch.Tensor, steps: int, *, c: float = 1.0) -> torch.
         raise ValueError(f"steps must be >= 1, got {steps}")
     tangent = logmap0(_precise(x), c=c)
     distance = safe_norm(tangent)  # (..., 1)
-    step = _GEODESIC_SPAN / (steps * math.sqrt(c))
+    step = GEODESIC_SPAN / (steps * math.sqrt(c))
     radii = step * torch.arange(1, steps + 1, dtype=tangent.dtype, device=x.device)  # (steps,)
     samples = (radii / distance).unsqueeze(-1) * tangent.unsqueeze(-2)  # (..., steps, D)
     # the first radius reaching x is x itself, so x's own level is always sampled exactly
@@ -183,3 +183,19 @@ def geodesic_to_origin(x: torch.Tensor, steps: int, *, c: float = 1.0) -> torch.
     first = reaches & (reaches.cumsum(-1) == 1)
     samples = torch.where(first.unsqueeze(-1), tangent.unsqueeze(-2), samples)
     return expmap0(samples.flip(-2), c=c).to(x.dtype)
+
+
+def to_poincare(x: torch.Tensor, *, c: float = 1.0) -> torch.Tensor:
+    """Hyperboloid point -> the unit Poincare ball.  x (..., D) -> (..., D) with |p| < 1.
+
+    The ball of radius 1/sqrt(c) is x / (1 + sqrt(c) x_t); scaled by sqrt(c) to the unit ball,
+    p = sqrt(c) x / (1 + sqrt(1 + c|x|^2)), so |p| = tanh(sqrt(c) d / 2) with d = dist0(x).
+    """
+    squared = _precise(x).pow(2).sum(-1, keepdim=True)
+    return (math.sqrt(c) * _precise(x) / (1.0 + torch.sqrt(1.0 + c * squared))).to(x.dtype)
+
+
+def poincare_radius(distance: torch.Tensor, *, c: float = 1.0) -> torch.Tensor:
+    """Radius in the unit Poincare ball of a point at hyperbolic `distance` from the origin: tanh(sqrt(c) d / 2).
+    (...) -> (...)."""
+    return torch.tanh(math.sqrt(c) * distance / 2.0)

@@ -24,9 +24,9 @@ def lineage_matrix(parent_index: torch.Tensor) -> torch.Tensor:
     """related[i, j] is True when i is an ancestor of j (any depth).  (N,) -> (N, N) bool."""
     parent_index = _as_batch_index(parent_index)
     count = parent_index.shape[0]
-    related = torch.zeros(count, count, dtype=torch.bool)
+    related = torch.zeros(count, count, dtype=torch.bool, device=parent_index.device)
     ancestor = parent_index.clone()
-    children = torch.arange(count)
+    children = torch.arange(count, device=parent_index.device)
     for _ in range(count):  # at most N levels; stops as soon as every chain reached its root
         alive = ancestor >= 0
         if not alive.any():
@@ -47,11 +47,11 @@ def contrast_candidates(parent_index: torch.Tensor, image_index: torch.Tensor) -
     count = parent_index.shape[0]
     related = lineage_matrix(parent_index)
     same_image = image_index[:, None] == image_index[None, :]
-    excluded = related | related.T | torch.eye(count, dtype=torch.bool)
+    excluded = related | related.T | torch.eye(count, dtype=torch.bool, device=parent_index.device)
     candidates = same_image & ~excluded  # (N, N): row = child
     children = torch.nonzero(parent_index >= 0).squeeze(-1)
     candidates = candidates[children]
-    candidates[torch.arange(children.shape[0]), parent_index[children]] = True
+    candidates[torch.arange(children.shape[0], device=children.device), parent_index[children]] = True
     return children, candidates
 
 
@@ -61,7 +61,7 @@ def _contrastive(logits: torch.Tensor, children: torch.Tensor, candidates: torch
     if children.numel() == 0:
         return logits.sum() * 0.0
     masked = logits.masked_fill(~candidates, float("-inf"))
-    positive = logits[torch.arange(children.shape[0]), parent_index[children]]
+    positive = logits[torch.arange(children.shape[0], device=children.device), parent_index[children]]
     return (torch.logsumexp(masked, dim=-1) - positive).mean()
 
 

@@ -1,7 +1,11 @@
-"""Atomic writes: a temporary sibling first, then `os.replace`, so a crash leaves no half file.
+"""Atomic writes, the project's only way to write a file: a temporary sibling first, then `os.replace`,
+so a crash leaves no half file and the previous version stays until the new one is complete.
 
-`atomic_dir(path)` does the same for a whole output directory: the caller fills a temporary
-sibling directory, which replaces `path` only when the block finishes without an exception.
+Convention: temporary names are unique (`mkstemp`), hidden (`.NAME.XXXX`) and live in the target's
+folder (so the rename never crosses file systems). Finished files get the permissions a plain `open`
+would give (0666 minus the umask; folders 0777 minus the umask), not mkstemp's private 0600.
+`atomic_dir(path)` does the same for a whole output directory: the caller fills a temporary sibling
+directory, which replaces `path` only when the block finishes without an exception.
 """
 
 from __future__ import annotations
@@ -15,6 +19,12 @@ from pathlib import Path
 from typing import Any, Iterator
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary file path beside `path`; it is renamed to `path` on success."""
@@ -25,6 +35,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     temporary_path = Path(temporary)
     try:
         yield temporary_path
+        os.chmod(temporary_path, 0o666 & ~_umask())
         os.replace(temporary_path, path)
     finally:
         temporary_path.unlink(missing_ok=True)
@@ -43,6 +54,14 @@ def write_json(path: str | Path, value: Any) -> None:
     write_text(path, json.dumps(value, indent=2) + "\n")
 
 
+def save_torch(path: str | Path, value: Any) -> None:
+    """`torch.save(value)` to `path`, atomically."""
+    import torch
+
+    with atomic_path(path) as temporary:
+        torch.save(value, temporary)
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Yield an empty temporary directory beside `path`; it replaces `path` on success."""
@@ -51,9 +70,14 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     temporary = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         yield temporary
-        if path.exists():
-            shutil.rmtree(path)
+        os.chmod(temporary, 0o777 & ~_umask())
+        previous = None
+        if path.exists():  # moved aside (two renames), so the old outputs are never half-deleted
+            previous = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
+            os.replace(path, previous / path.name)
         os.replace(temporary, path)
+        if previous is not None:
+            shutil.rmtree(previous)
     finally:
         if temporary.exists():
             shutil.rmtree(temporary)

@@ -1,25 +1,30 @@
-"""Training of the hyperbolic auto-encoder over per-image hierarchies.
+"""The auto-encoder stage: training the hyperbolic auto-encoder over per-image hierarchies.
 
 Convention: one `ImageHierarchy` per image: `features (N, F)` language features of its masks and
 `parent_index (N,)` the immediate parent of each mask within the image (-1 for roots). A batch holds
 `images_per_batch` whole images; negatives never cross images (`hyperbolic.losses`). The optimiser and
 schedule are the authors' (AdamW + OneCycleLR stepped every batch); the state with the lowest epoch
 loss is kept. The same hierarchies, config and seed give the same weights on the same machine.
+`train_run_autoencoder` is the stage over a run: it trains on RUN/preprocess's train masks and stores the
+model and every mask's latent and extrapolated target (RUN/autoencoder); when the stored auto-encoder's
+stamp says it was made from the same masks and settings, it is reused instead.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 from tqdm.auto import tqdm
 
 from hyperbolic import losses
 from hyperbolic.autoencoder import AutoencoderSpec, HyperbolicAutoencoder
-from openhype.config import AutoencoderConfig
+from openhype.config import AutoencoderConfig, to_dict
 from openhype.errors import InputError
+from openhype.latents import compute_mask_latents
+from openhype.run_store import RunStore, stamp_key
 
 
 @dataclasses.dataclass
@@ -127,3 +132,33 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
         model.load_state_dict(best_state)
     model.eval()
     return AutoencoderTrainingResult(model, epoch_losses, best_epoch, seconds_per_epoch)
+
+
+def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, dict[str, str]]:
+    """The stamp key of the run's auto-encoder under `config`, and its inputs (the preprocess digest)."""
+    preprocess = store.preprocess_stamp()
+    if preprocess is None:
+        raise InputError(f"{store.preprocess_dir}: missing or unfinished; run `openhype preprocess SCENE "
+                         f"{store.root}` first")
+    inputs = {"preprocess": preprocess.digest}
+    return stamp_key(to_dict(config), inputs), inputs
+
+
+def train_run_autoencoder(store: RunStore, config: AutoencoderConfig, progress: bool = True,
+                          force: bool = False) -> dict[str, Any]:
+    """Train (or reuse) the run's auto-encoder; returns a summary (images, masks, best loss and epoch,
+    seconds per epoch, reused)."""
+    key, inputs = autoencoder_key(store, config)
+    current = store.autoencoder_stamp()
+    if not force and current is not None and current.key == key:
+        return {**current.info, "reused": True}
+    mask_data = store.mask_data(splits=("train",))
+    hierarchies = [ImageHierarchy(record.features, record.tree.parent) for record in mask_data.train if len(record)]
+    result = train_autoencoder(hierarchies, config, progress=progress)
+    latents = compute_mask_latents(result.model, [r.name for r in mask_data.train],
+                                   [r.features for r in mask_data.train])
+    summary = {"images": len(hierarchies), "masks": len(latents.latents), "best_loss": min(result.epoch_losses),
+               "best_epoch": result.best_epoch, "seconds_per_epoch": result.seconds_per_epoch}
+    metadata = {"encoder": mask_data.encoder_name, "epoch_losses": result.epoch_losses, **summary}
+    store.save_autoencoder(result.model, metadata, latents, key, inputs, summary)
+    return {**summary, "reused": False}

@@ -5,9 +5,11 @@ auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/f
 A row is a field with the full method (hyperbolic targets extrapolated to the boundary, geodesic loss,
 softmax aggregation), an ablation of one of those choices, or the 2D baseline (no 3D field). Metrics are
 averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
-Each finished unit of work (the auto-encoder, a field or ablation with its rows, the 2D baseline) is
-recorded in `OUT/seed-S/compare/UNIT.json` with the config it ran under, so a compare that is killed
-keeps what it finished, and running it again with the same settings redoes only the rest.
+Each finished unit of work (a field or ablation with its rows, the 2D baseline) is recorded in
+`OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the config it ran under and the
+digest of the auto-encoder it used, so a compare that is killed keeps what it finished, and running it
+again with the same settings redoes only the rest. Preprocessing and the auto-encoder are reused through
+their own stamps.
 """
 
 from __future__ import annotations
@@ -20,11 +22,15 @@ from typing import Any, Callable
 import numpy as np
 
 from openhype import atomic
+from openhype.autoencoder_training import train_run_autoencoder
 from openhype.config import Config, to_dict
+from openhype.data import load_scene
 from openhype.errors import InputError
-from openhype.pipeline import Run, evaluate_baseline_2d, evaluate_run, train_run_autoencoder, train_run_field
-from openhype.run_dir import RunPaths
-from representations.base import registered_fields
+from openhype.evaluation import evaluate_baseline_2d, evaluate_field
+from openhype.preprocess import preprocess
+from openhype.run_store import BASELINE_2D, RunStore
+from openhype.training import train_run_field
+from representations.registry import registered_fields
 
 # ablation name -> training-config change (None: an aggregation ablation, no retraining)
 TRAINING_ABLATIONS = {"no-extrapolation": {"target": "latent"}, "tangent-mse": {"feature_loss": "tangent_mse"}}
@@ -57,45 +63,45 @@ def _check(fields: list[str], ablations: list[str]) -> None:
         raise InputError(f"--ablations: unknown {', '.join(unknown)} (choose from {', '.join(ABLATIONS)})")
 
 
-def _seed_run(out: Path, config: Config, seed: int) -> Run:
-    preprocess = dataclasses.replace(config.preprocess, label_noise_seed=seed)
-    return Run(RunPaths(out / f"seed-{seed}"), dataclasses.replace(config, preprocess=preprocess))
+def _seed_config(config: Config, seed: int) -> Config:
+    preprocess_config = dataclasses.replace(config.preprocess, label_noise_seed=seed)
+    return dataclasses.replace(config, preprocess=preprocess_config)
 
 
 def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], ablations: list[str],
                 baseline: bool = True, seeds: int = 1, progress: bool = True) -> dict[str, Any]:
     """Run every row for every seed; write OUT/compare.json and OUT/compare.md; return the table."""
-    from openhype.data import load_scene
-    from openhype.preprocess import preprocess
-    from openhype.verbs.common import write_resolved_config
-
     _check(fields, ablations)
     if seeds < 1:
         raise InputError(f"--seeds: must be at least 1, got {seeds}")
     scene = load_scene(scene_path)
     aggregations = ("softmax",) + tuple(AGGREGATION_ABLATIONS[a] for a in ablations if a in AGGREGATION_ABLATIONS)
     per_seed: dict[str, list[dict[str, Any]]] = {}
+    encoder = None
     for seed in range(seeds):
-        run = _seed_run(out, config, seed)
-        masks_key = preprocess(scene, run.paths, run.config.preprocess, progress=progress).cache_key
-        write_resolved_config(run.paths, run.config)
-        _recorded(run, "autoencoder", (), masks_key, lambda: _trained_autoencoder(run, progress))
-        rows: dict[str, dict] = {}
-        for kind in fields:
-            rows.update(_recorded(run, kind, aggregations, masks_key,
-                                  lambda: _field_rows(run, kind, aggregations, progress)))
-            for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
-                train_config = dataclasses.replace(run.config.train, **TRAINING_ABLATIONS[ablation])
-                variant_run = run.with_config(dataclasses.replace(run.config, train=train_config))
-                rows.update(_recorded(variant_run, f"{kind}-{ablation}", ("softmax",), masks_key,
-                                      lambda: _field_rows(variant_run, kind, ("softmax",), progress, ablation)))
-        if baseline:
-            rows.update(_recorded(run, "2d-baseline", aggregations, masks_key, lambda: {
-                _row_label("2D baseline", name): row_metrics(results)
-                for name, results in evaluate_baseline_2d(run, aggregations, progress).items()}))
+        store, seed_config = RunStore(out / f"seed-{seed}"), _seed_config(config, seed)
+        with store.lock("compare"):
+            preprocess(scene, store, seed_config.preprocess, progress=progress)
+            store.save_config(seed_config)
+            train_run_autoencoder(store, seed_config.autoencoder, progress=progress)
+            rows: dict[str, dict] = {}
+            for kind in fields:
+                rows.update(_recorded(store, seed_config, kind, aggregations,
+                                      lambda: _field_rows(store, seed_config, kind, aggregations, progress)))
+                for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
+                    train_config = dataclasses.replace(seed_config.train, **TRAINING_ABLATIONS[ablation])
+                    variant_config = dataclasses.replace(seed_config, train=train_config)
+                    rows.update(_recorded(store, variant_config, store.field_name(kind, ablation), ("softmax",),
+                                          lambda: _field_rows(store, variant_config, kind, ("softmax",), progress,
+                                                              ablation)))
+            if baseline:
+                rows.update(_recorded(store, seed_config, BASELINE_2D, aggregations, lambda: {
+                    _row_label("2D baseline", name): row_metrics(results)
+                    for name, results in evaluate_baseline_2d(store, seed_config, aggregations, progress).items()}))
+        encoder = store.mask_data(splits=()).encoder_name
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
-    table = {"scene": str(scene_path), "seeds": seeds, "encoder": run.mask_data.encoder_name,
+    table = {"scene": str(scene_path), "seeds": seeds, "encoder": encoder,
              "rows": [{"name": name, **_mean_std(values)} for name, values in per_seed.items()],
              "per_seed": per_seed}
     atomic.write_json(out / "compare.json", table)
@@ -107,40 +113,29 @@ def _row_label(base: str, aggregation: str) -> str:
     return base if aggregation == "softmax" else f"{base} ({aggregation} aggregation)"
 
 
-def _trained_autoencoder(run: Run, progress: bool) -> dict[str, dict]:
-    """Train the seed's auto-encoder; no rows (its record only says these settings' model is trained)."""
-    train_run_autoencoder(run, progress=progress)
-    return {}
-
-
-def _field_rows(run: Run, kind: str, aggregations: tuple[str, ...], progress: bool,
+def _field_rows(store: RunStore, config: Config, kind: str, aggregations: tuple[str, ...], progress: bool,
                 variant: str | None = None) -> dict[str, dict]:
-    """Train field `kind` (or its ablation `variant`) and evaluate it: one row per aggregation."""
-    train_run_field(run, kind, progress=progress, variant=variant)
+    """Train field `kind` (or its ablation `variant`) and evaluate it: one row per aggregation. The unit's
+    record is stale here, so a finished field of other settings is replaced (`force`)."""
+    train_run_field(store, config, kind, variant=variant, progress=progress, force=True)
     base = kind if variant is None else f"{kind} ({variant})"
     return {_row_label(base, name): row_metrics(results)
-            for name, results in evaluate_run(run, kind, aggregations, progress, variant).items()}
+            for name, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
 
 
-def _recorded(run: Run, unit: str, aggregations: tuple[str, ...], masks_key: str,
+def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[str, ...],
               compute: Callable[[], dict[str, dict]]) -> dict[str, dict]:
-    """The rows of one unit of work: recorded ones when RUN/compare/UNIT.json was written under the same
-    config, aggregations and preprocessed masks (and, for rows, the same auto-encoder), else computed now
-    and recorded."""
-    record_path = run.paths.root / "compare" / f"{unit}.json"
-    autoencoder = run.paths.autoencoder_checkpoint
-    key = {"config": json.loads(json.dumps(to_dict(run.config), default=str)), "aggregations": list(aggregations),
-           "masks": masks_key,
-           "autoencoder_mtime_ns": None if unit == "autoencoder" or not autoencoder.exists()
-           else autoencoder.stat().st_mtime_ns}
-    try:
-        recorded = json.loads(record_path.read_text())
-        if recorded["key"] == key:
-            return dict(recorded["rows"])
-    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError):
-        pass  # no usable record: compute
+    """The rows of one unit of work: recorded ones when its record was written under the same config,
+    aggregations and auto-encoder (whose stamp covers the preprocessed masks), else computed now and
+    recorded."""
+    autoencoder = store.autoencoder_stamp()
+    key = {"config": json.loads(json.dumps(to_dict(config), default=str)), "aggregations": list(aggregations),
+           "autoencoder": autoencoder.digest if autoencoder else None}
+    recorded = store.compare_record(unit)
+    if recorded is not None and recorded.get("key") == key and isinstance(recorded.get("rows"), dict):
+        return dict(recorded["rows"])
     rows = compute()
-    atomic.write_json(record_path, {"key": key, "rows": rows})
+    store.save_compare_record(unit, {"key": key, "rows": rows})
     return dict(rows)
 
 

@@ -1,9 +1,13 @@
-"""Run configuration: YAML files loaded into nested dataclasses.
+"""Run configuration: YAML files loaded into nested dataclasses, checked completely when loaded.
 
 Convention: every section is a dataclass with defaults, so an empty YAML file is a valid config.
-An unknown key (in a file or in `--set section.key=value`) is an error that names the key. Values of
-`--set` are parsed as YAML scalars/lists and checked against the field's type. Every run writes its
-resolved config as `RUN/config.yaml` (see `openhype.run_dir`).
+Loading checks every value before any work starts, with one message naming the key, the value and
+what is allowed: an unknown key or a duplicate YAML key; a value of the wrong type; a choice outside its
+`Literal`; a number outside its declared domain (`representations.settings.setting`); a non-finite
+float (always refused). Values of `--set` are parsed as YAML scalars/lists. `field` has one section per
+registered field kind (`representations.base.FIELD_REGISTRY`), each that kind's own config class, so a
+new kind brings its settings without a change here. Only valid configs are written (`RUN/config.yaml`
+by the run store).
 """
 
 from __future__ import annotations
@@ -13,101 +17,148 @@ import math
 import types
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
 from openhype.errors import InputError
-from representations.nerf.config import NerfConfig
-from representations.splat.config import SplatConfig
+from representations.registry import field_config_class, registered_fields
+from representations.settings import describe, setting, violates
+
+Device = Literal["auto", "cpu", "cuda"]
 
 
 @dataclasses.dataclass
 class SynthConfig:
     """The procedural scene generator."""
 
-    seed: int = 0
-    train_views: int = 48
-    test_views: int = 12
-    width: int = 192
-    height: int = 144
-    horizontal_fov_deg: float = 70.0
-    surface_points: int = 30000  # coloured surface samples for splat initialisation
-    object_point_share: float = 0.6  # share of them on the furniture (the rest on floor and walls)
+    seed: int = setting(0, minimum=0)
+    train_views: int = setting(48, minimum=1, maximum=10000)
+    test_views: int = setting(12, minimum=1, maximum=10000)
+    width: int = setting(192, minimum=8, maximum=4096)
+    height: int = setting(144, minimum=8, maximum=4096)
+    horizontal_fov_deg: float = setting(70.0, above=0, below=180)
+    surface_points: int = setting(30000, minimum=1, maximum=10_000_000)  # coloured samples for splat initialisation
+    object_point_share: float = setting(0.6, minimum=0, maximum=1)  # share on the furniture (the rest: floor, walls)
     # A prompt is listed in a test view when its region covers this share of the image's pixels
     # (28 px at 192x144), so the threshold scales with the resolution.
-    min_prompt_area: float = 0.001
+    min_prompt_area: float = setting(0.001, minimum=0, maximum=1)
 
 
 @dataclasses.dataclass
 class PreprocessConfig:
     """Masks, containment trees and crop features."""
 
-    masks: str = "gt"  # gt | classical | sam
-    encoder: str = "label"  # label | openclip
+    masks: Literal["gt", "classical", "sam"] = "gt"
+    encoder: Literal["label", "openclip"] = "label"
     sam_checkpoint: str | None = None
-    sam_model_type: str = "vit_h"
-    openclip_model: str = "ViT-B-16"
+    sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
+    openclip_model: str = setting("ViT-B-16", nonempty=True)
     openclip_checkpoint: str | None = None
     # Label encoder: noise calibrated so the mean cosine similarity of a mask feature to its own
-    # description is `label_target_similarity` (CLIP's image-text range; see DESIGN.md).
-    label_target_similarity: float = 0.32
-    label_noise_sigma: float | None = None  # set to override the calibration
-    label_noise_seed: int = 0
-    min_mask_pixels: int = 20
-    device: str = "auto"  # auto | cpu | cuda: where OpenCLIP runs
+    # description is `label_target_similarity` (CLIP's image-text range; DESIGN.md, "The label encoder").
+    label_target_similarity: float = setting(0.32, above=0, maximum=1)
+    label_noise_sigma: float | None = setting(None, minimum=0)  # set to override the calibration
+    label_noise_seed: int = setting(0, minimum=0)
+    min_mask_pixels: int = setting(20, minimum=1)
+    device: Device = "auto"  # where OpenCLIP runs
 
 
 @dataclasses.dataclass
 class AutoencoderConfig:
     """The hyperbolic auto-encoder and its training (constants from the authors' release)."""
 
-    hidden_dims: tuple[int, ...] = (512, 256, 128, 64)
-    latent_dim: int = 32
-    curvature: float = 1.0
-    temperature: float = 0.2
-    epochs: int = 300
-    images_per_batch: int = 10
-    lr: float = 2e-4
-    max_lr: float = 2e-3
-    weight_decay: float = 1e-4
-    div_factor: float = 10.0
-    final_div_factor: float = 1000.0
-    pct_start: float = 0.05
-    seed: int = 0
+    hidden_dims: tuple[int, ...] = setting((512, 256, 128, 64), minimum=1, nonempty=True)
+    latent_dim: int = setting(32, minimum=2)
+    curvature: float = setting(1.0, above=0)
+    temperature: float = setting(0.2, above=0)
+    epochs: int = setting(300, minimum=1)
+    images_per_batch: int = setting(10, minimum=1)
+    lr: float = setting(2e-4, above=0)
+    max_lr: float = setting(2e-3, above=0)
+    weight_decay: float = setting(1e-4, minimum=0)
+    div_factor: float = setting(10.0, above=0)
+    final_div_factor: float = setting(1000.0, above=0)
+    pct_start: float = setting(0.05, above=0, below=1)
+    seed: int = setting(0, minimum=0)
 
 
-@dataclasses.dataclass
 class FieldConfig:
-    """Which scene representation, and the settings of each."""
+    """Which scene representation, and the settings of every registered kind.
 
-    kind: str = "splat"  # any registered field: splat | nerf
-    splat: SplatConfig = dataclasses.field(default_factory=SplatConfig)
-    nerf: NerfConfig = dataclasses.field(default_factory=NerfConfig)
+    `kind` names the field to train; `FieldConfig.of(kind)` (or the attribute `field.splat`,
+    `field.nerf`, ...) is that kind's config dataclass. YAML layout: `field: {kind: splat, splat: {...},
+    nerf: {...}}`; a kind left out has its defaults.
+    """
+
+    def __init__(self, kind: str = "splat", **settings: Any):
+        if kind not in registered_fields():
+            raise InputError(f"field.kind: unknown {kind!r} (registered: {', '.join(registered_fields())})")
+        self.kind = kind
+        self._settings = {name: settings.get(name) or field_config_class(name)() for name in registered_fields()}
+
+    def of(self, kind: str) -> Any:
+        if kind not in self._settings:
+            raise InputError(f"field.kind: unknown {kind!r} (registered: {', '.join(sorted(self._settings))})")
+        return self._settings[kind]
+
+    def __getattr__(self, name: str) -> Any:
+        settings = self.__dict__.get("_settings", {})
+        if name in settings:
+            return settings[name]
+        raise AttributeError(name)
+
+    def replace(self, kind: str, **changes: Any) -> "FieldConfig":
+        """A copy with `changes` applied to `kind`'s settings."""
+        other = FieldConfig(self.kind, **self._settings)
+        other._settings[kind] = dataclasses.replace(self._settings[kind], **changes)
+        return other
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, FieldConfig) and (self.kind, self._settings) == (other.kind, other._settings)
+
+    def __repr__(self) -> str:
+        return f"FieldConfig(kind={self.kind!r}, {self._settings!r})"
+
+    @classmethod
+    def from_mapping(cls, data: dict, where: str) -> "FieldConfig":
+        names = set(registered_fields())
+        unknown = sorted(set(data) - names - {"kind"})
+        if unknown:
+            raise InputError(f"{where}: unknown key {where}.{unknown[0]} (known: kind, {', '.join(sorted(names))})")
+        kind = _coerce(data.get("kind", "splat"), str, f"{where}.kind")
+        settings = {name: _from_dict(field_config_class(name), data[name], f"{where}.{name}")
+                    for name in names if name in data}
+        return cls(kind, **settings)
+
+    def to_mapping(self) -> dict:
+        return {"kind": self.kind, **{name: to_dict(value) for name, value in self._settings.items()}}
 
 
 @dataclasses.dataclass
 class TrainConfig:
     """The shared field-training loop (defaults sized for the demo on a 2-core CPU)."""
 
-    steps: int = 1500
-    feature_loss_weight: float = 0.05
-    target: str = "extrapolated"  # extrapolated | latent (ablation: no extrapolation)
-    feature_loss: str = "geodesic"  # geodesic | tangent_mse (ablation)
-    checkpoint_every: int = 500
-    seed: int = 0
+    steps: int = setting(1500, minimum=1)
+    feature_loss_weight: float = setting(0.05, minimum=0)
+    target: Literal["extrapolated", "latent"] = "extrapolated"  # latent: no extrapolation (ablation)
+    feature_loss: Literal["geodesic", "tangent_mse"] = "geodesic"
+    checkpoint_every: int = setting(500, minimum=1)
+    seed: int = setting(0, minimum=0)
+    device: Device = "auto"  # auto: CUDA when available
 
 
 @dataclasses.dataclass
 class QueryConfig:
     """Geodesic traversal and the evaluation protocol."""
 
-    steps: int = 20
-    aggregation: str = "softmax"  # softmax | max | mean | sum
-    canonical_phrases: tuple[str, ...] = ("object", "things", "stuff", "texture")
-    relevancy_temperature: float = 10.0
-    threshold: float = 0.4
-    decode_batch: int = 65536
+    steps: int = setting(20, minimum=1, maximum=1000)
+    aggregation: Literal["softmax", "max", "mean", "sum"] = "softmax"
+    canonical_phrases: tuple[str, ...] = setting(("object", "things", "stuff", "texture"), nonempty=True)
+    relevancy_temperature: float = setting(10.0, above=0)
+    threshold: float = setting(0.4, minimum=0, maximum=1)
+    decode_batch: int = setting(65536, minimum=1)
+    device: Device = "auto"  # auto: CUDA when available
 
 
 @dataclasses.dataclass
@@ -122,20 +173,23 @@ class Config:
     query: QueryConfig = dataclasses.field(default_factory=QueryConfig)
 
 
+# ------------------------------------------------------------------------------------- checking
 def _float_from_text(text: str, where: str) -> float:
     """YAML 1.1 (PyYAML) reads 3e-2 without a dot as a string; such a number is still a number."""
     try:
-        number = float(text)
+        return float(text)
     except ValueError:
         raise InputError(f"{where}: expected a number, got {text!r}") from None
-    if math.isnan(number):
-        raise InputError(f"{where}: expected a number, got {text!r}")
-    return number
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
     """Check `value` against a field annotation, converting lists to tuples and ints to floats."""
     origin = typing.get_origin(annotation)
+    if origin is Literal:
+        choices = typing.get_args(annotation)
+        if value not in choices:
+            raise InputError(f"{where}: {value!r} is not one of {', '.join(map(str, choices))}")
+        return value
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(annotation)
         if value is None and type(None) in options:
@@ -153,8 +207,19 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise InputError(f"{where}: expected a list, got {value!r}")
         args = typing.get_args(annotation)
-        item_type = args[0] if args else Any
-        return tuple(_coerce(item, item_type, where) for item in value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            item_types = [args[0]] * len(value)
+        elif args:
+            if len(value) != len(args):
+                raise InputError(f"{where}: expected a list of {len(args)} values, got {value!r}")
+            item_types = list(args)
+        else:
+            item_types = [Any] * len(value)
+        return tuple(_coerce(item, item_type, where) for item, item_type in zip(value, item_types))
+    if annotation is FieldConfig:
+        if not isinstance(value, dict):
+            raise InputError(f"{where}: expected a mapping, got {value!r}")
+        return FieldConfig.from_mapping(value, where)
     if dataclasses.is_dataclass(annotation):
         if not isinstance(value, dict):
             raise InputError(f"{where}: expected a mapping, got {value!r}")
@@ -164,6 +229,8 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             value = _float_from_text(value, where)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise InputError(f"{where}: {value!r} is not allowed (a finite number is needed)")
         return float(value)
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -181,19 +248,26 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
 
 
 def _from_dict(cls: type, data: dict, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise InputError(f"{where or 'config'}: expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise InputError(f"{where}: unknown key {where + '.' if where else ''}{unknown[0]} "
-                         f"(known: {', '.join(sorted(names))})")
+        raise InputError(f"{where or 'config'}: unknown key {where + '.' if where else ''}{unknown[0]} "
+                         f"(known: {', '.join(sorted(fields))})")
     base = cls()
     kwargs = {}
-    for name in names:
-        if name in data:
-            kwargs[name] = _coerce(data[name], hints[name], f"{where}.{name}" if where else name)
-        else:
+    for name, field in fields.items():
+        key = f"{where}.{name}" if where else name
+        if name not in data:
             kwargs[name] = getattr(base, name)
+            continue
+        value = _coerce(data[name], hints[name], key)
+        domain = field.metadata.get("domain")
+        if domain and value is not None and violates(value, domain):
+            raise InputError(f"{key}: {data[name]!r} is out of range (allowed: {describe(domain)})")
+        kwargs[name] = value
     return cls(**kwargs)
 
 
@@ -203,7 +277,7 @@ def section_from_dict(cls: type, data: dict, where: str = "") -> Any:
 
 
 def config_from_dict(data: dict | None) -> Config:
-    """A `Config` from nested mappings; unknown keys raise `InputError`."""
+    """A `Config` from nested mappings; anything invalid raises `InputError` naming the key."""
     return _from_dict(Config, data or {}, "")
 
 
@@ -211,6 +285,8 @@ def to_dict(config: Any) -> dict:
     """Nested plain mappings (tuples as lists), ready for YAML."""
 
     def plain(value: Any) -> Any:
+        if isinstance(value, FieldConfig):
+            return value.to_mapping()
         if dataclasses.is_dataclass(value):
             return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
         if isinstance(value, (list, tuple)):
@@ -218,6 +294,49 @@ def to_dict(config: Any) -> dict:
         return value
 
     return plain(config)
+
+
+# ---------------------------------------------------------------------------------------- YAML
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, but a key given twice in one mapping is an error (not the last one wins)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """YAML text -> Python values; `InputError` naming `where` when it is not valid YAML."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as error:
+        raise InputError(f"{where}: not valid YAML ({' '.join(str(error).split())})") from None
+
+
+def read_yaml_file(path: str | Path) -> dict:
+    """A YAML file whose top level is a mapping (empty file: {}); `InputError` naming the file otherwise."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a config file")
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: config file not found") from None
+    except OSError as error:
+        raise InputError(f"{path}: cannot read ({error.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (a YAML config is UTF-8 text)") from None
+    loaded = parse_yaml(text, str(path))
+    if loaded is not None and not isinstance(loaded, dict):
+        raise InputError(f"{path}: the top level must be a mapping of sections, got {type(loaded).__name__}")
+    return loaded or {}
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
@@ -234,10 +353,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise InputError(f"--set {item!r}: {part} is not a section")
-        try:
-            node[parts[-1]] = yaml.safe_load(raw)
-        except yaml.YAMLError as error:
-            raise InputError(f"--set {item!r}: cannot parse value ({error})") from None
+        node[parts[-1]] = parse_yaml(raw, f"--set {item!r}")
     return data
 
 
@@ -246,16 +362,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     """Resolve a config: defaults < `base` mapping < YAML file at `path` < `overrides`."""
     data: dict = to_dict(Config()) if base is None else base
     if path is not None:
-        path = Path(path)
-        try:
-            loaded = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: config file not found") from None
-        except yaml.YAMLError as error:
-            raise InputError(f"{path}: not valid YAML ({error})") from None
-        if loaded is not None and not isinstance(loaded, dict):
-            raise InputError(f"{path}: the top level must be a mapping")
-        data = merge_mappings(data, loaded or {})
+        data = merge_mappings(data, read_yaml_file(path))
     data = apply_overrides(data, list(overrides or []))
     return config_from_dict(data)
 

@@ -1,116 +1,186 @@
-"""The segmentation and localisation protocol of the authors' release, with filters scaled to the image.
+"""The evaluation stage: every annotated prompt of every test view, scored by the protocol.
 
-Convention: relevancy maps are `(H, W)` float arrays; masks `(H, W)` bool; boxes `(x0, y0, x1, y1)`
-inclusive pixel coordinates. IoU and accuracy are reported in percent.
-
-The release's filters (30x30 box, 7x7 mode) were set for ~979 px wide images; on small synthetic
-views they would erase thin parts, so both scale with the width (size * W / 979, at least 1) and the
-sizes used go into the protocol card (DESIGN.md). Filters extend the border pixels (`nearest`).
+Convention: one loop (`evaluate_views`) serves every source of per-view tangent maps: a trained field
+(rendered) and the 2D baseline (the test views' own masks, no 3D field). A view is decoded once and
+all its prompts are scored from that (a decoded view holds H*W*T features, so views are taken one at
+a time). The result of each aggregation is one `results.json` mapping (DESIGN.md, "results.json"),
+stored per field by the run store; it names the artifacts it was computed from (`made_from`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import time
+from typing import Any, Callable
 
 import numpy as np
-from scipy import ndimage
+import torch
+from tqdm.auto import tqdm
 
-from openhype.config import QueryConfig
+from hyperbolic import lorentz
+from openhype.config import Config
+from openhype.data import Frame, Scene
+from openhype.device import resolve_device
+from openhype.errors import InputError
+from openhype.image_metrics import psnr
+from openhype.mask_data import ImageMasks
+from openhype.protocol import Protocol, hit, iou, localisation_peaks, segment, summarise
+from openhype.query import DecodedView, QueryEngine, aggregate, engine_for
+from openhype.run_store import BASELINE_2D, RunStore
+from representations.base import SceneField
 
-REFERENCE_WIDTH = 979
-REFERENCE_BOX = 30
-REFERENCE_MODE = 7
-
-
-@dataclasses.dataclass(frozen=True)
-class Protocol:
-    steps: int
-    aggregation: str
-    canonical_phrases: tuple[str, ...]
-    relevancy_temperature: float
-    threshold: float
-    box_filter: int
-    mode_filter: int
-    image_width: int
-
-    @classmethod
-    def for_width(cls, width: int, query: QueryConfig) -> "Protocol":
-        def scaled(size: int) -> int:
-            return max(1, int(round(size * width / REFERENCE_WIDTH)))
-
-        return cls(query.steps, query.aggregation, tuple(query.canonical_phrases), query.relevancy_temperature,
-                   query.threshold, scaled(REFERENCE_BOX), scaled(REFERENCE_MODE), width)
-
-    def card(self) -> dict[str, Any]:
-        """Every constant used, for results.json."""
-        card = dataclasses.asdict(self)
-        card["canonical_phrases"] = list(self.canonical_phrases)
-        card.update({
-            "geodesic_span": 11.1, "boundary_radius": "asinh(2^15)",
-            "filter_scaling": f"size * W / {REFERENCE_WIDTH}, at least 1 (reference {REFERENCE_BOX}x{REFERENCE_BOX} "
-                              f"box, {REFERENCE_MODE}x{REFERENCE_MODE} mode)",
-            "filter_border": "nearest",
-            "normalisation": "0.5 (R + box(R)); min-max (+1e-9); x2 - 1; clip [0, 1]",
-            "segmentation": f"normalised > {self.threshold}, then mode filter",
-            "localisation": "maximum pixel(s) of box(0.5 (R + box(R))); hit if one lies in the GT box (inclusive)",
-        })
-        return card
+# prompts scored together are limited so that their (M, H, W, T) relevancies stay near 256 MB
+_RELEVANCY_BUDGET = 1 << 26
 
 
-def _box(values: np.ndarray, size: int) -> np.ndarray:
-    return ndimage.uniform_filter(values.astype(np.float64), size=size, mode="nearest")
+@dataclasses.dataclass
+class ViewMaps:
+    """What a source gives for one test frame: the tangent map (H, W, D), the render (H, W, 3) in
+    [0, 1] or None, and the seconds it took to make the map."""
+
+    tangent_map: torch.Tensor
+    rgb: np.ndarray | None
+    seconds: float
 
 
-def smoothed(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """R' = 0.5 (R + box(R))."""
-    return 0.5 * (relevancy + _box(relevancy, protocol.box_filter))
+ViewSource = Callable[[Frame], ViewMaps]
 
 
-def normalised(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """Smoothed, min-max normalised, stretched to the upper half and clipped: (H, W) in [0, 1]."""
-    value = smoothed(relevancy, protocol)
-    value = value - value.min()
-    value = value / (value.max() + 1e-9)
-    return np.clip(value * 2.0 - 1.0, 0.0, 1.0)
+def score_view(engine: QueryEngine, scene: Scene, frame: Frame, decoded: DecodedView,
+               protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
+    """IoU and localisation hit of every annotated prompt of one test view, for each protocol (they
+    differ in aggregation); each prompt's step relevancy is computed once for all of them."""
+    if scene.synthetic is None:
+        raise InputError(f"{scene.root}: no prompt annotations (evaluation needs a synthetic scene)")
+    annotations = scene.synthetic.annotations(frame)
+    group = max(1, _RELEVANCY_BUDGET // max(1, decoded.decoded.shape[0] * decoded.decoded.shape[1]))
+    scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
+    for start in range(0, len(annotations), group):
+        chunk = annotations[start:start + group]
+        steps = engine.step_relevancies(decoded, [a.prompt for a in chunk])
+        for annotation, step_relevancy in zip(chunk, steps):
+            for name, protocol in protocols.items():
+                relevancy = aggregate(step_relevancy, protocol.aggregation).cpu().numpy()
+                scored[name].append({"prompt": annotation.prompt, "kind": annotation.kind, "view": frame.name,
+                                     "iou": iou(segment(relevancy, protocol), annotation.mask),
+                                     "hit": hit(localisation_peaks(relevancy, protocol), annotation.box)})
+    return scored
 
 
-def segment(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """The predicted mask of a relevancy map (threshold, then majority (mode) filter)."""
-    mask = normalised(relevancy, protocol) > protocol.threshold
-    if protocol.mode_filter > 1:
-        mask = _box(mask, protocol.mode_filter) > 0.5
-    return mask
+def protocols_for(engine: QueryEngine, width: int, aggregations: tuple[str, ...]) -> dict[str, Protocol]:
+    return {name: Protocol.for_width(width, dataclasses.replace(engine.config, aggregation=name))
+            for name in aggregations}
 
 
-def localisation_peaks(relevancy: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """(H, W) bool: the pixel(s) of maximum box-filtered smoothed relevancy. A flat map localises
-    nothing (every pixel would be a maximum and hit every box)."""
-    value = _box(smoothed(relevancy, protocol), protocol.box_filter)
-    if value.max() - value.min() <= 1e-9:
-        return np.zeros(value.shape, dtype=bool)
-    return value >= value.max() - 1e-12
+def _test_frames(scene: Scene) -> list[Frame]:
+    frames = scene.split("test")
+    if not frames:
+        raise InputError(f"{scene.root}: no test views to evaluate")
+    return frames
 
 
-def iou(prediction: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union in percent (0 when both are empty)."""
-    union = np.logical_or(prediction, truth).sum()
-    return 0.0 if union == 0 else 100.0 * float(np.logical_and(prediction, truth).sum()) / float(union)
+def evaluate_views(store: RunStore, config: Config, name: str, source: ViewSource,
+                   aggregations: tuple[str, ...], *, train_s: float | None = None, made_from: dict[str, str],
+                   extra: dict[str, Any], progress: bool = True) -> dict[str, dict[str, Any]]:
+    """results.json mappings (one per aggregation) of the tangent maps `source` gives for each test view.
+    PSNR is the mean over views that have a render; timings are per view in ms; `extra` keys are added
+    to every mapping, `made_from` names the artifacts beside the auto-encoder."""
+    engine = engine_for(store, config.query)
+    scene = store.scene()
+    frames = _test_frames(scene)
+    protocols = protocols_for(engine, frames[0].camera.width, aggregations)
+    prompts: dict[str, list] = {aggregation: [] for aggregation in aggregations}
+    psnrs, map_s, traversal_s, decoding_s = [], [], [], []
+    for frame in tqdm(frames, desc=f"eval {name}", unit="view", disable=not progress):
+        view = source(frame)
+        decoded = engine.decode_view(view.tangent_map)
+        if view.rgb is not None:
+            target = scene.load_image(frame).astype(np.float32) / 255.0
+            psnrs.append(psnr(torch.from_numpy(view.rgb), torch.from_numpy(target)))
+        map_s.append(view.seconds)
+        traversal_s.append(decoded.timings["traversal_s"])
+        decoding_s.append(decoded.timings["decoding_s"])
+        for aggregation, scored in score_view(engine, scene, frame, decoded, protocols).items():
+            prompts[aggregation] += scored
+    timings = {"query_ms_per_view": 1000 * float(np.mean(np.add(np.add(map_s, traversal_s), decoding_s))),
+               "render_ms_per_view": 1000 * float(np.mean(map_s)),
+               "traversal_ms_per_view": 1000 * float(np.mean(traversal_s)),
+               "decoding_ms_per_view": 1000 * float(np.mean(decoding_s))}
+    encoder = store.mask_data(splits=()).encoder_name
+    autoencoder = store.autoencoder_stamp()
+    made_from = {"autoencoder": autoencoder.digest if autoencoder else None, **made_from}
+    return {aggregation: {"field": name, "encoder": encoder, "protocol": protocols[aggregation].card(),
+                          "summary": summarise(prompts[aggregation]), "prompts": prompts[aggregation],
+                          "timings": {"train_s": train_s, **timings},
+                          "psnr": float(np.mean(psnrs)) if psnrs else None, **extra, "made_from": made_from}
+            for aggregation in aggregations}
 
 
-def hit(peaks: np.ndarray, box: tuple[int, int, int, int]) -> bool:
-    x0, y0, x1, y1 = box
-    return bool(peaks[y0:y1 + 1, x0:x1 + 1].any())
+def rendered_views(field: SceneField) -> ViewSource:
+    """A trained field's view source: render the frame, time it."""
+
+    @torch.no_grad()
+    def source(frame: Frame) -> ViewMaps:
+        started = time.perf_counter()
+        out = field.render(frame.camera)
+        seconds = time.perf_counter() - started
+        return ViewMaps(out.feature, out.rgb.clamp(0, 1).cpu().numpy(), seconds)
+
+    return source
 
 
-def summarise(prompts: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean IoU and accuracy (percent) overall and per prompt kind."""
-    summary = {}
-    for group in ("overall", "object", "part"):
-        chosen = [p for p in prompts if group == "overall" or p["kind"] == group]
-        summary[group] = {
-            "miou": float(np.mean([p["iou"] for p in chosen])) if chosen else float("nan"),
-            "acc": float(100.0 * np.mean([p["hit"] for p in chosen])) if chosen else float("nan"),
-            "count": len(chosen),
-        }
-    return summary
+def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | None = None,
+                   aggregations: tuple[str, ...] | None = None, progress: bool = True) -> dict[str, dict[str, Any]]:
+    """results.json contents for the trained field `kind` (or its `variant`), one per aggregation
+    (default: the config's)."""
+    name = store.field_name(kind, variant)
+    stamp = store.current_field_stamp(name)
+    field = store.load_field(name, resolve_device(config.query.device, "query.device"))
+    train_info = store.train_info(name)
+    extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss"),
+                       "steps": train_info.get("steps")}, "field_megabytes": field_megabytes(field)}
+    return evaluate_views(store, config, name, rendered_views(field), tuple(aggregations or (config.query.aggregation,)),
+                          train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
+                          progress=progress)
+
+
+def field_megabytes(field: SceneField) -> float:
+    """Size of the field's parameters and buffers in MB (its memory as a scene representation)."""
+    tensors = list(field.parameters()) + list(field.buffers())
+    return sum(t.numel() * t.element_size() for t in tensors) / 1e6
+
+
+@torch.no_grad()
+def baseline_2d_tangent_map(store: RunStore, record: ImageMasks) -> torch.Tensor:
+    """(H, W, D) tangent map of a test view WITHOUT a 3D field: each pixel takes the extrapolated latent of
+    the smallest test-view mask covering it (the same mask generator, encoder and auto-encoder); pixels no
+    mask covers get the zero vector (the origin). The paper's "2D" row."""
+    model = store.autoencoder()
+    height, width = record.mask_shape[1:]
+    tangent_map = torch.zeros(height, width, model.spec.latent_dim)
+    if len(record) == 0:
+        return tangent_map
+    device = next(model.parameters()).device
+    latents = model.encode(torch.from_numpy(record.features).float().to(device)).cpu()
+    targets = lorentz.to_boundary(lorentz.logmap0(latents, c=model.curvature), c=model.curvature)
+    smallest = torch.from_numpy(record.smallest_covering())
+    covered = smallest >= 0
+    tangent_map[covered] = targets[smallest[covered]]
+    return tangent_map
+
+
+def evaluate_baseline_2d(store: RunStore, config: Config, aggregations: tuple[str, ...] | None = None,
+                         progress: bool = True) -> dict[str, dict[str, Any]]:
+    """results.json contents of the 2D baseline on the test views."""
+    records = {record.name: record for record in store.mask_data(splits=("test",)).test}
+
+    def source(frame: Frame) -> ViewMaps:
+        if frame.name not in records:
+            raise InputError(f"{store.preprocess_dir}: no test-view masks for {frame.name}; run preprocess again")
+        started = time.perf_counter()
+        tangent_map = baseline_2d_tangent_map(store, records[frame.name])
+        return ViewMaps(tangent_map, None, time.perf_counter() - started)
+
+    return evaluate_views(store, config, BASELINE_2D, source, tuple(aggregations or (config.query.aggregation,)),
+                          made_from={"preprocess": store.preprocess_stamp().digest}, extra={"field_megabytes": None},
+                          progress=progress)

@@ -1,6 +1,6 @@
 """The containment tree of one image's masks, as the authors' release builds it.
 
-Procedure (`reference/official-code-facts.md`, "Hierarchy from masks"):
+Procedure (DESIGN.md, "Facts of the authors' release", hierarchy from masks):
 1. Every mask is cleaned by a 3x3 majority filter: a pixel stays set when >= 5 of the 9 pixels of its
    3x3 neighbourhood are set (pixels outside the image count as unset). Masks left with fewer than
    `min_area` pixels (default 1: empty ones) are dropped (the release would keep an empty mask; it has
@@ -31,19 +31,19 @@ MAJORITY_MIN_SET = 5  # of the 9 pixels of a 3x3 neighbourhood
 
 
 @dataclasses.dataclass
-class Hierarchy:
-    """Kept masks and their containment tree.
+class MaskTree:
+    """The containment tree of one image's K masks (indices in ascending-area order): the one record of
+    it, built here and stored with the image's masks (`openhype.mask_data`).
 
-    masks: (K, H, W) bool, ascending area, cleaned.
-    source_index: (K,) int64, position of each kept mask in the input.
     parents[k]: indices of all masks containing k, ascending area (parents[k][0] is the immediate one).
     children[k]: indices of all masks that k contains, ascending area.
     """
 
-    masks: np.ndarray
-    source_index: np.ndarray
     parents: list[list[int]]
     children: list[list[int]]
+
+    def __len__(self) -> int:
+        return len(self.parents)
 
     @property
     def parent(self) -> np.ndarray:
@@ -52,8 +52,21 @@ class Hierarchy:
 
     def as_tree(self) -> dict[int, dict[str, list[int]]]:
         """mask index -> {"parents": [...], "children": [...]}, the release's per-image storage."""
-        return {k: {"parents": list(self.parents[k]), "children": list(self.children[k])}
-                for k in range(len(self.parents))}
+        return {k: {"parents": list(self.parents[k]), "children": list(self.children[k])} for k in range(len(self))}
+
+
+@dataclasses.dataclass
+class Hierarchy:
+    """Kept masks and their containment tree.
+
+    masks: (K, H, W) bool, ascending area, cleaned.
+    source_index: (K,) int64, position of each kept mask in the input.
+    tree: the `MaskTree` of the kept masks.
+    """
+
+    masks: np.ndarray
+    source_index: np.ndarray
+    tree: MaskTree
 
 
 def majority_filter(masks: np.ndarray) -> np.ndarray:
@@ -117,8 +130,7 @@ def build_hierarchy(masks: np.ndarray, clean: bool = True, min_area: int = 1) ->
         for parent in plist:
             kept_children[parent].append(child)
     source = np.array([order[old] for old in kept], dtype=np.int64)
-    return Hierarchy(masks=cleaned[source], source_index=source, parents=kept_parents,
-                     children=kept_children)
+    return Hierarchy(masks=cleaned[source], source_index=source, tree=MaskTree(kept_parents, kept_children))
 
 
 def smallest_covering_mask(masks: np.ndarray) -> np.ndarray:

@@ -4,21 +4,19 @@ Convention: `MaskLatents` holds, for the train images of a run in preprocess ord
 all masks with `offsets` (image k's masks are rows offsets[k]:offsets[k+1]): `latents (M, D)` points on
 the hyperboloid (space components), `tangents (M, D)` their log at the origin, `targets (M, D)` the
 tangents pushed along their geodesic to the boundary radius (the paper's extrapolated targets).
-Stored as `RUN/autoencoder/latents.npz`.
+Stored as `RUN/autoencoder/latents.npz` by the run store (`openhype.run_store`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import io
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from hyperbolic import lorentz
 from hyperbolic.autoencoder import HyperbolicAutoencoder
-from openhype import atomic
 from openhype.errors import InputError
 
 
@@ -48,17 +46,27 @@ def compute_mask_latents(model: HyperbolicAutoencoder, image_names: list[str],
                        model.curvature)
 
 
-def save_mask_latents(path: str | Path, value: MaskLatents) -> None:
+def latents_to_bytes(value: MaskLatents) -> bytes:
+    """The .npz bytes of `value` (RUN/autoencoder/latents.npz; written by the run store)."""
     buffer = io.BytesIO()
     np.savez(buffer, image_names=np.array(value.image_names), offsets=value.offsets, latents=value.latents,
              tangents=value.tangents, targets=value.targets, curvature=np.float64(value.curvature))
-    atomic.write_bytes(path, buffer.getvalue())
+    return buffer.getvalue()
 
 
-def load_mask_latents(path: str | Path) -> MaskLatents:
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: missing; run `openhype train-ae` first")
-    with np.load(path) as data:
-        return MaskLatents([str(n) for n in data["image_names"]], data["offsets"], data["latents"],
-                           data["tangents"], data["targets"], float(data["curvature"]))
+def latents_from_bytes(data: bytes, where: str) -> MaskLatents:
+    """Parse `latents_to_bytes` output; `InputError` naming `where` when it is damaged."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+            value = MaskLatents([str(n) for n in arrays["image_names"]], arrays["offsets"], arrays["latents"],
+                                arrays["tangents"], arrays["targets"], float(arrays["curvature"]))
+    except (OSError, KeyError, ValueError, EOFError) as error:
+        raise InputError(f"{where}: not a readable latents file ({type(error).__name__}); run "
+                         "`openhype train-ae RUN` again") from None
+    rows = len(value.latents)
+    if not (value.tangents.shape == value.targets.shape == value.latents.shape and len(value.offsets) >= 1
+            and int(value.offsets[-1]) == rows and len(value.image_names) == len(value.offsets) - 1):
+        raise InputError(f"{where}: inconsistent array shapes; run `openhype train-ae RUN` again")
+    if not (np.isfinite(value.latents).all() and np.isfinite(value.targets).all()):
+        raise InputError(f"{where}: contains NaN or infinite values; run `openhype train-ae RUN` again")
+    return value

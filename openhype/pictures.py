@@ -19,6 +19,10 @@ from PIL import Image
 
 from hyperbolic import lorentz
 from openhype import atomic
+from openhype.config import Config
+from openhype.errors import InputError
+from openhype.query import engine_for, query_view
+from openhype.run_store import RunStore
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
@@ -85,7 +89,7 @@ def step_radii(steps: int, curvature: float = 1.0) -> np.ndarray:
     """(steps,) nominal distance to the origin of each geodesic sample, boundary (finest) first.
 
     Measured on `hyperbolic.lorentz.geodesic_to_origin` of a boundary point, so the labels follow the
-    query's sampling exactly (k * 11.1 / (steps sqrt(c)), the outermost clamped to the boundary). Per pixel
+    query's sampling exactly (k * GEODESIC_SPAN / (steps sqrt(c)), the outermost clamped to the boundary). Per pixel
     the first radius reaching the pixel's own point is that point, so these are nominal values.
     """
     boundary_point = lorentz.expmap0(torch.tensor([lorentz.BOUNDARY_RADIUS / np.sqrt(curvature)],
@@ -150,22 +154,14 @@ def geodesic_strip(rgb: np.ndarray, step_relevancy: np.ndarray, final: np.ndarra
     return figure_to_array(figure)
 
 
-def poincare_ball(points: np.ndarray, curvature: float = 1.0) -> np.ndarray:
-    """Lorentz space components (..., D) -> the unit Poincare ball (..., D).
-
-    With x_t = sqrt(1/c + |x|^2) the ball of radius 1/sqrt(c) is x / (1 + sqrt(c) x_t); scaled by sqrt(c)
-    to the unit ball: p = sqrt(c) x / (1 + sqrt(1 + c |x|^2)), so |p| = tanh(sqrt(c) d / 2) with d the
-    hyperbolic distance to the origin.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    squared = (points**2).sum(-1, keepdims=True)
-    return np.sqrt(curvature) * points / (1.0 + np.sqrt(1.0 + curvature * squared))
-
-
 def origin_distances(points: np.ndarray, curvature: float = 1.0) -> np.ndarray:
-    """(..., D) space components -> (...) hyperbolic distance to the origin, asinh(sqrt(c)|x|)/sqrt(c)."""
-    norms = np.linalg.norm(np.asarray(points, dtype=np.float64), axis=-1)
-    return np.arcsinh(np.sqrt(curvature) * norms) / np.sqrt(curvature)
+    """(..., D) space components -> (...) hyperbolic distance to the origin (`hyperbolic.lorentz.dist0`)."""
+    return lorentz.dist0(torch.as_tensor(np.asarray(points, dtype=np.float64)), c=curvature).numpy()
+
+
+def disk_radius(distance: np.ndarray, curvature: float = 1.0) -> np.ndarray:
+    """Poincare-disk radius of hyperbolic distances (`hyperbolic.lorentz.poincare_radius`)."""
+    return lorentz.poincare_radius(torch.as_tensor(np.asarray(distance, dtype=np.float64)), c=curvature).numpy()
 
 
 def direction_angles(points: np.ndarray) -> np.ndarray:
@@ -191,7 +187,7 @@ def disk_projection(points: np.ndarray, curvature: float = 1.0) -> np.ndarray:
     The radius is exact, |p| = tanh(sqrt(c) d / 2) (the Poincare-ball radius of each point); the angle comes
     from a PCA of the directions (`direction_angles`), so angular distances are approximate.
     """
-    radius = np.tanh(np.sqrt(curvature) * origin_distances(points, curvature) / 2.0)
+    radius = disk_radius(origin_distances(points, curvature), curvature)
     angle = direction_angles(points)
     return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
 
@@ -221,7 +217,7 @@ def poincare_disk(latents: np.ndarray, levels: list[str], curvature: float, path
     d_max = float(distance.max()) if len(distance) and distance.max() > 0 else 1.0
     panels = {
         "Poincare disk: radius tanh(sqrt(c) d/2) (exact)":
-            (np.tanh(np.sqrt(curvature) * distance / 2), lambda d: np.tanh(np.sqrt(curvature) * d / 2)),
+            (disk_radius(distance, curvature), lambda d: float(disk_radius(np.float64(d), curvature))),
         f"radial distance: radius d / d_max (d_max = {d_max:.3g})": (distance / d_max, lambda d: d / d_max),
     }
     figure = _new_figure(*DISK_INCHES, dpi)
@@ -264,10 +260,17 @@ def poincare_disk(latents: np.ndarray, levels: list[str], curvature: float, path
 
 
 # ------------------------------------------------------------------ the pictures of a run
-def _slug(text: str) -> str:
+def picture_slug(text: str) -> str:
+    """A readable, collision-free file-name part for any prompt: its ASCII letters and digits (accents
+    folded), joined by '-', at most 48 characters, then 8 hex digits of the prompt's hash (so prompts that
+    fold to the same letters, or have none, still get their own file)."""
+    import hashlib
     import re
+    import unicodedata
 
-    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")[:60] or "prompt"
+    folded = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode().lower()
+    readable = re.sub(r"[^a-z0-9]+", "-", folded).strip("-")[:48] or "prompt"
+    return f"{readable}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
 
 
 def latent_levels(latents, mask_data) -> list[str]:
@@ -278,8 +281,6 @@ def latent_levels(latents, mask_data) -> list[str]:
         rows = latents.rows(image)
         record = by_name.get(name)
         if record is None or len(record.levels) != rows.stop - rows.start:
-            from openhype.errors import InputError
-
             raise InputError(f"latents.npz: image {name!r} does not match the preprocessed train masks; "
                              "rerun `openhype train-ae RUN`")
         levels += list(record.levels)
@@ -297,40 +298,36 @@ def default_prompts(scene, frame) -> list[str]:
     return prompts
 
 
-def write_run_pictures(run, kind: str, prompts: list[str] | None = None, view: int = 0,
-                       levels: int = 5) -> list[Path]:
-    """Write the pictures of a trained run under `run.paths.pictures`; returns their paths.
+def write_run_pictures(store: RunStore, config: Config, kind: str, prompts: list[str] | None = None,
+                       view: int = 0, levels: int = 5) -> list[Path]:
+    """Write the pictures of a trained run under RUN/pictures; returns their paths.
 
     `poincare-disk.png`: the train mask latents (`poincare_disk`); `geodesic-KIND-VIEW-PROMPT.png`: for
     each prompt on test view `view` (default prompts: `default_prompts`) the `geodesic_strip`. The view is
     rendered and decoded once for all prompts.
     """
-    from openhype.errors import InputError
-    from openhype.latents import load_mask_latents
-    from openhype.pipeline import load_trained_field, query_view
-
-    latents = load_mask_latents(run.paths.latents)
-    field = load_trained_field(run, kind)
-    frames = run.scene.split("test")
+    latents = store.latents()
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    frames = store.scene().split("test")
     if not 0 <= view < len(frames):
         raise InputError(f"view {view}: the scene has {len(frames)} test views")
     frame = frames[view]
-    prompts = default_prompts(run.scene, frame) if prompts is None else list(prompts)
+    prompts = default_prompts(store.scene(), frame) if prompts is None else list(prompts)
     if any(not prompt.strip() for prompt in prompts):
         raise InputError("prompts: an empty prompt")
 
-    written = [poincare_disk(latents.latents, latent_levels(latents, run.mask_data), latents.curvature,
-                             run.paths.pictures / "poincare-disk.png")]
+    written = [poincare_disk(latents.latents, latent_levels(latents, store.mask_data(splits=("train",))),
+                             latents.curvature, store.picture_file("poincare-disk.png"))]
     if not prompts:
         return written
-    engine = run.query_engine()
     rendered = query_view(field, engine, frame.camera)
     for prompt in prompts:
         steps = engine.step_relevancy(rendered.decoded, prompt)
-        final = engine.relevancy(rendered.decoded, prompt).numpy()
-        picture = geodesic_strip(rendered.rgb, steps.numpy(), final, levels, prompt=prompt,
+        final = engine.relevancy(rendered.decoded, prompt).cpu().numpy()
+        picture = geodesic_strip(rendered.rgb, steps.cpu().numpy(), final, levels, prompt=prompt,
                                  curvature=engine.autoencoder.curvature, aggregation=engine.config.aggregation)
-        path = run.paths.pictures / f"geodesic-{kind}-{view}-{_slug(prompt)}.png"
+        path = store.picture_file(f"geodesic-{kind}-{view}-{picture_slug(prompt)}.png")
         write_png(path, picture)
         written.append(path)
     return written

@@ -8,7 +8,8 @@ min over canonical phrases j of softmax(temperature * [s_prompt, s_j])[prompt], 
 similarities; the steps are then aggregated per pixel (softmax-weighted by default).
 
 The decoded features of a view and their canonical-phrase similarities do not depend on the prompt: a
-`DecodedView` holds them, so every prompt of a view costs one matrix-vector product.
+`DecodedView` holds them, so every prompt of a view costs one matrix-vector product. Everything runs on
+the engine's device (`query.device`); results come back on that device.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ import torch
 from hyperbolic import lorentz
 from hyperbolic.autoencoder import HyperbolicAutoencoder
 from openhype.config import QueryConfig
+from openhype.device import resolve_device
 from openhype.errors import InputError
+from openhype.run_store import RunStore
+from representations.base import Camera, SceneField
 
 
 def _softmax_weighted(relevancy: torch.Tensor) -> torch.Tensor:
@@ -66,8 +70,9 @@ class QueryEngine:
     """Traversal, decoding and relevancy for one auto-encoder and one text encoder."""
 
     def __init__(self, autoencoder: HyperbolicAutoencoder, encode_text: Callable[[list[str]], np.ndarray],
-                 config: QueryConfig):
-        self.autoencoder = autoencoder.eval()
+                 config: QueryConfig, device: torch.device | str = "cpu"):
+        self.device = torch.device(device)
+        self.autoencoder = autoencoder.to(self.device).eval()
         self.encode_text = encode_text
         self.config = config
         self._text_cache: dict[str, torch.Tensor] = {}
@@ -77,7 +82,7 @@ class QueryEngine:
         """(M, F) unit text features, each prompt embedded once."""
         missing = [p for p in prompts if p not in self._text_cache]
         if missing:
-            features = torch.as_tensor(np.asarray(self.encode_text(missing)), dtype=torch.float32)
+            features = torch.as_tensor(np.asarray(self.encode_text(missing)), dtype=torch.float32, device=self.device)
             for prompt, feature in zip(missing, torch.nn.functional.normalize(features, dim=-1)):
                 self._text_cache[prompt] = feature
         return torch.stack([self._text_cache[p] for p in prompts])
@@ -90,7 +95,7 @@ class QueryEngine:
         if not torch.isfinite(tangent_map).all():
             raise InputError("feature map contains NaN or infinite values")
         height, width, _ = tangent_map.shape
-        flat = tangent_map.reshape(height * width, -1).float()
+        flat = tangent_map.reshape(height * width, -1).float().to(self.device)
         curvature = self.autoencoder.curvature
         steps = self.config.steps
         batch = max(1, self.config.decode_batch // steps)
@@ -127,3 +132,36 @@ class QueryEngine:
     def relevancy(self, view: DecodedView, prompt: str, aggregation: str | None = None) -> torch.Tensor:
         """(H, W) aggregated relevancy of `prompt`."""
         return aggregate(self.step_relevancy(view, prompt), aggregation or self.config.aggregation)
+
+
+def text_encoder(encoder_spec: dict, device: str = "auto") -> Callable[[list[str]], np.ndarray]:
+    """`encode_text` of the encoder that made a run's features (so prompts share their space)."""
+    from openhype.encoders import build_encoder
+
+    return build_encoder(encoder_spec, device=device).encode_text
+
+
+def engine_for(store: RunStore, config: QueryConfig) -> QueryEngine:
+    """The query engine of a run: its auto-encoder, its encoder's text side, on `query.device`."""
+    device = resolve_device(config.device, "query.device")
+    spec = store.mask_data(splits=()).encoder_spec
+    return QueryEngine(store.autoencoder(), text_encoder(spec, config.device), config, device)
+
+
+@dataclasses.dataclass
+class ViewQuery:
+    """A rendered and decoded view: rgb (H, W, 3) float in [0, 1] on the CPU, its `DecodedView`, and the
+    render time in seconds."""
+
+    rgb: np.ndarray
+    decoded: DecodedView
+    render_s: float
+
+
+@torch.no_grad()
+def query_view(field: SceneField, engine: QueryEngine, camera: Camera) -> ViewQuery:
+    """Render `camera` with `field` and decode every pixel's geodesic."""
+    started = time.perf_counter()
+    out = field.render(camera)
+    render_s = time.perf_counter() - started
+    return ViewQuery(out.rgb.clamp(0, 1).cpu().numpy(), engine.decode_view(out.feature), render_s)

@@ -9,7 +9,9 @@ geodesic field loss of `hyperbolic.losses` or, as an ablation, `train.feature_lo
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from typing import Callable
 
 import torch
 
@@ -17,28 +19,42 @@ from hyperbolic import losses
 from openhype.config import TrainConfig
 from openhype.errors import InputError
 from openhype.latents import MaskLatents
-from openhype.preprocess import MaskData
-from openhype.training import FeatureSupervision
+from openhype.mask_data import MaskData
 
-TARGETS = ("extrapolated", "latent")
-FEATURE_LOSSES = ("geodesic", "tangent_mse")
+PixelLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (P, D), (P, D) -> (P,)
 
 
-def pixel_loss(name: str, curvature: float):
-    """The per-pixel loss called `name`: (P, D), (P, D) -> (P,)."""
+@dataclasses.dataclass
+class FeatureSupervision:
+    """Per-pixel feature targets of the train frames.
+
+    targets: (K, D) target tangent vectors (one per mask); index_maps: frame name -> (H, W) long index
+    into `targets`, -1 where no mask covers the pixel (not supervised); loss: per-pixel loss.
+    """
+
+    targets: torch.Tensor
+    index_maps: dict[str, torch.Tensor]
+    loss: PixelLoss
+    weight: float = 1.0
+
+    def to(self, device: torch.device) -> "FeatureSupervision":
+        return FeatureSupervision(self.targets.to(device), {k: v.to(device) for k, v in self.index_maps.items()},
+                                  self.loss, self.weight)
+
+
+def pixel_loss(name: str, curvature: float) -> PixelLoss:
+    """The per-pixel loss called `name` (a `TrainConfig.feature_loss` choice): (P, D), (P, D) -> (P,)."""
     if name == "geodesic":
         return functools.partial(losses.field_feature_loss, c=curvature)
     if name == "tangent_mse":
         return losses.tangent_mse_loss
-    raise InputError(f"train.feature_loss: unknown {name!r} (choose {', '.join(FEATURE_LOSSES)})")
+    raise ValueError(f"train.feature_loss: no loss {name!r}")
 
 
 def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainConfig) -> FeatureSupervision:
     """Index maps (train frame -> (H, W) row of the target table) and the target table (M, D)."""
-    if config.target not in TARGETS:
-        raise InputError(f"train.target: unknown {config.target!r} (choose {', '.join(TARGETS)})")
     if [r.name for r in mask_data.train] != latents.image_names:
-        raise InputError("autoencoder/latents.npz does not match RUN/preprocess (run `openhype train-ae` again)")
+        raise InputError("RUN/autoencoder/latents.npz does not match RUN/preprocess (run `openhype train-ae` again)")
     table = latents.targets if config.target == "extrapolated" else latents.tangents
     index_maps = {}
     for image, record in enumerate(mask_data.train):

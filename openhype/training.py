@@ -1,45 +1,41 @@
-"""The one training loop for every `SceneField`.
+"""The field-training stage: the one training loop for every `SceneField`, and its orchestration.
 
 Convention: one step renders one train frame as the field asks (`field.training_view`: a whole,
-possibly down-scaled image for a splat; a ray batch for a NeRF). The RGB loss is 0.8 L1 + 0.2 (1 - SSIM)
-on whole images (3DGS) and MSE on ray batches (NeRF). With `supervision`, the feature loss of the
+possibly down-scaled image for a splat; a ray batch for a NeRF) with the RGB loss the field names
+(`SceneField.rgb_loss`: 0.8 L1 + 0.2 (1 - SSIM) or MSE). With `supervision`, the feature loss of the
 supervised pixels (a per-pixel callable, e.g. `hyperbolic.losses.field_feature_loss`) is added with its
-weight. Checkpoints hold the field, the optimiser, the step and the sampler's RNG state, so a killed run
-started again continues where its last checkpoint left off.
+weight. Everything runs on the field's device (`train.device`). Checkpoints hold the field, the
+optimiser, the step and the sampler's RNG state, so a killed run started again continues where its last
+checkpoint left off.
+
+`train_run_field` trains field NAME of a run (`RunStore.field_name`): its stamp key hashes the field's
+kind and settings, the training settings but the step count (so training can be extended) and the
+run's auto-encoder digest (which fixes the targets). A finished field with the same key and step count
+is reused; a checkpoint with the same key resumes; replacing a finished field of other settings, or
+of more steps, needs `force`.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import sys
 import time
-from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 from tqdm.auto import tqdm
 
+from openhype.config import Config, to_dict
 from openhype.data import Frame, Scene
+from openhype.device import resolve_device
+from openhype.errors import InputError
 from openhype.image_metrics import psnr, ssim
+from openhype.run_store import RunStore, stamp_key
+from openhype.supervision import FeatureSupervision, build_supervision
 from representations.base import Camera, SceneField
-
-PixelLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (P, D), (P, D) -> (P,)
-
-
-@dataclasses.dataclass
-class FeatureSupervision:
-    """Per-pixel feature targets of the train frames.
-
-    targets: (K, D) target tangent vectors (one per mask); index_maps: frame name -> (H, W) long index
-    into `targets`, -1 where no mask covers the pixel (not supervised); loss: per-pixel loss.
-    """
-
-    targets: torch.Tensor
-    index_maps: dict[str, torch.Tensor]
-    loss: PixelLoss
-    weight: float = 1.0
+from representations.registry import build_field
 
 
 def _resized(image: torch.Tensor, camera: Camera) -> torch.Tensor:
@@ -55,8 +51,9 @@ def _resized_index(index_map: torch.Tensor, camera: Camera) -> torch.Tensor:
     height, width = index_map.shape
     if (height, width) == (camera.height, camera.width):
         return index_map
-    rows = ((torch.arange(camera.height) + 0.5) * height / camera.height).long().clamp_max(height - 1)
-    cols = ((torch.arange(camera.width) + 0.5) * width / camera.width).long().clamp_max(width - 1)
+    device = index_map.device
+    rows = ((torch.arange(camera.height, device=device) + 0.5) * height / camera.height).long().clamp_max(height - 1)
+    cols = ((torch.arange(camera.width, device=device) + 0.5) * width / camera.width).long().clamp_max(width - 1)
     return index_map[rows[:, None], cols[None, :]]
 
 
@@ -65,56 +62,48 @@ def _select(values: torch.Tensor, pixels: torch.Tensor | None) -> torch.Tensor:
     return values if pixels is None else values.reshape(-1, *values.shape[2:])[pixels]
 
 
-def rgb_loss(predicted: torch.Tensor, target: torch.Tensor, whole_image: bool) -> torch.Tensor:
-    if whole_image:
-        return 0.8 * (predicted - target).abs().mean() + 0.2 * (1.0 - ssim(predicted, target))
-    return F.mse_loss(predicted, target)
+RGB_LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
+    "l1_ssim": lambda predicted, target: 0.8 * (predicted - target).abs().mean() + 0.2 * (1.0 - ssim(predicted, target)),
+    "mse": F.mse_loss,
+}
 
 
-def load_images(scene: Scene, frames: list[Frame]) -> dict[str, torch.Tensor]:
-    """Frame name -> (H, W, 3) float32 in [0, 1]."""
-    return {frame.name: torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0 for frame in frames}
+def load_images(scene: Scene, frames: list[Frame], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Frame name -> (H, W, 3) float32 in [0, 1] on `device`."""
+    return {frame.name: (torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0).to(device)
+            for frame in frames}
 
 
-def _save_checkpoint(path: Path, field: SceneField, optimizer: torch.optim.Optimizer, step: int,
-                     generator: torch.Generator, history: dict, fingerprint: str | None) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    torch.save({"step": step, "field": field.state_dict(), "optimizer": optimizer.state_dict(),
-                "generator": generator.get_state(), "history": history, "fingerprint": fingerprint}, temporary)
-    temporary.replace(path)
+# Called with the checkpoint mapping; it holds the live tensors of the field and the optimiser, so it must
+# serialise them at once (as `RunStore.save_checkpoint` does).
+Checkpointer = Callable[[dict[str, Any]], None]
 
 
 def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
                 supervision: FeatureSupervision | None = None, progress: bool = True,
-                checkpoint_path: str | Path | None = None, checkpoint_every: int = 500,
-                fingerprint: str | None = None) -> dict:
-    """Optimise `field` on the train frames of `scene` for `steps` steps (resuming from
-    `checkpoint_path` when it exists and was saved under the same `fingerprint` of the settings and
-    targets; a checkpoint of other settings is ignored, with a warning). Returns the history: losses
-    every step, seconds, final step."""
+                resume: dict[str, Any] | None = None, save_checkpoint: Checkpointer | None = None,
+                checkpoint_every: int = 500) -> dict:
+    """Optimise `field` (on its device) on the train frames of `scene` for `steps` steps, resuming from
+    the checkpoint mapping `resume` when given; `save_checkpoint` receives a checkpoint every
+    `checkpoint_every` steps and at the end. Returns the history: losses every step, seconds, final step."""
     frames = scene.split("train")
     if not frames:
         raise ValueError("the scene has no train frames")
-    images = load_images(scene, frames)
+    device = field.device
+    images = load_images(scene, frames, device)
+    if supervision is not None:
+        supervision = supervision.to(device)
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)
     history: dict = {"rgb_loss": [], "feature_loss": [], "seconds": 0.0}
     start_step = 0
-    checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
-    saved = None
-    if checkpoint_path is not None and checkpoint_path.exists():
-        saved = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
-        if saved.get("fingerprint") != fingerprint:
-            print(f"warning: {checkpoint_path} was saved under other settings or targets; training from scratch",
-                  file=sys.stderr)
-            saved = None
+    saved = resume
     if saved is not None:
         field.load_state_dict(saved["field"])
         optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)  # the field may have resized
         optimizer.load_state_dict(saved["optimizer"])
         generator.set_state(saved["generator"])
-        history, start_step = saved["history"], saved["step"]
+        history, start_step = copy.deepcopy(saved["history"]), saved["step"]
 
     field.train()
     started = time.perf_counter() - history["seconds"]
@@ -125,7 +114,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
         camera, pixels = field.training_view(frame.camera, step, generator)
         out = field.render(camera, pixels)
         target_rgb = _select(_resized(images[frame.name], camera), pixels)
-        loss = rgb_loss(out.rgb, target_rgb, whole_image=pixels is None)
+        loss = RGB_LOSSES[field.rgb_loss](out.rgb, target_rgb)
         history["rgb_loss"].append(float(loss.detach()))
         index_map = None if supervision is None else supervision.index_maps.get(frame.name)
         if index_map is not None:
@@ -148,8 +137,9 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
                 postfix["feature"] = f"{history['feature_loss'][-1]:.3f}"
             bar.set_postfix(postfix)
         done = step + 1
-        if checkpoint_path is not None and (done % checkpoint_every == 0 or done == steps):
-            _save_checkpoint(checkpoint_path, field, optimizer, done, generator, history, fingerprint)
+        if save_checkpoint is not None and (done % checkpoint_every == 0 or done == steps):
+            save_checkpoint({"step": done, "field": field.state_dict(), "optimizer": optimizer.state_dict(),
+                             "generator": generator.get_state(), "history": history})
     field.eval()
     history["final_step"] = steps
     return history
@@ -162,5 +152,60 @@ def evaluate_psnr(field: SceneField, scene: Scene, split: str = "test") -> float
     values = []
     for frame in scene.split(split):
         target = torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0
-        values.append(psnr(field.render(frame.camera).rgb, target))
+        values.append(psnr(field.render(frame.camera).rgb.cpu(), target))
     return float(np.mean(values))
+
+
+# ------------------------------------------------------------------------------------- the stage
+def field_key(store: RunStore, config: Config, kind: str) -> tuple[str, dict[str, str]]:
+    """The stamp key of field `kind` trained under `config` (all training settings but the step count,
+    the checkpoint interval and the device), and its inputs (the auto-encoder's digest)."""
+    autoencoder = store.autoencoder_stamp()
+    if autoencoder is None:
+        raise InputError(f"{store.autoencoder_dir}: missing or unfinished; run `openhype train-ae {store.root}` first")
+    train = {k: v for k, v in to_dict(config.train).items() if k not in ("steps", "checkpoint_every", "device")}
+    settings = {"kind": kind, "field": to_dict(config.field.of(kind)), "train": train,
+                "scene": str(store.run_info()["scene"])}
+    inputs = {"autoencoder": autoencoder.digest}
+    return stamp_key(settings, inputs), inputs
+
+
+def new_field(store: RunStore, config: Config, kind: str) -> SceneField:
+    """A fresh field of `kind` for the run's scene (seeded by `train.seed`)."""
+    torch.manual_seed(config.train.seed)
+    return build_field(kind, config.field.of(kind), store.scene().scene_init())
+
+
+def train_run_field(store: RunStore, config: Config, kind: str, variant: str | None = None,
+                    progress: bool = True, force: bool = False) -> dict[str, Any]:
+    """Train (resume, or reuse) field `kind` (or its ablation `variant`) with RGB + feature supervision;
+    returns the summary written to train.json, with `reused`."""
+    name = store.field_name(kind, variant)
+    steps = config.train.steps
+    key, inputs = field_key(store, config, kind)
+    finished = store.field_stamp(name)
+    if finished is not None and finished.key == key and finished.info.get("steps") == steps and not force:
+        store.current_field_stamp(name)
+        return {**store.train_info(name), "reused": True}
+    if finished is not None and not force and (finished.key != key or (finished.info.get("steps") or 0) > steps):
+        what = "other settings" if finished.key != key else f"{finished.info.get('steps')} steps"
+        raise InputError(f"{store.field_dir(name)}: holds a field trained under {what}; add --force to replace it "
+                         "(or train with the settings it was made with)")
+    device = resolve_device(config.train.device, "train.device")
+    supervision = build_supervision(store.mask_data(), store.latents(), config.train)
+    field = new_field(store, config, kind).to(device)
+    resume = store.load_checkpoint(name)
+    if resume is not None and (resume.get("fingerprint") != key or resume["step"] > steps):
+        print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "
+              "training from scratch", file=sys.stderr)
+        resume = None
+    history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
+                          progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
+                          save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
+                                                                                          "fingerprint": key}))
+    summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),
+               "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
+               "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
+               "target": config.train.target, "feature_loss": config.train.feature_loss}
+    store.save_field(name, kind, to_dict(config.field.of(kind)), field, summary, key, inputs)
+    return {**summary, "reused": False}

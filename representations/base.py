@@ -7,18 +7,21 @@ Conventions (stated once for the whole package):
 - A field renders `rgb (..., 3)`, a D-dimensional `feature (..., D)` (a plain vector: this package
   knows nothing of hyperbolic geometry), `depth (...)` and `opacity (...)`. Without `pixels` the
   leading shape is `(H, W)`; with `pixels (P,)` it is `(P,)`.
-- Fields are float32.
+- Fields are float32. Tensors a field makes follow the device of its parameters (and a camera's
+  rays the device asked for), so one code path serves the CPU and CUDA.
 
-A new representation is one new sub-package and one line in `FIELD_REGISTRY`.
+A new representation is one new sub-package and one `FieldKind` entry in
+`representations.registry.FIELD_REGISTRY` (or a `register_field` call): its builder, its config
+dataclass, its exporter, and the settings of a smoke run.
 """
 
 from __future__ import annotations
 
 import abc
 import dataclasses
-import importlib
-from typing import Any, Callable
+from typing import Any, ClassVar, Literal
 
+import numpy as np
 import torch
 
 
@@ -69,18 +72,23 @@ class Camera:
         return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height,
                       self.camera_to_world)
 
-    def rays(self, pixels: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """World-space ray origins and unit directions, each (P, 3) (P = H*W without `pixels`)."""
+    def rays(self, pixels: torch.Tensor | None = None,
+             device: torch.device | str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """World-space ray origins and unit directions, each (P, 3) (P = H*W without `pixels`), on
+        `device` (default: that of `pixels`, else the CPU)."""
         if pixels is None:
-            pixels = torch.arange(self.width * self.height)
+            pixels = torch.arange(self.width * self.height, device=device)
+        elif device is not None:
+            pixels = pixels.to(device)
+        camera_to_world = self.camera_to_world.to(pixels.device)
         rows = torch.div(pixels, self.width, rounding_mode="floor").to(torch.float32)
         cols = (pixels % self.width).to(torch.float32)
         x = (cols + 0.5 - self.cx) / self.fx
         y = (rows + 0.5 - self.cy) / self.fy
         directions_cam = torch.stack([x, y, torch.ones_like(x)], dim=-1)
-        directions = directions_cam @ self.camera_to_world[:3, :3].T
+        directions = directions_cam @ camera_to_world[:3, :3].T
         directions = directions / directions.norm(dim=-1, keepdim=True)
-        origins = self.camera_to_world[:3, 3].expand_as(directions)
+        origins = camera_to_world[:3, 3].expand_as(directions)
         return origins, directions
 
 
@@ -116,9 +124,21 @@ class RenderOutput:
 
 
 class SceneField(torch.nn.Module, abc.ABC):
-    """A 3D scene representation that renders colour and a D-dimensional feature per pixel."""
+    """A 3D scene representation that renders colour and a D-dimensional feature per pixel.
+
+    `rgb_loss` names the photometric loss its training views want: "l1_ssim" (0.8 L1 + 0.2 D-SSIM,
+    for whole images, as 3DGS) or "mse" (for ray batches, as NeRF).
+    """
 
     feature_dim: int
+    rgb_loss: ClassVar[Literal["l1_ssim", "mse"]] = "l1_ssim"
+
+    @property
+    def device(self) -> torch.device:
+        """Where the field's parameters live (the CPU for a field without parameters)."""
+        for tensor in list(self.parameters()) + list(self.buffers()):
+            return tensor.device
+        return torch.device("cpu")
 
     @abc.abstractmethod
     def render(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
@@ -141,23 +161,28 @@ class SceneField(torch.nn.Module, abc.ABC):
         """Called after `loss.backward()` and before `optimizer.step()` (densify, prune, occupancy)."""
 
 
-# kind -> "module:builder"; a builder is `builder(config, init) -> SceneField`.
-# Modules load lazily so that importing this file imports no representation.
-FIELD_REGISTRY: dict[str, str] = {
-    "splat": "representations.splat.field:build_splat_field",
-    "nerf": "representations.nerf.field:build_nerf_field",
-}
+@dataclasses.dataclass
+class ExportOptions:
+    """What a point export may choose: at most `max_points` points (fields that sample points) and the
+    seed of that sampling."""
+
+    max_points: int = 50_000
+    seed: int = 0
 
 
-def registered_fields() -> list[str]:
-    """Names of every registered field kind."""
-    return sorted(FIELD_REGISTRY)
+@dataclasses.dataclass
+class ExportedPoints:
+    """What a field exports for the PLY writer (`representations.ply`).
 
+    table: the vertex table (a NumPy structured array: positions, colours, the features `f_hyp_*`);
+    format: "3dgs" (viewers draw Gaussians) or "point_cloud"; comments: header lines that say what the
+    points and their features are; feature_dim: D.
+    """
 
-def build_field(kind: str, config: Any, init: SceneInit) -> SceneField:
-    """Build the field registered as `kind` from its config dataclass and a `SceneInit`."""
-    if kind not in FIELD_REGISTRY:
-        raise KeyError(f"unknown field kind {kind!r}; registered: {', '.join(registered_fields())}")
-    module_name, builder_name = FIELD_REGISTRY[kind].split(":")
-    builder: Callable[[Any, SceneInit], SceneField] = getattr(importlib.import_module(module_name), builder_name)
-    return builder(config, init)
+    table: np.ndarray
+    format: str
+    comments: dict[str, str]
+    feature_dim: int
+
+    def __len__(self) -> int:
+        return len(self.table)

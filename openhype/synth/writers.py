@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from plyfile import PlyData, PlyElement
 from scipy.spatial.transform import Rotation
 
 from representations.base import Camera
+from representations.ply import vertex_table, write_ply
 
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -99,12 +99,11 @@ def write_colmap_text(folder: Path, cameras: list[Camera], image_names: list[str
 def write_points_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
     """A binary PLY of `points (N, 3)` with uchar red/green/blue (nerfstudio's `ply_file_path`)."""
     rgb = np.round(np.clip(colors, 0.0, 1.0) * 255).astype(np.uint8)
-    vertex = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"),
-                                          ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    vertex["x"], vertex["y"], vertex["z"] = points[:, 0], points[:, 1], points[:, 2]
-    vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    table = vertex_table({"x": points[:, 0], "y": points[:, 1], "z": points[:, 2],
+                          "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]},
+                         dtypes={"red": "u1", "green": "u1", "blue": "u1"})
     path.parent.mkdir(parents=True, exist_ok=True)
-    PlyData([PlyElement.describe(vertex, "vertex")]).write(str(path))
+    write_ply(path, table)
 
 
 def write_json(path: Path, value) -> None:

@@ -1,9 +1,9 @@
 """The whole method on the built-in synthetic scene, end to end, in about ten minutes on a laptop CPU.
 
 synth -> preprocess (ground-truth masks, label encoder) -> train-ae -> train (splat) -> eval -> pictures,
-all under OUT (default ./openhype-demo). Running it again reuses the scene, the cached preprocessing and a
-finished field. The defaults are the config's (`openhype/config.py`); --set changes any of them, e.g.
---set field.kind=nerf.
+all under OUT (default ./openhype-demo). Running it again reuses the scene, the cached preprocessing, the
+auto-encoder and a finished field whose stamps match (--force retrains a field of other settings). The
+defaults are the config's (`openhype/config.py`); --set changes any of them, e.g. --set field.kind=nerf.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT", nargs="?", default="openhype-demo",
                         help="output folder (default ./openhype-demo)")
+    parser.add_argument("--force", action="store_true", help="replace a finished field trained under other settings")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -21,55 +22,55 @@ def run(args: argparse.Namespace) -> None:
     import time
     from pathlib import Path
 
-    from openhype import atomic
+    from openhype.autoencoder_training import train_run_autoencoder
     from openhype.data import load_scene
-    from openhype.pipeline import Run, evaluate_run, train_run_autoencoder, train_run_field
+    from openhype.evaluation import evaluate_field
+    from openhype.pictures import write_run_pictures
     from openhype.preprocess import preprocess
-    from openhype.run_dir import RunPaths
+    from openhype.run_store import RunStore
     from openhype.synth import generate_scene
-    from openhype.verbs.common import resolve_config, write_resolved_config
+    from openhype.training import train_run_field
+    from openhype.verbs.common import resolve_config
 
     out = Path(args.out)
-    scene_dir, paths = out / "scene", RunPaths(out / "run")
-    config = resolve_config(args, paths)
+    scene_dir, store = out / "scene", RunStore(out / "run")
+    config = resolve_config(args, store)
     progress = not args.quiet
     timings = {}
 
-    def stage(name: str, started: float) -> None:
+    def stage(name: str, started: float, note: str = "") -> None:
         timings[name] = time.perf_counter() - started
-        print(f"demo: {name} done in {timings[name]:.0f} s", flush=True)
+        print(f"demo: {name} done in {timings[name]:.0f} s{note}", flush=True)
 
-    started = time.perf_counter()
-    if not (scene_dir / "scene.json").exists():
-        generate_scene(scene_dir, config.synth, progress=progress)
-    scene = load_scene(scene_dir)
-    stage("synth", started)
+    with store.lock("demo"):
+        started = time.perf_counter()
+        if not (scene_dir / "scene.json").exists():
+            generate_scene(scene_dir, config.synth, progress=progress)
+        scene = load_scene(scene_dir)
+        stage("synth", started)
 
-    started = time.perf_counter()
-    preprocess(scene, paths, config.preprocess, progress=progress)
-    write_resolved_config(paths, config)
-    stage("preprocess", started)
+        started = time.perf_counter()
+        preprocess(scene, store, config.preprocess, progress=progress)
+        store.save_config(config)
+        stage("preprocess", started)
 
-    run_state = Run(paths, config)
-    started = time.perf_counter()
-    train_run_autoencoder(run_state, progress=progress)
-    stage("train-ae", started)
+        started = time.perf_counter()
+        summary = train_run_autoencoder(store, config.autoencoder, progress=progress)
+        stage("train-ae", started, " (reused)" if summary["reused"] else "")
 
-    kind = config.field.kind
-    started = time.perf_counter()
-    train_run_field(run_state, kind, progress=progress)
-    stage(f"train {kind}", started)
+        kind = config.field.kind
+        started = time.perf_counter()
+        summary = train_run_field(store, config, kind, progress=progress, force=args.force)
+        stage(f"train {kind}", started, " (reused)" if summary["reused"] else "")
 
-    started = time.perf_counter()
-    results = evaluate_run(run_state, kind, progress=progress)[config.query.aggregation]
-    atomic.write_json(paths.results, results)
-    stage("eval", started)
+        started = time.perf_counter()
+        results = evaluate_field(store, config, kind, progress=progress)[config.query.aggregation]
+        results_path = store.save_results(kind, results)
+        stage("eval", started)
 
-    started = time.perf_counter()
-    from openhype.pictures import write_run_pictures
-
-    pictures = write_run_pictures(run_state, kind)
-    stage("pictures", started)
+        started = time.perf_counter()
+        pictures = write_run_pictures(store, config, kind)
+        stage("pictures", started)
 
     summary = results["summary"]
     print()
@@ -79,6 +80,6 @@ def run(args: argparse.Namespace) -> None:
     print(f"  part prompts:   mIoU {summary['part']['miou']:5.1f}  accuracy {summary['part']['acc']:5.1f}")
     print(f"  test PSNR {results['psnr']:.2f} dB; query {results['timings']['query_ms_per_view']:.0f} ms/view; "
           f"total {sum(timings.values()) / 60:.1f} min")
-    print(f"  results: {paths.results}")
-    print(f"  pictures: {paths.pictures} ({len(pictures)} files)")
-    print(f"  try: openhype query {paths.root} \"legs of the red chair\" --view 0")
+    print(f"  results: {results_path}")
+    print(f"  pictures: {store.pictures_dir} ({len(pictures)} files)")
+    print(f"  try: openhype query {store.root} \"legs of the red chair\" --view 0")

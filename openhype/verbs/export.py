@@ -12,22 +12,25 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from openhype.verbs.common import field_help
+
     parser.add_argument("run_dir", metavar="RUN", help="run directory (after `openhype train`)")
     parser.add_argument("out", metavar="OUT.ply", help="output PLY file")
-    parser.add_argument("--field", help="field kind (default: config field.kind)")
-    parser.add_argument("--max-points", type=int, default=None,
-                        help="NeRF only: the most surface points to keep (default 50000)")
-    parser.add_argument("--seed", type=int, default=0, help="NeRF only: seed of the ray sampling (default 0)")
+    parser.add_argument("--field", help=field_help("field to export"))
+    parser.add_argument("--max-points", type=int, default=50_000,
+                        help="fields exported as point clouds (NeRF): the most points to keep (default 50000)")
+    parser.add_argument("--seed", type=int, default=0, help="point clouds: seed of the ray sampling (default 0)")
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.export import DEFAULT_MAX_POINTS, check_output_path, export_run
-    from openhype.verbs.common import open_run
+    from openhype.export import check_output_path, export_run
+    from openhype.verbs.common import chosen_kind, open_run
+    from representations.base import ExportOptions
 
     check_output_path(args.out)
-    run_state = open_run(args, [f"field.kind={args.field}"] if args.field else [])
-    summary = export_run(run_state, args.out, run_state.config.field.kind,
-                         max_points=DEFAULT_MAX_POINTS if args.max_points is None else args.max_points, seed=args.seed)
-    what = "Gaussians" if summary["format"] == "3dgs" else "surface points"
+    store, config = open_run(args)
+    summary = export_run(store, config, args.out, chosen_kind(args, config),
+                         ExportOptions(max_points=args.max_points, seed=args.seed))
+    what = "Gaussians" if summary["format"] == "3dgs" else "points"
     print(f"export: {summary['points']} {what} of the {summary['field']} field with {summary['feature_dim']} "
           f"f_hyp_* features; wrote {summary['path']}")

@@ -1,9 +1,9 @@
 """Masks, containment trees and crop features for every frame of a scene.
 
-Writes RUN/preprocess (layout: `openhype.preprocess`), RUN/run.json (the scene path) and
+Writes RUN/preprocess (format: `openhype.mask_data`), RUN/run.json (the scene path) and
 RUN/config.yaml. Train frames feed the auto-encoder; test frames are preprocessed separately for the
 2D baseline. A second run with the same scene files and settings reuses the outputs (content hash);
-a changed setting recomputes them.
+a changed setting recomputes them (the previous outputs stay until the new ones are complete).
 
 Mask generators: gt (a synthetic scene's parts, objects, groups and room), classical (weight-free
 superpixel merging, any scene), sam (segment-anything; needs --set preprocess.sam_checkpoint=PATH).
@@ -31,22 +31,24 @@ def run(args: argparse.Namespace) -> None:
 
     from openhype.data import load_scene
     from openhype.preprocess import preprocess
-    from openhype.run_dir import RunPaths
-    from openhype.verbs.common import resolve_config, write_resolved_config
+    from openhype.run_store import RunStore
+    from openhype.verbs.common import resolve_config
 
-    run_paths = RunPaths(Path(args.run_dir))
+    store = RunStore(Path(args.run_dir))
+    store.check_writable_location(Path(args.scene))
     flags = []
     if args.masks:
         flags.append(f"preprocess.masks={args.masks}")
     if args.encoder:
         flags.append(f"preprocess.encoder={args.encoder}")
-    config = resolve_config(args, run_paths, extra_overrides=flags)
+    config = resolve_config(args, store, extra_overrides=flags)
     scene = load_scene(Path(args.scene))
-    result = preprocess(scene, run_paths, config.preprocess, progress=not args.quiet, force=args.force)
-    write_resolved_config(run_paths, config)
+    with store.lock("preprocess"):
+        result = preprocess(scene, store, config.preprocess, progress=not args.quiet, force=args.force)
+        store.save_config(config)
     splits = result.manifest["splits"]
     masks = sum(entry["num_masks"] for entry in splits["train"])
     state = "reused cached outputs" if result.reused else "wrote"
-    print(f"preprocess: {state} {run_paths.preprocess} ({len(splits['train'])} train / {len(splits['test'])} test "
+    print(f"preprocess: {state} {store.preprocess_dir} ({len(splits['train'])} train / {len(splits['test'])} test "
           f"images, {masks} train masks; masks: {result.manifest['mask_generator']['name']}; "
           f"encoder: {result.manifest['encoder']['name']}; key {result.cache_key[:12]})")

@@ -20,13 +20,16 @@ import torch
 from representations.base import Camera, RenderOutput, SceneField, SceneInit
 from representations.nerf.config import NerfConfig
 from representations.nerf.encoding import HashGridEncoding
-from representations.nerf.mlp import MLP, spherical_harmonics, spherical_harmonics_dim, trunc_exp
+from representations.nerf.mlp import MLP, trunc_exp
 from representations.nerf.occupancy import OccupancyGrid, march_rays
+from representations.sh import num_sh_bases, sh_basis
 from representations.nerf.rendering import compute_weights, composite_packed, expected_depth, top_k_samples
 
 
 class NerfField(SceneField):
     """A radiance field with a D-dimensional feature branch; see the module docstring."""
+
+    rgb_loss = "mse"  # trained on ray batches
 
     def __init__(self, config: NerfConfig, init: SceneInit):
         super().__init__()
@@ -46,7 +49,7 @@ class NerfField(SceneField):
             config.base_resolution, config.max_resolution, compile=config.compile)
         self.density_mlp = MLP(self.position_encoding.output_dim, config.density_hidden_dim,
                                config.density_hidden_layers, 1 + config.geometry_feature_dim)
-        self.color_mlp = MLP(config.geometry_feature_dim + spherical_harmonics_dim(config.direction_sh_degree),
+        self.color_mlp = MLP(config.geometry_feature_dim + num_sh_bases(config.direction_sh_degree),
                              config.color_hidden_dim, config.color_hidden_layers, 3)
         self.feature_encoding = HashGridEncoding(
             config.feature_num_levels, config.feature_features_per_level, config.feature_log2_table_size,
@@ -85,7 +88,7 @@ class NerfField(SceneField):
         num_rays = origins.shape[0]
         # Jitter only while training with gradients; a no-grad render is deterministic.
         if self.training and torch.is_grad_enabled():
-            offset: torch.Tensor | float = torch.rand(num_rays, generator=self._generator)
+            offset: torch.Tensor | float = torch.rand(num_rays, generator=self._generator).to(origins.device)
         else:
             offset = 0.5
         grid = self.occupancy if self.config.use_occupancy_grid else None
@@ -97,7 +100,7 @@ class NerfField(SceneField):
         # Samples of alpha below the cut-off are dropped, so skipping a cell whose samples all lie
         # below it (the grid's threshold is lower still) leaves the image exactly as it was.
         sigma = torch.where(sigma * self.step_size < self.config.render_alpha_cutoff, torch.zeros_like(sigma), sigma)
-        view = spherical_harmonics(directions, self.config.direction_sh_degree)[ray]  # once per ray
+        view = sh_basis(directions, self.config.direction_sh_degree)[ray]  # once per ray
         colors = torch.sigmoid(self.color_mlp(torch.cat([geometry, view], dim=-1)))
 
         sigmas = torch.zeros_like(samples.t_mid).index_put((ray, sample), sigma)
@@ -110,7 +113,7 @@ class NerfField(SceneField):
         # Skip samples far below the ray's largest weight (relative, so a faint fresh field keeps
         # all of them); together they move the feature by at most top_k * feature_min_weight * |f|.
         chosen = (top_weights > 0) & (top_weights >= self.config.feature_min_weight * top_weights[:, :1])
-        feature_ray = torch.arange(num_rays).unsqueeze(-1).expand_as(top_index)[chosen]
+        feature_ray = torch.arange(num_rays, device=origins.device).unsqueeze(-1).expand_as(top_index)[chosen]
         feature_t = samples.t_mid.gather(1, top_index)[chosen]
         feature_positions = origins[feature_ray] + directions[feature_ray] * feature_t.unsqueeze(-1)
         feature = composite_packed(top_weights[chosen], self.feature_at(feature_positions),

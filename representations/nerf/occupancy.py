@@ -98,13 +98,14 @@ class OccupancyGrid(torch.nn.Module):
         """Measure `density_fn (N, 3) -> (N,)` at `points_per_cell` random points in every occupied cell and in a
         random `probe_fraction` of the others, then refresh the occupied set. Unprobed cells keep
         their value (they are empty, and are re-probed within about 1 / probe_fraction updates)."""
-        probe = torch.rand(self.occupied.shape, generator=generator) < probe_fraction
+        # the generator is a CPU one: draw there, then follow the grid's device
+        probe = torch.rand(self.occupied.shape, generator=generator).to(self.occupied.device) < probe_fraction
         probe = (probe & self.candidates) | self.occupied
         cells = probe.nonzero()                                                    # (M, 3)
         # Several random points per cell: the cell's maximum is what matters, and one point
         # underestimates it (measured: pruned cells then moved a pixel's opacity by 1.5e-3).
         cells_rep = cells.repeat(points_per_cell, 1)                              # (P*M, 3)
-        jitter = torch.rand(cells_rep.shape, generator=generator)
+        jitter = torch.rand(cells_rep.shape, generator=generator).to(cells_rep.device)
         positions = self.aabb_min + (cells_rep + jitter) / self.resolution * (self.aabb_max - self.aabb_min)
         measured = torch.cat([density_fn(positions[i:i + chunk]) for i in range(0, len(positions), chunk)])
         measured = measured.reshape(points_per_cell, -1).amax(dim=0)              # (M,)
@@ -151,8 +152,8 @@ def march_rays(origins: torch.Tensor, directions: torch.Tensor, grid: OccupancyG
     t_near, t_far = ray_box_intersection(origins, directions, aabb_min, aabb_max)
     t_near = t_near.clamp(min=near)
     max_steps = max(1, int(math.ceil(float((aabb_max - aabb_min).norm()) / step_size)))
-    steps = torch.arange(max_steps, dtype=torch.float32)
-    offset = torch.as_tensor(offset, dtype=torch.float32).reshape(-1, 1)
+    steps = torch.arange(max_steps, dtype=torch.float32, device=origins.device)
+    offset = torch.as_tensor(offset, dtype=torch.float32, device=origins.device).reshape(-1, 1)
     t_mid = t_near.unsqueeze(-1) + (steps.unsqueeze(0) + offset) * step_size     # (R, S)
     mask = t_mid < t_far.unsqueeze(-1)
     # Drop trailing columns where no ray has a sample (most rays are shorter than the diagonal).

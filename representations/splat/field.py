@@ -17,7 +17,7 @@ from representations.base import Camera, RenderOutput, SceneField, SceneInit
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.rasterize import rasterize
-from representations.splat.sh import sh_to_rgb
+from representations.sh import sh_to_rgb
 
 
 class SplatField(SceneField):

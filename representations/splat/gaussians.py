@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from representations.splat.sh import num_sh_bases, rgb_to_sh0
+from representations.sh import num_sh_bases, rgb_to_sh0
 
 PARAMETER_NAMES = ("means", "quats", "log_scales", "opacity_logits", "sh0", "shN", "features")
 INIT_OPACITY = 0.1

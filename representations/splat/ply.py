@@ -5,23 +5,22 @@ float32 properties in this order: x, y, z, nx, ny, nz, f_dc_0..2, f_rest_0..(3(K
 (channel-major: all bands of R, then G, then B), opacity (logit), scale_0..2 (log), rot_0..3
 (wxyz, unnormalised), then this project's f_hyp_0..f_hyp_{D-1}. Metadata (e.g. curvature, feature
 model) is stored as header comment lines `comment openhype <key>=<value>`; viewers ignore them.
-Writes are atomic: a temporary file in the same folder, then `os.replace`.
+The file is written by the project's one PLY writer (`representations.ply`), where the caller says
+(callers that need atomic files write to a temporary path: `openhype.atomic`).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import torch
-from plyfile import PlyData, PlyElement
+from plyfile import PlyData
 
+from representations.ply import FEATURE_PREFIX, read_comments, vertex_table, write_ply
 from representations.splat.gaussians import Gaussians
 
-COMMENT_PREFIX = "openhype "
-FEATURE_PREFIX = "f_hyp_"
 
 
 def property_names(sh_degree: int, feature_dim: int) -> list[str]:
@@ -32,19 +31,8 @@ def property_names(sh_degree: int, feature_dim: int) -> list[str]:
             + [f"rot_{i}" for i in range(4)] + [f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)])
 
 
-def _check_comments(comments: dict[str, object]) -> list[str]:
-    lines = []
-    for key, value in comments.items():
-        text = str(value)
-        if not key or any(ch in key for ch in "= \n\r") or any(ch in text for ch in "\n\r"):
-            raise ValueError(f"PLY comment {key!r}={text!r}: keys need no spaces/'='; no newlines anywhere")
-        lines.append(f"{COMMENT_PREFIX}{key}={text}")
-    return lines
-
-
-def write_splat_ply(path: str | Path, gaussians: Gaussians, comments: dict[str, object] | None = None) -> None:
-    """Write `gaussians` to `path` atomically; `comments` values are stored as text."""
-    path = Path(path)
+def splat_table(gaussians: Gaussians) -> np.ndarray:
+    """The vertex table of `gaussians` in the INRIA layout plus f_hyp_* (see the module docstring)."""
     n = len(gaussians)
     rest = gaussians.shN.detach().cpu().float().transpose(1, 2).reshape(n, -1)  # (N, 3 (K-1)) channel-major
     columns = torch.cat([
@@ -54,23 +42,17 @@ def write_splat_ply(path: str | Path, gaussians: Gaussians, comments: dict[str, 
         gaussians.log_scales.detach().cpu().float(), gaussians.quats.detach().cpu().float(),
         gaussians.features.detach().cpu().float(),
     ], dim=1).numpy()
-    if not np.isfinite(columns).all():
-        raise ValueError("refusing to write Gaussians with NaN or infinite values")
     names = property_names(gaussians.sh_degree, gaussians.features.shape[1])
-    records = np.empty(n, dtype=[(name, "<f4") for name in names])
-    for index, name in enumerate(names):
-        records[name] = columns[:, index]
-    data = PlyData([PlyElement.describe(records, "vertex")], text=False, byte_order="<",
-                   comments=_check_comments(comments or {}))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    return vertex_table({name: columns[:, index] for index, name in enumerate(names)})
+
+
+def write_splat_ply(target: str | Path | BinaryIO, gaussians: Gaussians,
+                    comments: dict[str, object] | None = None) -> None:
+    """Write `gaussians` to `target` (a path or binary stream); `comments` values are stored as text."""
     try:
-        with os.fdopen(handle, "wb") as stream:
-            data.write(stream)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+        write_ply(target, splat_table(gaussians), comments)
+    except ValueError as error:
+        raise ValueError(f"Gaussians: {error}") from None
 
 
 def read_splat_ply(path: str | Path) -> tuple[Gaussians, dict[str, str]]:
@@ -107,9 +89,4 @@ def read_splat_ply(path: str | Path) -> tuple[Gaussians, dict[str, str]]:
         shN=rest.reshape(n, 3, -1).transpose(1, 2).contiguous(),
         features=column(*[f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)]) if feature_dim else torch.zeros(n, 0),
     )
-    comments = {}
-    for line in ply.comments:
-        if line.startswith(COMMENT_PREFIX) and "=" in line:
-            key, value = line[len(COMMENT_PREFIX):].split("=", 1)
-            comments[key] = value
-    return gaussians, comments
+    return gaussians, read_comments(ply)

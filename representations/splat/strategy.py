@@ -14,22 +14,23 @@ from typing import Any
 
 import torch
 
+from representations.settings import setting
 from representations.splat import param_ops
 
 
 @dataclasses.dataclass(frozen=True)
 class DefaultStrategy:
-    prune_opa: float = 0.005
-    grow_grad2d: float = 0.0002
-    grow_scale3d: float = 0.01
-    prune_scale3d: float = 0.1
-    refine_start_iter: int = 500
-    refine_stop_iter: int = 15000
-    refine_every: int = 100
-    reset_every: int = 3000
-    reset_opacity: float = 0.01
-    split_scale_divisor: float = 1.6
-    max_gaussians: int = 1_000_000
+    prune_opa: float = setting(0.005, minimum=0, below=1)
+    grow_grad2d: float = setting(0.0002, minimum=0)
+    grow_scale3d: float = setting(0.01, minimum=0)
+    prune_scale3d: float = setting(0.1, above=0)
+    refine_start_iter: int = setting(500, minimum=0)
+    refine_stop_iter: int = setting(15000, minimum=0)
+    refine_every: int = setting(100, minimum=1)
+    reset_every: int = setting(3000, minimum=1)
+    reset_opacity: float = setting(0.01, above=0, below=1)
+    split_scale_divisor: float = setting(1.6, above=1)
+    max_gaussians: int = setting(1_000_000, minimum=1)
 
     def initialize_state(self, n_gaussians: int, scene_scale: float, seed: int = 0) -> dict[str, Any]:
         generator = torch.Generator().manual_seed(seed)

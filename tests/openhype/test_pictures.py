@@ -1,7 +1,7 @@
 """Pictures: the Poincare projection keeps radii and distances; strips and disks are real PNGs; a run's pictures."""
 
-import argparse
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -11,36 +11,8 @@ from PIL import Image
 from hyperbolic import lorentz
 from openhype import pictures
 from openhype.errors import InputError
-from openhype.pipeline import Run
-from openhype.run_dir import RunPaths
-from openhype.verbs.common import resolve_config
-from tests.tiny_run import build_tiny_run
-
-
-def lorentz_point(direction, distance, c):
-    """Space components of the point at hyperbolic `distance` from the origin along `direction`."""
-    direction = np.asarray(direction, dtype=np.float64)
-    return direction / np.linalg.norm(direction) * math.sinh(math.sqrt(c) * distance) / math.sqrt(c)
-
-
-@pytest.mark.parametrize("c", [0.5, 1.0, 2.0])
-def test_poincare_ball_radius_is_tanh_of_half_the_distance(c):
-    for distance in (0.05, 0.7, 3.0, 8.0):
-        point = lorentz_point([1.0, -2.0, 0.5], distance, c)
-        radius = np.linalg.norm(pictures.poincare_ball(point, c))
-        assert radius == pytest.approx(math.tanh(math.sqrt(c) * distance / 2), rel=1e-12)
-        assert pictures.origin_distances(point, c) == pytest.approx(distance, rel=1e-12)
-
-
-@pytest.mark.parametrize("c", [0.5, 1.0, 2.0])
-def test_poincare_ball_is_an_isometry(c):
-    # distances in the unit ball (scaled by 1/sqrt(c)) equal the Lorentz distances
-    rng = np.random.default_rng(0)
-    x, y = rng.normal(size=(2, 50, 4)) * 1.5
-    p, q = pictures.poincare_ball(x, c), pictures.poincare_ball(y, c)
-    ball = np.arccosh(1 + 2 * ((p - q) ** 2).sum(-1) / ((1 - (p**2).sum(-1)) * (1 - (q**2).sum(-1))))
-    expected = lorentz.dist(torch.from_numpy(x), torch.from_numpy(y), c=c).numpy()
-    np.testing.assert_allclose(ball / math.sqrt(c), expected, rtol=1e-6)
+from openhype.config import load_config
+from openhype.run_store import RunStore
 
 
 def test_disk_projection_keeps_radii_exactly():
@@ -60,7 +32,7 @@ def test_disk_projection_of_two_dimensional_points_is_the_poincare_disk():
     rng = np.random.default_rng(2)
     points = rng.normal(size=(30, 2)) * 2
     disk = pictures.disk_projection(points, 1.0)
-    ball = pictures.poincare_ball(points, 1.0)
+    ball = lorentz.to_poincare(torch.from_numpy(points)).numpy()
     pairwise = lambda a: np.linalg.norm(a[:, None] - a[None], axis=-1)  # noqa: E731
     np.testing.assert_allclose(pairwise(disk), pairwise(ball), atol=1e-10)
 
@@ -100,24 +72,18 @@ def test_poincare_disk_writes_a_png_of_the_figure_size(tmp_path):
     assert not (tmp_path / "bad.png").exists()
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    run_dir = build_tiny_run(tmp_path_factory.mktemp("pictures"), ("splat",))
-    paths = RunPaths(run_dir)
-    return Run(paths, resolve_config(argparse.Namespace(), paths))
-
-
-def test_write_run_pictures(tiny_run):
-    frame = tiny_run.scene.split("test")[1]
-    prompts = pictures.default_prompts(tiny_run.scene, frame)
-    kinds = {a.prompt: a.kind for a in tiny_run.scene.synthetic.annotations(frame)}
+def test_write_run_pictures(run_copy):
+    store = RunStore(run_copy)
+    frame = store.scene().split("test")[1]
+    prompts = pictures.default_prompts(store.scene(), frame)
+    kinds = {a.prompt: a.kind for a in store.scene().synthetic.annotations(frame)}
     assert sorted(kinds[p] for p in prompts) == ["object", "part"]
 
-    paths = pictures.write_run_pictures(tiny_run, "splat", view=1)
-    assert paths[0] == tiny_run.paths.pictures / "poincare-disk.png" and len(paths) == 1 + len(prompts)
+    paths = pictures.write_run_pictures(store, load_config(), "splat", view=1)
+    assert paths[0] == store.pictures_dir / "poincare-disk.png" and len(paths) == 1 + len(prompts)
     strip_size = pictures.strip_inches(frame.camera.height, frame.camera.width, 2 + 5)
     for path in paths:
-        assert path.parent == tiny_run.paths.pictures and path.stat().st_size > 0
+        assert path.parent == store.pictures_dir and path.stat().st_size > 0
         with Image.open(path) as image:
             assert image.format == "PNG"
             inches = pictures.DISK_INCHES if path.name == "poincare-disk.png" else strip_size
@@ -126,13 +92,22 @@ def test_write_run_pictures(tiny_run):
             assert np.asarray(image).std() > 5
 
 
-def test_write_run_pictures_bad_input_writes_nothing(tiny_run):
-    before = sorted(tiny_run.paths.pictures.glob("*")) if tiny_run.paths.pictures.exists() else []
+def test_write_run_pictures_bad_input_writes_nothing(run_copy):
+    store, config = RunStore(run_copy), load_config()
+    shutil.rmtree(store.field_dir("nerf"))
+    before = sorted(store.pictures_dir.glob("*")) if store.pictures_dir.exists() else []
     with pytest.raises(InputError, match="test views"):
-        pictures.write_run_pictures(tiny_run, "splat", view=7)
-    with pytest.raises(InputError, match="field.pt"):
-        pictures.write_run_pictures(tiny_run, "nerf")
+        pictures.write_run_pictures(store, config, "splat", view=7)
+    with pytest.raises(InputError, match="no trained field"):
+        pictures.write_run_pictures(store, config, "nerf")
     with pytest.raises(InputError, match="empty prompt"):
-        pictures.write_run_pictures(tiny_run, "splat", prompts=["  "])
-    after = sorted(tiny_run.paths.pictures.glob("*")) if tiny_run.paths.pictures.exists() else []
+        pictures.write_run_pictures(store, config, "splat", prompts=["  "])
+    after = sorted(store.pictures_dir.glob("*")) if store.pictures_dir.exists() else []
     assert before == after
+
+
+def test_picture_names_are_readable_and_distinct_for_any_prompt():
+    names = {pictures.picture_slug(p) for p in ("chair", "Chair", "stühl", "стул", "椅子", "椅", "", "chair!")}
+    assert len(names) == 8
+    assert pictures.picture_slug("legs of the red chair").startswith("legs-of-the-red-chair-")
+    assert pictures.picture_slug("stühl").startswith("stuhl-") and pictures.picture_slug("стул").startswith("prompt-")

@@ -1,8 +1,9 @@
-"""Real spherical harmonics up to degree 3 for view-dependent colour (INRIA 3DGS constants).
+"""Real spherical harmonics up to degree 3: the one basis of every field's view-dependent colour.
 
-Convention: coefficients `(N, K, 3)` with K = (degree + 1)² bases in the INRIA order (band by band),
-directions `(N, 3)` from the camera centre to each Gaussian (normalised here). The colour is
-clamp(SH(dir) + 0.5, min=0) as in INRIA 3DGS and gsplat.
+Convention: `degree` is the SH degree (the highest band), 0..3, so an expansion has K = (degree + 1)²
+bases in the INRIA order (band by band); directions `(N, 3)` need not be unit (normalised here).
+The splat's colour is clamp(SH(dir) + 0.5, min=0) with coefficients `(N, K, 3)` (INRIA 3DGS, gsplat);
+the NeRF feeds the basis values of the ray direction to its colour network (nerfstudio's encoding).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The CPU rasteriser against an independent dense reference (`splat_dense_reference.py`)."""
+"""The CPU rasteriser against an independent dense reference (`representations.splat.dense_reference`)."""
 
 import pytest
 import torch
@@ -6,7 +6,7 @@ import torch
 from representations.splat.composite import build_pair_list
 from representations.splat.projection import project_gaussians
 from representations.splat.rasterize import rasterize
-from tests.splat_dense_reference import dense_rasterize
+from representations.splat.dense_reference import dense_rasterize
 
 WIDTH, HEIGHT = 20, 16
 

@@ -28,7 +28,7 @@ def drawn_image():
 
 def tree_depth(hierarchy):
     def depth(k):
-        return 1 + (depth(hierarchy.parents[k][0]) if hierarchy.parents[k] else 0)
+        return 1 + (depth(hierarchy.tree.parents[k][0]) if hierarchy.tree.parents[k] else 0)
     return max(depth(k) for k in range(len(hierarchy.masks)))
 
 

@@ -23,10 +23,10 @@ def test_nesting_gives_chain_and_immediate_parent_is_smallest():
     result = build_hierarchy(np.stack([room, small, big, middle]))
     # Ascending area: small, middle, big, room; source_index maps back to input order.
     assert result.source_index.tolist() == [1, 3, 2, 0]
-    assert result.parents == [[1, 2, 3], [2, 3], [3], []]
-    assert result.parent.tolist() == [1, 2, 3, -1]
-    assert result.children == [[], [0], [0, 1], [0, 1, 2]]
-    assert result.as_tree()[1] == {"parents": [2, 3], "children": [0]}
+    assert result.tree.parents == [[1, 2, 3], [2, 3], [3], []]
+    assert result.tree.parent.tolist() == [1, 2, 3, -1]
+    assert result.tree.children == [[], [0], [0, 1], [0, 1, 2]]
+    assert result.tree.as_tree()[1] == {"parents": [2, 3], "children": [0]}
 
 
 def test_duplicate_drops_the_larger_and_duplicate_of_a_parent():
@@ -42,7 +42,7 @@ def test_duplicate_drops_the_larger_and_duplicate_of_a_parent():
     # two outers) becomes the parent; outer duplicates that parent and is dropped.
     assert sorted(result.source_index.tolist()) == [2, 3]
     assert result.source_index.tolist() == [2, 3]
-    assert result.parents == [[1], []]
+    assert result.tree.parents == [[1], []]
 
 
 def test_partial_overlap_is_not_a_parent_but_majority_overlap_is():
@@ -52,8 +52,8 @@ def test_partial_overlap_is_not_a_parent_but_majority_overlap_is():
     result = build_hierarchy(np.stack([left, shifted, mostly]))
     order = result.source_index.tolist()
     assert order == [0, 1, 2]
-    assert result.parents[0] == [2]  # shifted holds only a third of left
-    assert result.parents[1] == [2]  # shifted lies entirely inside mostly
+    assert result.tree.parents[0] == [2]  # shifted holds only a third of left
+    assert result.tree.parents[1] == [2]  # shifted lies entirely inside mostly
 
 
 def test_mask_inside_two_overlapping_others_gets_both_parents():
@@ -62,10 +62,10 @@ def test_mask_inside_two_overlapping_others_gets_both_parents():
     child = box(12, 20, 18, 30)  # in both
     result = build_hierarchy(np.stack([a, b, child]))
     assert result.source_index.tolist() == [2, 0, 1]
-    assert result.parents[0] == [1, 2]
-    assert result.parent[0] == 1  # the smaller container
-    assert result.parents[1] == []  # a is only partly inside b (not > half)
-    assert result.children[1] == [0] and result.children[2] == [0]
+    assert result.tree.parents[0] == [1, 2]
+    assert result.tree.parent[0] == 1  # the smaller container
+    assert result.tree.parents[1] == []  # a is only partly inside b (not > half)
+    assert result.tree.children[1] == [0] and result.tree.children[2] == [0]
 
 
 def test_majority_filter_removes_thin_lines_and_specks_and_keeps_blocks():

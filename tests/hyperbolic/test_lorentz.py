@@ -3,6 +3,7 @@
 import math
 
 import geoopt
+import numpy as np
 import pytest
 import torch
 
@@ -200,3 +201,30 @@ def test_gradients_are_finite_at_degenerate_points(case, dtype):
         assert torch.isfinite(value).all(), name
         value.sum().backward()
         assert v.grad is not None and torch.isfinite(v.grad).all(), name
+
+
+def lorentz_point(direction, distance, c):
+    """Space components of the point at hyperbolic `distance` from the origin along `direction`."""
+    direction = np.asarray(direction, dtype=np.float64)
+    return direction / np.linalg.norm(direction) * math.sinh(math.sqrt(c) * distance) / math.sqrt(c)
+
+
+@pytest.mark.parametrize("c", [0.5, 1.0, 2.0])
+def test_poincare_ball_radius_is_tanh_of_half_the_distance(c):
+    for distance in (0.05, 0.7, 3.0, 8.0):
+        point = lorentz_point([1.0, -2.0, 0.5], distance, c)
+        radius = np.linalg.norm(lorentz.to_poincare(torch.from_numpy(point), c=c).numpy())
+        assert radius == pytest.approx(math.tanh(math.sqrt(c) * distance / 2), rel=1e-12)
+        assert float(lorentz.dist0(torch.from_numpy(point), c=c)) == pytest.approx(distance, rel=1e-12)
+        assert float(lorentz.poincare_radius(torch.tensor(distance, dtype=torch.float64), c=c)) == pytest.approx(radius, rel=1e-12)
+
+
+@pytest.mark.parametrize("c", [0.5, 1.0, 2.0])
+def test_poincare_ball_is_an_isometry(c):
+    # distances in the unit ball (scaled by 1/sqrt(c)) equal the Lorentz distances
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(2, 50, 4)) * 1.5
+    p, q = lorentz.to_poincare(torch.from_numpy(x), c=c).numpy(), lorentz.to_poincare(torch.from_numpy(y), c=c).numpy()
+    ball = np.arccosh(1 + 2 * ((p - q) ** 2).sum(-1) / ((1 - (p**2).sum(-1)) * (1 - (q**2).sum(-1))))
+    expected = lorentz.dist(torch.from_numpy(x), torch.from_numpy(y), c=c).numpy()
+    np.testing.assert_allclose(ball / math.sqrt(c), expected, rtol=1e-6)

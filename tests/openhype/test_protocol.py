@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from openhype.config import QueryConfig
-from openhype.evaluation import Protocol, hit, iou, localisation_peaks, normalised, segment, summarise
+from openhype.protocol import Protocol, hit, iou, localisation_peaks, normalised, segment, summarise
 
 
 def test_filter_sizes_scale_with_width_and_are_recorded():

@@ -8,8 +8,10 @@ import pytest
 from openhype.cli import main
 from openhype.config import PreprocessConfig, SynthConfig
 from openhype.errors import InputError
-from openhype.preprocess import load_mask_data, preprocess, process_image
-from openhype.run_dir import RunPaths
+from openhype.mask_data import load_mask_data
+from openhype.preprocess import preprocess, process_image
+from openhype.query import text_encoder
+from openhype.run_store import RunStore
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +26,7 @@ def scene(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def gt_run(scene, tmp_path_factory):
-    run = RunPaths(tmp_path_factory.mktemp("runs") / "gt")
+    run = RunStore(tmp_path_factory.mktemp("runs") / "gt")
     result = preprocess(scene, run, PreprocessConfig(), progress=False)
     return run, result
 
@@ -45,8 +47,8 @@ def scene_ancestors(info, level, region):
 
 def test_layout_and_mask_data_api(scene, gt_run):
     run, result = gt_run
-    assert not result.reused and run.preprocess_manifest.is_file()
-    data = load_mask_data(run.root)
+    assert not result.reused and (run.preprocess_dir / "manifest.json").is_file()
+    data = load_mask_data(run.preprocess_dir)
     assert len(data.train) == 3 and len(data.test) == 2
     assert [r.name for r in data.train] == [f.name for f in scene.split("train")]
     assert data.encoder_dim == 384 and data.encoder_name.startswith("label-minilm") and "σ=" in data.encoder_name
@@ -58,51 +60,54 @@ def test_layout_and_mask_data_api(scene, gt_run):
         assert np.allclose(np.linalg.norm(record.features, axis=1), 1.0, atol=1e-5)
         areas = record.masks.reshape(count, -1).sum(axis=1)
         assert (np.diff(areas) >= 0).all()  # ascending area
-        assert record.parent.tolist() == [p[0] if p else -1 for p in record.parents]
-        for k, parents in enumerate(record.parents):
-            assert all(k in record.children[p] for p in parents)
-        assert record.tree()[0]["parents"] == record.parents[0]
+        tree = record.tree
+        assert tree.parent.tolist() == [p[0] if p else -1 for p in tree.parents]
+        for k, parents in enumerate(tree.parents):
+            assert all(k in tree.children[p] for p in parents)
+        assert tree.as_tree()[0]["parents"] == tree.parents[0]
         assert record.smallest_covering().shape == (72, 96)
-    text = data.encode_text(["leg of the red chair"])
+    text = text_encoder(data.encoder_spec)(["leg of the red chair"])
     assert text.shape == (1, 384)
-    info = json.loads(run.run_info.read_text())
-    assert info["scene"] == str(scene.root.resolve()) and info["preprocess"]["encoder"] == data.encoder_name
+    info = json.loads(run.run_info_file.read_text())
+    assert info["scene"] == str(scene.root.resolve()) and info["scene_source"] == "synthetic"
+    assert run.preprocess_stamp().key == result.cache_key
 
 
 def test_ground_truth_trees_match_the_scene_tree(scene, gt_run):
     run, _ = gt_run
     info = scene.synthetic
-    for record in load_mask_data(run).train:
+    for record in load_mask_data(run.preprocess_dir).train:
         kept = {(lv, int(r)): k for k, (lv, r) in enumerate(zip(record.levels, record.region_ids))}
         assert ("room", 0) in kept
         for k, (level, region) in enumerate(zip(record.levels, record.region_ids)):
             # The immediate parent is the nearest ancestor in the scene tree that survived
             # de-duplication (an object equal to its only visible part is dropped, for instance).
             expected = next((kept[a] for a in scene_ancestors(info, level, int(region)) if a in kept), -1)
-            assert record.parent[k] == expected, (record.name, level, region)
+            assert record.tree.parent[k] == expected, (record.name, level, region)
         levels = set(record.levels)
         assert {"part", "object", "room"} <= levels
 
 
 def test_second_run_reuses_and_a_changed_setting_recomputes(scene, gt_run):
     run, first = gt_run
-    stamp = run.preprocess_manifest.stat().st_mtime_ns
+    manifest = run.preprocess_dir / "manifest.json"
+    stamp = manifest.stat().st_mtime_ns
     again = preprocess(scene, run, PreprocessConfig(), progress=False)
     assert again.reused and again.cache_key == first.cache_key
-    assert run.preprocess_manifest.stat().st_mtime_ns == stamp
-    before = load_mask_data(run).train[0].features
+    assert manifest.stat().st_mtime_ns == stamp
+    before = load_mask_data(run.preprocess_dir).train[0].features
     changed = preprocess(scene, run, PreprocessConfig(label_noise_seed=1), progress=False)
     assert not changed.reused and changed.cache_key != first.cache_key
-    after = load_mask_data(run).train[0].features
+    after = load_mask_data(run.preprocess_dir).train[0].features
     assert before.shape == after.shape and not np.allclose(before, after)
     back = preprocess(scene, run, PreprocessConfig(), progress=False)  # recomputed: same numbers
-    assert not back.reused and np.array_equal(load_mask_data(run).train[0].features, before)
+    assert not back.reused and np.array_equal(load_mask_data(run.preprocess_dir).train[0].features, before)
 
 
 def test_classical_masks_are_described_by_majority_vote(scene, tmp_path):
-    run = RunPaths(tmp_path / "classical")
+    run = RunStore(tmp_path / "classical")
     preprocess(scene, run, PreprocessConfig(masks="classical"), progress=False)
-    data = load_mask_data(run)
+    data = load_mask_data(run.preprocess_dir)
     assert data.mask_generator["name"] == "classical"
     record = data.train[0]
     assert len(record) > 5 and all(record.descriptions)
@@ -110,10 +115,10 @@ def test_classical_masks_are_described_by_majority_vote(scene, tmp_path):
 
 
 def test_empty_mask_set_is_an_input_error_and_writes_nothing(scene, tmp_path):
-    run = RunPaths(tmp_path / "empty")
+    run = RunStore(tmp_path / "empty")
     with pytest.raises(InputError, match=r"frame_00000.*found no masks"):
         preprocess(scene, run, PreprocessConfig(min_mask_pixels=10**6), progress=False)
-    assert not run.preprocess.exists()
+    assert not run.preprocess_dir.exists()
 
 
 class NanEncoder:
@@ -135,17 +140,17 @@ def test_corrupt_outputs_and_missing_runs_are_input_errors(scene, gt_run, tmp_pa
     with pytest.raises(InputError, match="run `openhype preprocess` first"):
         load_mask_data(tmp_path / "nothing")
     run, _ = gt_run
-    copy = RunPaths(tmp_path / "copy")
+    copy = RunStore(tmp_path / "copy")
     import shutil
 
     shutil.copytree(run.root, copy.root)
-    path = copy.preprocess / "train" / "00000.npz"
+    path = copy.preprocess_dir / "train" / "00000.npz"
     with np.load(path) as data:
         arrays = dict(data)
     arrays["features"][0, 0] = np.nan
     np.savez(path, **arrays)
     with pytest.raises(InputError, match="00000.npz: features contain NaN"):
-        load_mask_data(copy)
+        load_mask_data(copy.preprocess_dir)
 
 
 def test_cli_preprocess_and_bad_input(scene, tmp_path, capsys, monkeypatch):

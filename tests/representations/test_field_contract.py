@@ -1,10 +1,10 @@
-"""Every registered scene field meets the `SceneField` contract (representations/base.py)."""
+"""Every registered scene field meets the `SceneField` contract (`representations.base`)."""
 
 import pytest
 import torch
 
-import openhype.config
-from representations.base import Camera, SceneField, SceneInit, build_field, registered_fields
+from representations.base import Camera, SceneField, SceneInit
+from representations.registry import build_field, field_config_class, registered_fields
 
 WIDTH, HEIGHT = 16, 12
 
@@ -23,7 +23,7 @@ def tiny_camera():
 
 def make(kind):
     torch.manual_seed(0)
-    return build_field(kind, getattr(openhype.config.FieldConfig(), kind), tiny_init())
+    return build_field(kind, field_config_class(kind)(), tiny_init())
 
 
 @pytest.mark.parametrize("kind", registered_fields())

@@ -1,4 +1,5 @@
-"""Random per-image hierarchies for auto-encoder tests and benchmarks (no scene needed).
+"""Random per-image hierarchies (no scene needed): synthetic inputs of the auto-encoder for its tests
+and benchmarks.
 
 Each image is a random tree (depth `depth`, branching 2-4); a node's feature is a noisy mixture of the
 random unit vectors on its root-to-node path, so children resemble their ancestors.

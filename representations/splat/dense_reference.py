@@ -1,10 +1,10 @@
 """An independent dense reference rasteriser for tests and benchmarks (slow; tiny images only).
 
 Every Gaussian is evaluated at every pixel, Gaussians are sorted by camera depth, and the
-compositing is a plain cumulative product over that order, with the constants of
-`/work/shared/reference/splat-facts.md` (eps2d 0.3, near plane 0.01, frustum clamp margin 0.3,
+compositing is a plain cumulative product over that order, with the reference rasterisers' constants
+(DESIGN.md, "Facts of the reference rasterisers": eps2d 0.3, near plane 0.01, frustum clamp margin 0.3,
 alpha = min(0.99, ...), skip alpha < 1/255, stop before transmittance <= 1e-4). It shares no
-code with `representations.splat`, so agreement is evidence that both are right.
+code with the rest of `representations.splat`, so agreement is evidence that both are right.
 Conventions: OpenCV camera, world-to-camera `viewmat (4, 4)`, `K (3, 3)`, pixel centres at +0.5,
 quaternions wxyz, activated scales and opacities.
 """

@@ -1,0 +1,50 @@
+"""Shared fixtures: one tiny synthetic scene and one tiny trained run for the whole session.
+
+`tiny_run` is synth (4 train, 2 test views, 48x36) -> preprocess -> train-ae (5 epochs) -> every registered
+field trained for 2 steps with its registry smoke settings. Tests that change a run take `run_copy`
+(a private copy of it), so the shared one stays as built.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from openhype.cli import main
+from representations.registry import field_kind, registered_fields
+
+TINY_SCENE = ["--train-views", "4", "--test-views", "2", "--width", "48", "--height", "36",
+              "--set", "synth.surface_points=1500"]
+
+
+def smoke_overrides(kind: str) -> list[str]:
+    """`--set field.KIND.KEY=VALUE` arguments of the kind's smoke settings (`FieldKind.smoke_settings`)."""
+    return [arg for key, value in field_kind(kind).smoke_settings.items()
+            for arg in ("--set", f"field.{kind}.{key}={str(value).lower() if isinstance(value, bool) else value}")]
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    scene = tmp_path_factory.mktemp("tiny") / "scene"
+    assert main(["synth", str(scene), *TINY_SCENE, "--quiet"]) == 0
+    return scene
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_scene) -> Path:
+    run = tiny_scene.parent / "run"
+    assert main(["preprocess", str(tiny_scene), str(run), "--quiet"]) == 0
+    assert main(["train-ae", str(run), "--epochs", "5", "--quiet"]) == 0
+    for kind in registered_fields():
+        assert main(["train", str(run), "--field", kind, "--steps", "2", "--quiet", *smoke_overrides(kind)]) == 0
+    return run
+
+
+@pytest.fixture
+def run_copy(tiny_run, tmp_path) -> Path:
+    """A private copy of `tiny_run` (same scene) that a test may change."""
+    copy = tmp_path / "run"
+    shutil.copytree(tiny_run, copy, ignore=shutil.ignore_patterns(".lock"))
+    return copy

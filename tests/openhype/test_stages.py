@@ -1,0 +1,150 @@
+"""The stages over a run on the tiny scene: every registered field through the CLI, reuse by stamps,
+staleness, resuming training, and the device setting."""
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from openhype.cli import main
+from openhype.config import load_config
+from openhype.run_store import RunStore
+from openhype.training import new_field, train_field
+from representations.registry import registered_fields
+from tests.conftest import smoke_overrides
+
+
+@pytest.mark.parametrize("kind", registered_fields())
+def test_chain_runs_for_every_field(run_copy, kind):
+    run = run_copy
+    assert main(["train", str(run), "--field", kind, "--steps", "3", "--quiet", *smoke_overrides(kind)]) == 0
+    assert main(["eval", str(run), "--field", kind, "--quiet"]) == 0
+    results = json.loads((run / "eval" / kind / "results.json").read_text())
+    assert results["field"] == kind and results["train"]["steps"] == 3
+    assert results["prompts"] and {p["kind"] for p in results["prompts"]} <= {"object", "part"}
+    for group in ("overall", "object", "part"):
+        assert 0.0 <= results["summary"][group]["miou"] <= 100.0
+    assert results["protocol"]["box_filter"] == 1 and results["psnr"] > 0
+    assert results["timings"]["query_ms_per_view"] > 0
+    assert set(results["made_from"]) == {"autoencoder", "field"}
+    out = run / "pictures" / f"q-{kind}.png"
+    assert main(["query", str(run), "legs of the red chair", "--view", "1", "--field", kind, "--out", str(out)]) == 0
+    assert out.stat().st_size > 0
+    assert main(["render", str(run), "--field", kind, "--out", str(run / f"r-{kind}.png")]) == 0
+
+
+def test_each_field_has_its_own_results_and_eval_changes_no_setting(run_copy):
+    before = (run_copy / "config.yaml").read_text()
+    for kind in registered_fields():
+        assert main(["eval", str(run_copy), "--field", kind, "--quiet"]) == 0
+    assert main(["eval", str(run_copy), "--field", "2d-baseline", "--quiet"]) == 0
+    fields = {json.loads(path.read_text())["field"] for path in (run_copy / "eval").glob("*/results.json")}
+    assert fields == set(registered_fields()) | {"2d-baseline"}
+    assert (run_copy / "config.yaml").read_text() == before
+
+
+def test_a_second_run_reuses_the_autoencoder_and_the_field(run_copy, capsys):
+    store = RunStore(run_copy)
+    stamp = store.autoencoder_stamp()
+    assert main(["train-ae", str(run_copy), "--epochs", "5", "--quiet"]) == 0
+    assert "reused" in capsys.readouterr().out and store.autoencoder_stamp() == stamp
+    field_bytes = store.field_file("splat").read_bytes()
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "2", "--quiet"]) == 0
+    assert "reused" in capsys.readouterr().out and store.field_file("splat").read_bytes() == field_bytes
+
+
+def test_a_finished_field_of_other_settings_needs_force(run_copy, capsys):
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "2", "--quiet",
+                 "--set", "train.feature_loss_weight=0.1"]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "1", "--quiet"]) == 2
+    assert "2 steps" in capsys.readouterr().err
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "2", "--quiet", "--force",
+                 "--set", "train.feature_loss_weight=0.1"]) == 0
+
+
+def test_a_stale_field_is_refused_with_what_to_rerun(run_copy, capsys):
+    assert main(["train-ae", str(run_copy), "--epochs", "3", "--quiet"]) == 0  # another auto-encoder
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert "another auto-encoder" in error and "openhype train" in error
+    assert not (run_copy / "eval" / "splat").exists()
+
+
+def test_bad_view_and_missing_stages_exit_2(tiny_run, tmp_path, capsys):
+    assert main(["query", str(tiny_run), "chair", "--view", "99", "--field", "splat"]) == 2
+    assert "test views" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["train", str(empty), "--steps", "1", "--quiet"]) == 2
+    assert "train-ae" in capsys.readouterr().err
+    assert list(empty.iterdir()) == []
+
+
+def test_asking_for_cuda_without_one_names_cuda(run_copy, capsys):
+    if torch.cuda.is_available():
+        assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet",
+                     "--set", "train.device=cuda"]) == 0
+        return
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet",
+                 "--set", "train.device=cuda"]) == 2
+    assert "CUDA" in capsys.readouterr().err
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.device=cuda"]) == 2
+    assert "CUDA" in capsys.readouterr().err
+
+
+def test_resume_continues_from_the_checkpoint(tiny_run):
+    store = RunStore(tiny_run)
+    config = load_config(None)
+    saved = []
+
+    def keep(checkpoint):  # serialised at once: the mapping holds the live tensors
+        buffer = io.BytesIO()
+        torch.save(checkpoint, buffer)
+        saved.append(torch.load(io.BytesIO(buffer.getvalue()), weights_only=False))
+
+    first = train_field(new_field(store, config, "splat"), store.scene(), 2, save_checkpoint=keep,
+                        checkpoint_every=1,
+                        progress=False)
+    assert saved[-1]["step"] == 2
+    resumed = train_field(new_field(store, config, "splat"), store.scene(), 4, resume=saved[-1], progress=False)
+    assert len(resumed["rgb_loss"]) == 4 and resumed["rgb_loss"][:2] == first["rgb_loss"]
+    straight = train_field(new_field(store, config, "splat"), store.scene(), 4, progress=False)
+    assert straight["rgb_loss"][:2] == first["rgb_loss"]
+    assert resumed["rgb_loss"][2:] == pytest.approx(straight["rgb_loss"][2:], rel=1e-4)
+
+
+def test_a_checkpoint_of_other_settings_is_not_resumed(run_copy, capsys):
+    store = RunStore(run_copy)
+    checkpoint = torch.load(store.checkpoint_file("splat"), weights_only=False)
+    store.save_checkpoint("splat", {**checkpoint, "fingerprint": "other"})
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet"]) == 0
+    assert "training from scratch" in capsys.readouterr().err
+    assert len(torch.load(store.checkpoint_file("splat"), weights_only=False)["history"]["rgb_loss"]) == 3
+
+
+def test_killed_training_continues_when_started_again(run_copy):
+    command = [sys.executable, "-m", "openhype.cli", "train", str(run_copy), "--field", "splat", "--steps", "40",
+               "--set", "train.checkpoint_every=2"]
+    checkpoint = run_copy / "field" / "splat" / "checkpoint.pt"
+    checkpoint.unlink(missing_ok=True)
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    deadline = time.time() + 240
+    while not checkpoint.exists() and time.time() < deadline and process.poll() is None:
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    saved_step = torch.load(checkpoint, weights_only=False)["step"]
+    assert 2 <= saved_step < 40
+    completed = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert completed.returncode == 0, completed.stderr[-2000:]
+    final = torch.load(checkpoint, weights_only=False)
+    assert final["step"] == 40 and len(final["history"]["rgb_loss"]) == 40
+    assert RunStore(run_copy).field_stamp("splat").info["steps"] == 40
