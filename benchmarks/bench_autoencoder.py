@@ -35,12 +35,14 @@ def main() -> None:
     started = time.perf_counter()
     result = train_autoencoder(hierarchies, config, progress=False)
     elapsed = time.perf_counter() - started
-    print(f"auto-encoder: {args.images} images x {min(counts)}-{max(counts)} masks (mean {sum(counts) / len(counts):.0f}) "
+    mean = sum(counts) / len(counts)
+    print(f"auto-encoder: {args.images} images x {min(counts)}-{max(counts)} masks (mean {mean:.0f}) "
           f"at D={args.dim}, {config.images_per_batch} images/batch, torch threads {torch.get_num_threads()}")
     print(f"  {elapsed / args.epochs:.3f} s per epoch ({args.epochs} epochs in {elapsed:.1f} s; "
           f"final loss {result.epoch_losses[-1]:.3f})")
+    default_epochs = AutoencoderConfig().epochs
     print(f"  the release's 1000 epochs would take {1000 * elapsed / args.epochs / 60:.1f} min; "
-          f"this project's default {AutoencoderConfig().epochs} epochs {AutoencoderConfig().epochs * elapsed / args.epochs / 60:.1f} min")
+          f"this project's default {default_epochs} epochs {default_epochs * elapsed / args.epochs / 60:.1f} min")
 
 
 if __name__ == "__main__":

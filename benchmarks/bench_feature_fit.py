@@ -19,9 +19,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hyperbolic import losses  # noqa: E402
-from openhype.config import load_config  # noqa: E402
-from openhype.pipeline import Run, baseline_2d_tangent_map, field_dir, load_trained_field  # noqa: E402
-from openhype.run_dir import RunPaths  # noqa: E402
+from openhype.evaluation import baseline_2d_tangent_map  # noqa: E402
+from openhype.run_store import RunStore  # noqa: E402
 
 
 def main() -> None:
@@ -29,22 +28,21 @@ def main() -> None:
     parser.add_argument("run_dir", metavar="RUN")
     parser.add_argument("--fields", default="splat,nerf")
     args = parser.parse_args()
-    paths = RunPaths(Path(args.run_dir))
-    run = Run(paths, load_config(paths.config))
-    records = {record.name: record for record in run.mask_data.test}
-    curvature = run.autoencoder.curvature
-    frames = run.scene.split("test")
-    print(f"feature fit on {paths.root}: {len(frames)} test views against their own mask targets")
+    store = RunStore(Path(args.run_dir)).require()
+    records = {record.name: record for record in store.mask_data(splits=("test",)).test}
+    curvature = store.autoencoder().curvature
+    frames = store.scene().split("test")
+    print(f"feature fit on {store.root}: {len(frames)} test views against their own mask targets")
     for kind in [k.strip() for k in args.fields.split(",")]:
-        if not (field_dir(run, kind) / "field.pt").exists():
-            print(f"  {kind}: not trained in this run (openhype train {paths.root} --field {kind})")
+        if store.field_stamp(kind) is None:
+            print(f"  {kind}: not trained in this run (openhype train {store.root} --field {kind})")
             continue
-        field = load_trained_field(run, kind)
+        field = store.load_field(kind)
         loss, norm, cosine, opacity = [], [], [], []
         for frame in frames:
             with torch.no_grad():
                 out = field.render(frame.camera)
-            target = baseline_2d_tangent_map(run, records[frame.name])
+            target = baseline_2d_tangent_map(store, records[frame.name])
             covered = target.norm(dim=-1) > 0
             predicted, wanted = out.feature[covered].double(), target[covered].double()
             loss.append(float(losses.field_feature_loss(predicted, wanted, c=curvature).mean()))

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from openhype.config import FieldConfig, SynthConfig
-from representations.base import build_field
+from representations.registry import build_field
 
 
 def load_or_make_scene(path: str | None, folder: Path):

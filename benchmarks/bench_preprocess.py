@@ -68,7 +68,7 @@ def main() -> None:
         generator = build_mask_generator(config, scene)
         results = []
 
-        def run_generator():
+        def run_generator(generator=generator, results=results):
             for image, frame in zip(images, frames):
                 results.append(generator.generate(image, frame))
             return f", {sum(len(r) for r in results) / len(results):.1f} masks/img"

@@ -21,8 +21,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from openhype.config import load_config  # noqa: E402
-from openhype.pipeline import Run, field_dir, load_trained_field  # noqa: E402
-from openhype.run_dir import RunPaths  # noqa: E402
+from openhype.query import engine_for  # noqa: E402
+from openhype.run_store import RunStore  # noqa: E402
 
 
 def main() -> None:
@@ -31,18 +31,17 @@ def main() -> None:
     parser.add_argument("--fields", default="splat,nerf")
     parser.add_argument("--views", type=int, default=3)
     args = parser.parse_args()
-    paths = RunPaths(Path(args.run_dir))
-    run = Run(paths, load_config(paths.config))
-    engine = run.query_engine()
+    store = RunStore(Path(args.run_dir)).require()
+    engine = engine_for(store, load_config(store.config_file).query)
     steps = engine.config.steps
-    frames = run.scene.split("test")[:args.views]
-    print(f"query benchmark on {paths.root}: {len(frames)} test views at {frames[0].camera.width}x"
+    frames = store.scene().split("test")[:args.views]
+    print(f"query benchmark on {store.root}: {len(frames)} test views at {frames[0].camera.width}x"
           f"{frames[0].camera.height}, T = {steps} geodesic steps, torch threads {torch.get_num_threads()}")
     for kind in [k.strip() for k in args.fields.split(",")]:
-        if not (field_dir(run, kind) / "field.pt").exists():
-            print(f"  {kind}: not trained in this run (openhype train {paths.root} --field {kind})")
+        if store.field_stamp(kind) is None:
+            print(f"  {kind}: not trained in this run (openhype train {store.root} --field {kind})")
             continue
-        field = load_trained_field(run, kind)
+        field = store.load_field(kind, engine.device)
         render_s, traversal_s, decoding_s, discrete_render_s = [], [], [], []
         with torch.no_grad():
             for frame in frames:

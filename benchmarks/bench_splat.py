@@ -23,9 +23,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from representations.splat.dense_reference import dense_rasterize  # noqa: E402
 from representations.splat.gaussians import gaussians_from_points  # noqa: E402
 from representations.splat.rasterize import rasterize  # noqa: E402
-from representations.splat.dense_reference import dense_rasterize  # noqa: E402
 
 
 def cube_surface_scene(n: int, channels: int, seed: int = 0):

@@ -86,7 +86,7 @@ class HyperbolicAutoencoder(nn.Module):
                 "metadata": dict(metadata or {})}
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: dict[str, Any]) -> tuple["HyperbolicAutoencoder", dict[str, Any]]:
+    def from_checkpoint(cls, checkpoint: dict[str, Any]) -> tuple[HyperbolicAutoencoder, dict[str, Any]]:
         """The auto-encoder of a `to_checkpoint` mapping (in eval mode) and its metadata.
         Raises KeyError / TypeError / RuntimeError when the mapping is not such a checkpoint."""
         spec_fields = dict(checkpoint["spec"])

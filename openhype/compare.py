@@ -15,9 +15,11 @@ their own stamps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -87,17 +89,16 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
             rows: dict[str, dict] = {}
             for kind in fields:
                 rows.update(_recorded(store, seed_config, kind, aggregations,
-                                      lambda: _field_rows(store, seed_config, kind, aggregations, progress)))
+                                      functools.partial(_field_rows, kind=kind, progress=progress)))
                 for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
                     train_config = dataclasses.replace(seed_config.train, **TRAINING_ABLATIONS[ablation])
                     variant_config = dataclasses.replace(seed_config, train=train_config)
                     rows.update(_recorded(store, variant_config, store.field_name(kind, ablation), ("softmax",),
-                                          lambda: _field_rows(store, variant_config, kind, ("softmax",), progress,
-                                                              ablation)))
+                                          functools.partial(_field_rows, kind=kind, progress=progress,
+                                                            variant=ablation)))
             if baseline:
-                rows.update(_recorded(store, seed_config, BASELINE_2D, aggregations, lambda: {
-                    _row_label("2D baseline", name): row_metrics(results)
-                    for name, results in evaluate_baseline_2d(store, seed_config, aggregations, progress).items()}))
+                rows.update(_recorded(store, seed_config, BASELINE_2D, aggregations,
+                                      functools.partial(_baseline_rows, progress=progress)))
         encoder = store.mask_data(splits=()).encoder_name
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
@@ -113,7 +114,13 @@ def _row_label(base: str, aggregation: str) -> str:
     return base if aggregation == "softmax" else f"{base} ({aggregation} aggregation)"
 
 
-def _field_rows(store: RunStore, config: Config, kind: str, aggregations: tuple[str, ...], progress: bool,
+def _baseline_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], progress: bool) -> dict[str, dict]:
+    """Evaluate the 2D baseline: one row per aggregation."""
+    return {_row_label("2D baseline", name): row_metrics(results)
+            for name, results in evaluate_baseline_2d(store, config, aggregations, progress).items()}
+
+
+def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], kind: str, progress: bool,
                 variant: str | None = None) -> dict[str, dict]:
     """Train field `kind` (or its ablation `variant`) and evaluate it: one row per aggregation. The unit's
     record is stale here, so a finished field of other settings is replaced (`force`)."""
@@ -124,17 +131,17 @@ def _field_rows(store: RunStore, config: Config, kind: str, aggregations: tuple[
 
 
 def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[str, ...],
-              compute: Callable[[], dict[str, dict]]) -> dict[str, dict]:
+              compute: Callable[[RunStore, Config, tuple[str, ...]], dict[str, dict]]) -> dict[str, dict]:
     """The rows of one unit of work: recorded ones when its record was written under the same config,
-    aggregations and auto-encoder (whose stamp covers the preprocessed masks), else computed now and
-    recorded."""
+    aggregations and auto-encoder (whose stamp covers the preprocessed masks), else
+    `compute(store, config, aggregations)` now, and recorded."""
     autoencoder = store.autoencoder_stamp()
     key = {"config": json.loads(json.dumps(to_dict(config), default=str)), "aggregations": list(aggregations),
            "autoencoder": autoencoder.digest if autoencoder else None}
     recorded = store.compare_record(unit)
     if recorded is not None and recorded.get("key") == key and isinstance(recorded.get("rows"), dict):
         return dict(recorded["rows"])
-    rows = compute()
+    rows = compute(store, config, aggregations)
     store.save_compare_record(unit, {"key": key, "rows": rows})
     return dict(rows)
 

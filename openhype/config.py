@@ -108,7 +108,7 @@ class FieldConfig:
             return settings[name]
         raise AttributeError(name)
 
-    def replace(self, kind: str, **changes: Any) -> "FieldConfig":
+    def replace(self, kind: str, **changes: Any) -> FieldConfig:
         """A copy with `changes` applied to `kind`'s settings."""
         other = FieldConfig(self.kind, **self._settings)
         other._settings[kind] = dataclasses.replace(self._settings[kind], **changes)
@@ -121,7 +121,7 @@ class FieldConfig:
         return f"FieldConfig(kind={self.kind!r}, {self._settings!r})"
 
     @classmethod
-    def from_mapping(cls, data: dict, where: str) -> "FieldConfig":
+    def from_mapping(cls, data: dict, where: str) -> FieldConfig:
         names = set(registered_fields())
         unknown = sorted(set(data) - names - {"kind"})
         if unknown:

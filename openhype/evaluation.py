@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -139,9 +140,9 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     train_info = store.train_info(name)
     extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss"),
                        "steps": train_info.get("steps")}, "field_megabytes": field_megabytes(field)}
-    return evaluate_views(store, config, name, rendered_views(field), tuple(aggregations or (config.query.aggregation,)),
-                          train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
-                          progress=progress)
+    aggregations = tuple(aggregations or (config.query.aggregation,))
+    return evaluate_views(store, config, name, rendered_views(field), aggregations, train_s=train_info.get("train_s"),
+                          made_from={"field": stamp.digest}, extra=extra, progress=progress)
 
 
 def field_megabytes(field: SceneField) -> float:

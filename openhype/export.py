@@ -23,8 +23,8 @@ from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.run_store import RunStore
 from representations.base import ExportOptions
-from representations.registry import export_field, field_kind
 from representations.ply import write_ply
+from representations.registry import export_field, field_kind
 
 
 def ascii_line(value: Any) -> str:

@@ -39,7 +39,7 @@ class Protocol:
     image_width: int
 
     @classmethod
-    def for_width(cls, width: int, query: QueryConfig) -> "Protocol":
+    def for_width(cls, width: int, query: QueryConfig) -> Protocol:
         def scaled(size: int) -> int:
             return max(1, int(round(size * width / REFERENCE_WIDTH)))
 

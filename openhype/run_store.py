@@ -32,8 +32,9 @@ import hashlib
 import io
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 
@@ -178,7 +179,7 @@ class RunStore:
         return self.root / "pictures"
 
     # -- the run folder itself -------------------------------------------------------------------
-    def require(self) -> "RunStore":
+    def require(self) -> RunStore:
         """This store, or `InputError` when RUN is not an existing run directory."""
         if self.root.exists() and not self.root.is_dir():
             raise InputError(f"{self.root}: is a file, not a run directory")

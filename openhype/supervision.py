@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -37,7 +37,7 @@ class FeatureSupervision:
     loss: PixelLoss
     weight: float = 1.0
 
-    def to(self, device: torch.device) -> "FeatureSupervision":
+    def to(self, device: torch.device) -> FeatureSupervision:
         return FeatureSupervision(self.targets.to(device), {k: v.to(device) for k, v in self.index_maps.items()},
                                   self.loss, self.weight)
 

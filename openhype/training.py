@@ -20,7 +20,8 @@ from __future__ import annotations
 import copy
 import sys
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,10 +63,12 @@ def _select(values: torch.Tensor, pixels: torch.Tensor | None) -> torch.Tensor:
     return values if pixels is None else values.reshape(-1, *values.shape[2:])[pixels]
 
 
-RGB_LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
-    "l1_ssim": lambda predicted, target: 0.8 * (predicted - target).abs().mean() + 0.2 * (1.0 - ssim(predicted, target)),
-    "mse": F.mse_loss,
-}
+def _l1_ssim(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return 0.8 * (predicted - target).abs().mean() + 0.2 * (1.0 - ssim(predicted, target))
+
+
+# `SceneField.rgb_loss` -> the loss of one training view
+RGB_LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {"l1_ssim": _l1_ssim, "mse": F.mse_loss}
 
 
 def load_images(scene: Scene, frames: list[Frame], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:

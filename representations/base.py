@@ -64,7 +64,7 @@ class Camera:
             [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=torch.float32
         )
 
-    def scaled(self, factor: float) -> "Camera":
+    def scaled(self, factor: float) -> Camera:
         """The same camera at `factor` times the resolution (coarse-to-fine training)."""
         width = max(1, int(round(self.width * factor)))
         height = max(1, int(round(self.height * factor)))
@@ -148,7 +148,8 @@ class SceneField(torch.nn.Module, abc.ABC):
     def param_groups(self) -> list[dict[str, Any]]:
         """Parameter groups (with their learning rates) for the optimiser."""
 
-    def training_view(self, camera: Camera, step: int, generator: torch.Generator) -> tuple[Camera, torch.Tensor | None]:
+    def training_view(self, camera: Camera, step: int,
+                      generator: torch.Generator) -> tuple[Camera, torch.Tensor | None]:
         """What one training step renders of `camera`: a (possibly down-scaled) camera and
         flat `pixels` (or None for the whole image). The default renders the full image; a NeRF
         samples a ray batch, a splat renders coarse-to-fine. The loop resizes targets to match."""

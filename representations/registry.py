@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from typing import TYPE_CHECKING, Any, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from representations.base import Camera, ExportedPoints, ExportOptions, SceneField, SceneInit
@@ -75,13 +76,13 @@ def field_config_class(kind: str) -> type:
     return _resolve(field_kind(kind).config)
 
 
-def build_field(kind: str, config: Any, init: "SceneInit") -> "SceneField":
+def build_field(kind: str, config: Any, init: SceneInit) -> SceneField:
     """Build the field registered as `kind` from its config dataclass and a `SceneInit`."""
     builder: Callable[[Any, SceneInit], SceneField] = _resolve(field_kind(kind).builder)
     return builder(config, init)
 
 
-def export_field(kind: str, field: "SceneField", cameras: "list[Camera]", options: "ExportOptions") -> "ExportedPoints":
+def export_field(kind: str, field: SceneField, cameras: list[Camera], options: ExportOptions) -> ExportedPoints:
     """The points `field` (of `kind`) exports; ValueError when the kind has no exporter."""
     entry = field_kind(kind)
     if entry.exporter is None:

@@ -20,7 +20,8 @@ def setting(default: Any, *, minimum: float | None = None, maximum: float | None
             above: float | None = None, below: float | None = None, nonempty: bool = False) -> Any:
     """A dataclass field with `default` (immutable: numbers, strings, tuples) and its domain."""
     domain = {"minimum": minimum, "maximum": maximum, "above": above, "below": below, "nonempty": nonempty}
-    return dataclasses.field(default=default, metadata={"domain": {k: v for k, v in domain.items() if v is not None and v is not False}})
+    declared = {key: value for key, value in domain.items() if value is not None and value is not False}
+    return dataclasses.field(default=default, metadata={"domain": declared})
 
 
 def describe(domain: dict[str, Any]) -> str:

@@ -5,8 +5,8 @@
 
 from openhype.data.loader import load_scene
 from openhype.data.scene import Frame, Scene
-from openhype.data.synthetic_info import (GroupInfo, ObjectInfo, PartInfo, PromptAnnotation,
-                                          SyntheticInfo)
+from openhype.data.synthetic_info import PromptAnnotation, SyntheticInfo
+from openhype.data.synthetic_schema import GroupInfo, ObjectInfo, PartInfo
 
 __all__ = ["Frame", "GroupInfo", "ObjectInfo", "PartInfo", "PromptAnnotation", "Scene",
            "SyntheticInfo", "load_scene"]

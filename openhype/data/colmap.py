@@ -55,7 +55,8 @@ def _camera(colmap_camera, where: str) -> tuple[float, float, float, float, int,
         raise InputError(f"{where}: camera model {name} has non-zero distortion; undistort the images first")
     fx, fy = colmap_camera.focal_length_x, colmap_camera.focal_length_y
     if not (fx > 0 and fy > 0 and colmap_camera.width > 0 and colmap_camera.height > 0):
-        raise InputError(f"{where}: invalid intrinsics (f={fx}, {fy}, size {colmap_camera.width}x{colmap_camera.height})")
+        size = f"{colmap_camera.width}x{colmap_camera.height}"
+        raise InputError(f"{where}: invalid intrinsics (f={fx}, {fy}, size {size})")
     return (float(fx), float(fy), float(colmap_camera.principal_point_x),
             float(colmap_camera.principal_point_y), int(colmap_camera.width), int(colmap_camera.height))
 

@@ -44,7 +44,7 @@ class Scene:
     frames: list[Frame]
     points: np.ndarray | None = None
     colors: np.ndarray | None = None
-    synthetic: "SyntheticInfo | None" = None
+    synthetic: SyntheticInfo | None = None
 
     def split(self, name: str) -> list[Frame]:
         """The frames of split `name` ("train" or "test"), in file order."""

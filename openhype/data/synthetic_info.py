@@ -1,6 +1,6 @@
 """What the project's synthetic scenes know beyond images and cameras: the tree, ids, depth, prompts.
 
-Convention: object ids 1..K and part ids 1..P are unique over the scene; 0 in an id map is the room
+Convention: the scene tree is `openhype.data.synthetic_schema`'s; 0 in an id map is the room
 (floor, walls, ceiling) or nothing. Id maps are 16-bit PNGs, depth is `.npy` z-depth (OpenCV camera
 z, inf where no hit). Labels: objects "[OBJ]" ("red chair", colour only where a class has several
 instances), parts "[PART] of the [OBJ]" ("legs of the red chair"). Boxes are inclusive pixel bounds
@@ -17,35 +17,8 @@ import numpy as np
 from PIL import Image
 
 from openhype.data.scene import Frame
+from openhype.data.synthetic_schema import SCENE_FORMAT, GroupInfo, ObjectInfo, PartInfo, parse_scene_json
 from openhype.errors import InputError
-
-SCENE_FORMAT = "openhype-synthetic"
-
-
-@dataclasses.dataclass(frozen=True)
-class PartInfo:
-    id: int
-    name: str
-    label: str
-    object_id: int
-    anchor: tuple[float, float, float]  # a point on the part's visible surface (world)
-
-
-@dataclasses.dataclass(frozen=True)
-class ObjectInfo:
-    id: int
-    class_name: str
-    label: str
-    color_name: str
-    group_id: int | None
-    parts: list[PartInfo]
-
-
-@dataclasses.dataclass(frozen=True)
-class GroupInfo:
-    id: int
-    name: str
-    object_ids: list[int]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,24 +135,10 @@ def load_synthetic_info(root: Path) -> SyntheticInfo:
     """Read `root/scene.json`; `InputError` naming the file if it is malformed."""
     path = root / "scene.json"
     try:
-        data = json.loads(path.read_text())
-        if data.get("format") != SCENE_FORMAT:
-            raise ValueError(f"format is {data.get('format')!r}, expected {SCENE_FORMAT!r}")
-        objects = []
-        for item in data["objects"]:
-            parts = [PartInfo(int(p["id"]), str(p["name"]), str(p["label"]), int(item["id"]),
-                              tuple(float(v) for v in p["anchor"])) for p in item["parts"]]
-            group_id = item["group_id"]
-            objects.append(ObjectInfo(int(item["id"]), str(item["class"]), str(item["label"]),
-                                      str(item["color_name"]), None if group_id is None else int(group_id),
-                                      parts))
-        groups = [GroupInfo(int(g["id"]), str(g["name"]), [int(i) for i in g["object_ids"]])
-                  for g in data["groups"]]
-        paths = {key: str(data["id_maps"][key]) for key in ("objects", "parts", "depth", "annotations")}
-        min_pixels = int(data["min_prompt_pixels"])
+        objects, groups, paths, min_pixels = parse_scene_json(json.loads(path.read_text()))
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as error:
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError, AttributeError) as error:
         raise InputError(f"{path}: malformed synthetic scene description ({error!r})") from None
     return SyntheticInfo(root, objects, groups, min_pixels, paths)
 

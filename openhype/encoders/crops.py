@@ -1,4 +1,4 @@
-"""The paper's two crops of a mask (`reference/official-code-facts.md`, "Crop features").
+"""The paper's two crops of a mask (DESIGN.md, "Facts of the authors' release", crop features).
 
 Crop 0: the mask's tight bounding box with the pixels outside the mask zeroed.
 Crop 1: the bounding box grown on each side by 10% of its width/height, clamped to the image, with the

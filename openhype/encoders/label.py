@@ -7,8 +7,8 @@ feature, re-normalised. Text is embedded with the same model, without noise. It 
 vision-language model; it is not one, and it says so in its `name`.
 
 Why noise: related descriptions embed close together (0.81-0.85 between "leg of the red chair" and
-"red chair"), so noise-free features saturate the canonical-phrase relevancy (DESIGN.md). CLIP's
-image-text similarities sit near 0.2-0.35, so the default σ is calibrated to a target mean cosine
+"red chair"), so noise-free features saturate the canonical-phrase relevancy (DESIGN.md, "The label
+encoder"). CLIP's image-text similarities sit near 0.2-0.35, so the default σ is calibrated to a target mean cosine
 similarity t between a noisy feature and its own clean description. For a unit vector u and
 n ~ N(0, σ² I_D), |u + n|² ≈ 1 + Dσ² and u·(u + n) ≈ 1, so E[cos] ≈ 1 / sqrt(1 + Dσ²), hence
 σ = sqrt((1/t² − 1) / D) (t = 0.32, D = 384: σ ≈ 0.151; checked empirically in the tests).

@@ -66,7 +66,7 @@ class MaskSet:
         """Whether every mask carries a ground-truth description."""
         return len(self) > 0 and all(self.descriptions)
 
-    def subset(self, index: Any) -> "MaskSet":
+    def subset(self, index: Any) -> MaskSet:
         """The masks at `index` (integer array or boolean selector), metadata kept in step."""
         index = np.arange(len(self))[index]
         return MaskSet(masks=self.masks[index], levels=tuple(self.levels[i] for i in index),

@@ -81,7 +81,7 @@ class SamMasks(MaskGenerator):
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | None, model_type: str = "vit_h", device: str = "cpu",
-                        min_pixels: int = 20, **generator_settings: Any) -> "SamMasks":
+                        min_pixels: int = 20, **generator_settings: Any) -> SamMasks:
         model = load_sam(checkpoint, model_type, device)
         generator = cls(model, min_pixels=min_pixels, checkpoint=str(checkpoint), **generator_settings)
         generator.model_type = model_type

@@ -24,18 +24,15 @@ from tqdm import tqdm
 
 from openhype.atomic import atomic_dir
 from openhype.config import SynthConfig
-from openhype.data.synthetic_info import SCENE_FORMAT
+from openhype.data.synthetic_schema import ID_MAP_PATHS, scene_json
 from openhype.errors import InputError
 from openhype.synth import writers
 from openhype.synth.annotate import view_prompts
 from openhype.synth.cameras import make_cameras
 from openhype.synth.layout import ROOM_HALF_X, ROOM_HALF_Y, ROOM_HEIGHT, default_layout
 from openhype.synth.model import SceneModel, build_model
-from openhype.synth.objects import COLORS
 from openhype.synth.points import part_anchor, surface_points
 from openhype.synth.render import Renderer
-
-SCENE_VERSION = 1
 
 
 def check_config(config: SynthConfig) -> None:
@@ -87,13 +84,13 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
                                        disable=not progress, unit="view"):
             view = renderer.render(camera)
             writers.write_rgb_png(folder / "images" / f"{name}.png", view.rgb)
-            writers.write_id_png(folder / "ids" / "objects" / f"{name}.png", view.object_ids)
-            writers.write_id_png(folder / "ids" / "parts" / f"{name}.png", view.part_ids)
-            writers.write_depth(folder / "depth" / f"{name}.npy", view.depth)
+            writers.write_id_png(folder / ID_MAP_PATHS["objects"].format(name=name), view.object_ids)
+            writers.write_id_png(folder / ID_MAP_PATHS["parts"].format(name=name), view.part_ids)
+            writers.write_depth(folder / ID_MAP_PATHS["depth"].format(name=name), view.depth)
             if role == "test":
                 prompts = view_prompts(model, view.object_ids, view.part_ids, min_pixels)
                 prompt_count += len(prompts)
-                writers.write_json(folder / "annotations" / f"{name}.json",
+                writers.write_json(folder / ID_MAP_PATHS["annotations"].format(name=name),
                                    {"frame": name, "width": camera.width, "height": camera.height,
                                     "min_pixels": min_pixels, "prompts": prompts})
         image_paths = [f"images/{name}.png" for name in names]
@@ -109,26 +106,16 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
 
 
 def scene_description(model: SceneModel, renderer: Renderer, config: SynthConfig, min_pixels: int) -> dict:
-    """scene.json: the tree group -> object -> part with labels, colours and part anchors."""
+    """scene.json (`openhype.data.synthetic_schema`): the tree with labels, colours, part anchors and boxes."""
     objects = []
     for entry in model.objects:
         parts = []
         for part in entry.parts:
             vertices = np.concatenate([p.mesh.vertices for p in model.part_pieces(part.id)])
-            parts.append({"id": part.id, "name": part.name, "label": part.label,
-                          "anchor": [round(float(v), 6) for v in part_anchor(model, renderer, part.id)],
-                          "bounds_min": vertices.min(axis=0).round(6).tolist(),
-                          "bounds_max": vertices.max(axis=0).round(6).tolist()})
-        objects.append({"id": entry.id, "class": entry.class_name, "label": entry.label,
-                        "color_name": entry.color_name, "color_rgb": list(COLORS[entry.color_name]),
-                        "group_id": entry.group_id, "parts": parts})
-    return {
-        "format": SCENE_FORMAT, "version": SCENE_VERSION,
-        "config": dataclasses.asdict(config),
-        "room": {"half_x": ROOM_HALF_X, "half_y": ROOM_HALF_Y, "height": ROOM_HEIGHT, "id": 0},
-        "id_maps": {"objects": "ids/objects/{name}.png", "parts": "ids/parts/{name}.png",
-                    "depth": "depth/{name}.npy", "annotations": "annotations/{name}.json"},
-        "min_prompt_pixels": min_pixels,
-        "groups": [{"id": g.id, "name": g.name, "object_ids": g.object_ids} for g in model.groups],
-        "objects": objects,
-    }
+            parts.append(dataclasses.replace(part, anchor=tuple(part_anchor(model, renderer, part.id)),
+                                             bounds_min=tuple(vertices.min(axis=0)),
+                                             bounds_max=tuple(vertices.max(axis=0))))
+        objects.append(dataclasses.replace(entry, parts=parts))
+    extras = {"config": dataclasses.asdict(config),
+              "room": {"half_x": ROOM_HALF_X, "half_y": ROOM_HALF_Y, "height": ROOM_HEIGHT, "id": 0}}
+    return scene_json(objects, model.groups, min_pixels, extras)

@@ -24,7 +24,7 @@ class Mesh:
     anchors: np.ndarray
     anchor_normals: np.ndarray
 
-    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "Mesh":
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> Mesh:
         """The mesh moved by `x -> rotation @ x + translation` (rotation (3, 3), translation (3,))."""
         return Mesh(self.vertices @ rotation.T + translation, self.triangles,
                     self.anchors @ rotation.T + translation, self.anchor_normals @ rotation.T)

@@ -1,9 +1,9 @@
 """The scene model: every solid of the room and the objects, with scene-wide ids and labels.
 
-Convention: object ids run 1..K and part ids 1..P over the whole scene in layout order; the room's
-solids carry id 0 in both. Labels: an object is "[CLASS]", or "[COLOUR] [CLASS]" where two or more
-instances share the class ("red chair"); a part is "[PART] of the [OBJECT LABEL]" ("legs of the red
-chair").
+Convention: the tree uses the scene schema's types (`openhype.data.synthetic_schema`); object ids run
+1..K and part ids 1..P over the whole scene in layout order; the room's solids carry id 0 in both.
+Labels: an object is "[CLASS]", or "[COLOUR] [CLASS]" where two or more instances share the class
+("red chair"); a part is "[PART] of the [OBJECT LABEL]" ("legs of the red chair").
 """
 
 from __future__ import annotations
@@ -13,33 +13,9 @@ import dataclasses
 
 import numpy as np
 
+from openhype.data.synthetic_schema import GroupInfo, ObjectInfo, PartInfo
 from openhype.synth.layout import Layout
 from openhype.synth.objects import COLORS, Piece
-
-
-@dataclasses.dataclass
-class PartEntry:
-    id: int
-    name: str
-    label: str
-    object_id: int
-
-
-@dataclasses.dataclass
-class ObjectEntry:
-    id: int
-    class_name: str
-    label: str
-    color_name: str
-    group_id: int | None
-    parts: list[PartEntry]
-
-
-@dataclasses.dataclass
-class GroupEntry:
-    id: int
-    name: str
-    object_ids: list[int]
 
 
 @dataclasses.dataclass
@@ -50,8 +26,8 @@ class SceneModel:
     pieces: list[Piece]
     piece_object_ids: np.ndarray
     piece_part_ids: np.ndarray
-    objects: list[ObjectEntry]
-    groups: list[GroupEntry]
+    objects: list[ObjectInfo]
+    groups: list[GroupInfo]
 
     def part_pieces(self, part_id: int) -> list[Piece]:
         return [p for p, pid in zip(self.pieces, self.piece_part_ids) if pid == part_id]
@@ -82,14 +58,14 @@ def build_model(layout: Layout) -> SceneModel:
         object_id = index + 1
         parts = []
         for part in spec.parts:
-            parts.append(PartEntry(next_part, part.name, f"{part.name} of the {label}", object_id))
+            parts.append(PartInfo(next_part, part.name, f"{part.name} of the {label}", object_id))
             pieces += part.pieces
             object_ids += [object_id] * len(part.pieces)
             part_ids += [next_part] * len(part.pieces)
             next_part += 1
-        entries.append(ObjectEntry(object_id, spec.class_name, label, spec.color_name,
-                                   group_of.get(index), parts))
-    groups = [GroupEntry(g, group.name, [m + 1 for m in group.members])
+        entries.append(ObjectInfo(object_id, spec.class_name, label, spec.color_name, group_of.get(index), parts,
+                                  tuple(float(v) for v in COLORS[spec.color_name])))
+    groups = [GroupInfo(g, group.name, [m + 1 for m in group.members])
               for g, group in enumerate(layout.groups, start=1)]
     return SceneModel(pieces, np.asarray(object_ids, np.int32), np.asarray(part_ids, np.int32),
                       entries, groups)

@@ -19,7 +19,7 @@ def random_tree_hierarchies(images: int, *, dim: int = 64, depth: int = 4, branc
     generator = torch.Generator().manual_seed(seed)
     hierarchies = []
     for _ in range(images):
-        features, parents, paths = [], [], []
+        features, parents = [], []
         frontier = [(-1, [])]
         for _level in range(depth):
             next_frontier = []

@@ -73,8 +73,8 @@ def write_colmap_text(folder: Path, cameras: list[Camera], image_names: list[str
     (folder / "cameras.txt").write_text(
         "# Camera list with one line of data per camera:\n"
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-        "1 PINHOLE {} {} {}\n".format(first.width, first.height,
-                                         " ".join(f"{float(v):.17g}" for v in (first.fx, first.fy, first.cx, first.cy))))
+        "1 PINHOLE {} {} {}\n".format(
+            first.width, first.height, " ".join(f"{float(v):.17g}" for v in (first.fx, first.fy, first.cx, first.cy))))
     lines = ["# Image list with two lines of data per image:",
              "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
              "#   POINTS2D[] as (X, Y, POINT3D_ID)"]

@@ -42,7 +42,8 @@ def run(args: argparse.Namespace) -> None:
     relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
     mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
     mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * view.rgb)
-    out = Path(args.out) if args.out else store.picture_file(f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png")
+    default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
+    out = Path(args.out) if args.out else store.picture_file(default)
     write_png(out, side_by_side(view.rgb, overlay(view.rgb, relevancy), mask_picture))
     print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}); relevancy "
           f"{relevancy.min():.3f}..{relevancy.max():.3f}; wrote {out}")

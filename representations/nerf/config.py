@@ -59,7 +59,8 @@ class NerfConfig:
     # the synthetic room; 128^3 left 6% (the points are too sparse for its cells).
     occupancy_resolution: int = setting(64, minimum=1)
     occupancy_update_every: int = setting(16, minimum=1)
-    occupancy_probe_fraction: float = setting(0.125, minimum=0, maximum=1)  # share of empty cells re-measured per update
+    # share of the empty cells re-measured per update
+    occupancy_probe_fraction: float = setting(0.125, minimum=0, maximum=1)
     occupancy_warmup_steps: int = setting(256, minimum=0)  # with SceneInit points the grid keeps to them until then
     # A sample whose alpha (~ density * step) is below the cut-off is dropped from rendering; a cell
     # is skipped when its measured density gives alpha below the grid's threshold, set lower than

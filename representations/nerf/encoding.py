@@ -13,7 +13,7 @@ compiles well with `torch.compile`; see `maybe_compile` for the guarded use.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

@@ -22,8 +22,8 @@ from representations.nerf.config import NerfConfig
 from representations.nerf.encoding import HashGridEncoding
 from representations.nerf.mlp import MLP, trunc_exp
 from representations.nerf.occupancy import OccupancyGrid, march_rays
+from representations.nerf.rendering import composite_packed, compute_weights, expected_depth, top_k_samples
 from representations.sh import num_sh_bases, sh_basis
-from representations.nerf.rendering import compute_weights, composite_packed, expected_depth, top_k_samples
 
 
 class NerfField(SceneField):

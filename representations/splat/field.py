@@ -14,10 +14,10 @@ from typing import Any
 import torch
 
 from representations.base import Camera, RenderOutput, SceneField, SceneInit
+from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.rasterize import rasterize
-from representations.sh import sh_to_rgb
 
 
 class SplatField(SceneField):

@@ -10,7 +10,7 @@ rows, zero for new rows.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

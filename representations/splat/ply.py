@@ -22,7 +22,6 @@ from representations.ply import FEATURE_PREFIX, read_comments, vertex_table, wri
 from representations.splat.gaussians import Gaussians
 
 
-
 def property_names(sh_degree: int, feature_dim: int) -> list[str]:
     """The vertex property names in file order."""
     n_rest = 3 * ((sh_degree + 1) ** 2 - 1)

@@ -10,7 +10,6 @@ Everything here is plain differentiable torch; culled Gaussians get radius 0.
 
 from __future__ import annotations
 
-
 import torch
 
 EPS2D = 0.3  # screen-space dilation added to the 2D covariance (pixels²)

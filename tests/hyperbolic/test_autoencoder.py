@@ -1,11 +1,10 @@
 """The hyperbolic auto-encoder: shapes, checkpoint round trip, and learning a hierarchy."""
 
+import pytest
 import torch
 
-from hyperbolic import lorentz, losses
+from hyperbolic import lorentz
 from hyperbolic.autoencoder import AutoencoderSpec, HyperbolicAutoencoder
-
-import pytest
 
 
 def test_shapes_and_unit_norm_decode():

@@ -107,7 +107,8 @@ def test_geodesic_samples_lie_on_one_geodesic_equally_spaced(c):
     torch.testing.assert_close(samples[:, 0], x)
     radii = lorentz.dist0(samples, c=c)
     spacing = 11.1 / (steps * math.sqrt(c))
-    torch.testing.assert_close(radii[:, 1:], spacing * torch.arange(steps - 1, 0, -1, dtype=torch.float64).expand(4, -1))
+    expected = spacing * torch.arange(steps - 1, 0, -1, dtype=torch.float64).expand(4, -1)
+    torch.testing.assert_close(radii[:, 1:], expected)
     # one geodesic through the origin: every sample is on x's ray, consecutive distances add up
     directions = torch.nn.functional.normalize(samples, dim=-1)
     torch.testing.assert_close(directions, torch.nn.functional.normalize(x, dim=-1)[:, None].expand_as(directions))
@@ -216,7 +217,8 @@ def test_poincare_ball_radius_is_tanh_of_half_the_distance(c):
         radius = np.linalg.norm(lorentz.to_poincare(torch.from_numpy(point), c=c).numpy())
         assert radius == pytest.approx(math.tanh(math.sqrt(c) * distance / 2), rel=1e-12)
         assert float(lorentz.dist0(torch.from_numpy(point), c=c)) == pytest.approx(distance, rel=1e-12)
-        assert float(lorentz.poincare_radius(torch.tensor(distance, dtype=torch.float64), c=c)) == pytest.approx(radius, rel=1e-12)
+        expected_radius = lorentz.poincare_radius(torch.tensor(distance, dtype=torch.float64), c=c)
+        assert float(expected_radius) == pytest.approx(radius, rel=1e-12)
 
 
 @pytest.mark.parametrize("c", [0.5, 1.0, 2.0])

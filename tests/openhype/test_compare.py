@@ -14,8 +14,8 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
                  "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
     table = json.loads((out / "compare.json").read_text())
     names = [row["name"] for row in table["rows"]]
-    assert names == ["splat", "splat (max aggregation)", "splat (no-extrapolation)", "nerf",
-                     "nerf (max aggregation)", "nerf (no-extrapolation)", "2D baseline", "2D baseline (max aggregation)"]
+    assert names == ["splat", "splat (max aggregation)", "splat (no-extrapolation)", "nerf", "nerf (max aggregation)",
+                     "nerf (no-extrapolation)", "2D baseline", "2D baseline (max aggregation)"]
     assert table["seeds"] == 2 and all(len(v) == 2 for v in table["per_seed"].values())
     splat = table["rows"][0]
     assert 0 <= splat["part_miou"]["mean"] <= 100 and splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0

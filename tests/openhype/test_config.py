@@ -70,3 +70,70 @@ def test_cli_help_and_bad_config_exit_code(tmp_path, capsys):
     assert main(["train-ae", str(run_dir), "--config", str(bad)]) == 2
     assert "stepz" in capsys.readouterr().err
     assert list(run_dir.iterdir()) == []
+
+
+@pytest.mark.parametrize("override, key, allowed", [
+    ("query.aggregation=sotfmax", "query.aggregation", "softmax, max, mean, sum"),
+    ("train.feature_loss=l2", "train.feature_loss", "geodesic"),
+    ("preprocess.masks=sam2", "preprocess.masks", "classical"),
+    ("field.kind=mesh", "field.kind", "splat"),
+    ("field.splat.backend=foo", "field.splat.backend", "gsplat"),
+    ("train.device=tpu", "train.device", "cuda"),
+])
+def test_choices_are_checked_when_the_config_loads(override, key, allowed):
+    with pytest.raises(InputError, match=key) as error:
+        load_config(None, [override])
+    assert allowed in str(error.value)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("train.feature_loss_weight=.inf", "train.feature_loss_weight"),
+    ("train.feature_loss_weight=.nan", "train.feature_loss_weight"),
+    ("train.feature_loss_weight=-1", "train.feature_loss_weight"),
+    ("train.steps=-5", "train.steps"),
+    ("train.checkpoint_every=0", "train.checkpoint_every"),
+    ("autoencoder.latent_dim=0", "autoencoder.latent_dim"),
+    ("autoencoder.curvature=0", "autoencoder.curvature"),
+    ("autoencoder.curvature=.nan", "autoencoder.curvature"),
+    ("autoencoder.temperature=0", "autoencoder.temperature"),
+    ("autoencoder.hidden_dims=[]", "autoencoder.hidden_dims"),
+    ("autoencoder.images_per_batch=0", "autoencoder.images_per_batch"),
+    ("autoencoder.epochs=0", "autoencoder.epochs"),
+    ("autoencoder.lr=-1", "autoencoder.lr"),
+    ("query.threshold=.nan", "query.threshold"),
+    ("query.steps=0", "query.steps"),
+    ("query.decode_batch=0", "query.decode_batch"),
+    ("query.relevancy_temperature=0", "query.relevancy_temperature"),
+    ("query.canonical_phrases=[]", "query.canonical_phrases"),
+    ("field.splat.feature_dim=0", "field.splat.feature_dim"),
+    ("field.splat.sh_degree=9", "field.splat.sh_degree"),
+    ("field.splat.strategy.refine_every=0", "field.splat.strategy.refine_every"),
+    ("field.nerf.rays_per_batch=0", "field.nerf.rays_per_batch"),
+    ("field.nerf.log2_table_size=40", "field.nerf.log2_table_size"),
+])
+def test_values_outside_their_domain_are_refused_naming_the_key(override, key):
+    with pytest.raises(InputError, match=key):
+        load_config(None, [override])
+
+
+def test_duplicate_yaml_keys_are_refused(tmp_path):
+    path = tmp_path / "dup.yaml"
+    path.write_text("train:\n  steps: 3\n  steps: 4\n")
+    with pytest.raises(InputError, match="duplicate key 'steps'"):
+        load_config(path)
+
+
+def test_a_wrong_section_names_the_file_not_a_flag(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("train: 5\n")
+    with pytest.raises(InputError, match="train: expected a mapping") as error:
+        load_config(path)
+    assert "--set" not in str(error.value)
+
+
+def test_a_bad_setting_on_train_exits_2_and_writes_nothing(run_copy, capsys):
+    before = (run_copy / "config.yaml").read_bytes()
+    assert main(["train", str(run_copy), "--set", "query.aggregation=sotfmax", "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert "query.aggregation" in error and "Traceback" not in error and error.count("\n") == 1
+    assert (run_copy / "config.yaml").read_bytes() == before

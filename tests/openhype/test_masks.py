@@ -86,8 +86,7 @@ def test_sam_without_checkpoint_or_with_a_bad_one_is_a_clear_error(tmp_path):
 
 def tiny_sam():
     """A randomly initialised SAM of the real architecture, 64 px input, 32-d embeddings."""
-    from segment_anything.modeling import (ImageEncoderViT, MaskDecoder, PromptEncoder, Sam,
-                                           TwoWayTransformer)
+    from segment_anything.modeling import ImageEncoderViT, MaskDecoder, PromptEncoder, Sam, TwoWayTransformer
 
     torch.manual_seed(0)
     size, patch, dim = 64, 16, 32

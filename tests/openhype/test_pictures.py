@@ -10,8 +10,8 @@ from PIL import Image
 
 from hyperbolic import lorentz
 from openhype import pictures
-from openhype.errors import InputError
 from openhype.config import load_config
+from openhype.errors import InputError
 from openhype.run_store import RunStore
 
 

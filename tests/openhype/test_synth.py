@@ -12,8 +12,8 @@ from PIL import Image
 from openhype.cli import main
 from openhype.config import SynthConfig
 from openhype.data import load_scene
-from openhype.synth import generate_scene
 from openhype.data.synthetic_info import decode_rle
+from openhype.synth import generate_scene
 from openhype.synth.annotate import encode_rle
 
 TINY = SynthConfig(seed=3, train_views=6, test_views=3, width=96, height=72, surface_points=4000)

@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from representations.splat.composite import build_pair_list
+from representations.splat.dense_reference import dense_rasterize
 from representations.splat.projection import project_gaussians
 from representations.splat.rasterize import rasterize
-from representations.splat.dense_reference import dense_rasterize
 
 WIDTH, HEIGHT = 20, 16
 
