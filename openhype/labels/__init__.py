@@ -1,13 +1,21 @@
-"""Evaluation label files: the neutral in-memory form and its alignment with a scene.
+"""Evaluation label files: LERF-OVS (LangSplat's layout).
+
+The reader returns `LabelledFrame`s (name, image name, label size, prompts with (H, W) bool
+masks, a kind and inclusive pixel boxes); the writer takes them back to files that read back to
+equal frames. Every bad label file raises one `InputError` naming the file and the entry.
 
 Convention: masks are (H, W) bool at the label's own size; boxes are inclusive (x0, y0, x1, y1);
 a prompt may have several boxes and localisation is a hit if a peak lies in any (`hit_any`). The
 protocol runs at the label's size (`protocol_size`, `resize_relevancy`); `match_frames` maps label
 frames to the scene's frame names by image-name stem.
+
+    frames = read_lerf_ovs("lerf_ovs/label/teatime")
+    by_scene_frame = match_frames(frames, [f.name for f in scene.split("test")])
 """
 
 from openhype.labels.align import match_frames, protocol_size, resize_relevancy
+from openhype.labels.lerf_ovs import mask_to_polygons, rasterise, read_lerf_ovs, write_lerf_ovs
 from openhype.labels.types import KINDS, LabelledFrame, LabelledPrompt, boxes_of, hit_any
 
-__all__ = ["KINDS", "LabelledFrame", "LabelledPrompt", "boxes_of", "hit_any", "match_frames", "protocol_size",
-           "resize_relevancy"]
+__all__ = ["KINDS", "LabelledFrame", "LabelledPrompt", "boxes_of", "hit_any", "mask_to_polygons", "match_frames",
+           "protocol_size", "rasterise", "read_lerf_ovs", "resize_relevancy", "write_lerf_ovs"]

@@ -1,0 +1,201 @@
+"""Checks shared by the label readers and writers; every failure is one `InputError` naming the file.
+
+Convention: messages read "FILE: objects[2].bbox: what is wrong"; the key path after the file
+names the JSON entry. Coordinates in files are image pixel coordinates (x right, y down, pixel
+(x, y) covers index column x and row y); they may lie up to `EDGE_TOLERANCE` pixels beyond the
+pixel-index range [0, W - 1] (annotation tools put vertices on the image's outer edge, x = W, or
+at -0.5), and are clipped into the image. Farther out is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Iterable, NoReturn
+
+import numpy as np
+
+from openhype.errors import InputError
+from openhype.labels.types import Box, LabelledFrame
+
+EDGE_TOLERANCE = 1.0  # pixels beyond [0, W - 1] x [0, H - 1] that a coordinate may lie
+
+
+def fail(path: Path, where: str, message: str) -> NoReturn:
+    raise InputError(f"{path}: {where}: {message}" if where else f"{path}: {message}")
+
+
+def label_files(folder: str | Path) -> list[Path]:
+    """Every `*.json` directly in `folder`, sorted by name."""
+    folder = Path(folder)
+    if not folder.exists():
+        raise InputError(f"{folder}: label folder not found")
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a folder (expected a folder of per-frame label JSON files)")
+    files = sorted(path for path in folder.glob("*.json") if path.is_file())
+    if not files:
+        raise InputError(f"{folder}: no label files (*.json) in the folder")
+    return files
+
+
+def load_object(path: Path) -> dict[str, Any]:
+    """The JSON object in `path`."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        fail(path, "", "file not found")
+    except UnicodeDecodeError:
+        fail(path, "", "not UTF-8 text")
+    except json.JSONDecodeError as error:
+        fail(path, "", f"malformed JSON (line {error.lineno}, column {error.colno}: {error.msg})")
+    except (OSError, RecursionError) as error:
+        fail(path, "", f"cannot be read ({error})")
+    if not isinstance(data, dict):
+        fail(path, "", f"the top level must be a JSON object, got {type(data).__name__}")
+    return data
+
+
+def get(mapping: dict[str, Any], key: str, path: Path, where: str) -> Any:
+    if key not in mapping:
+        fail(path, where, f"missing key {key!r}")
+    return mapping[key]
+
+
+def typed(value: Any, kind: type | tuple[type, ...], what: str, path: Path, where: str) -> Any:
+    # bool is an int in Python; a true/false where a number or list belongs is still wrong
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+        fail(path, where, f"{what} must be {names}, got {type(value).__name__} {value!r:.40}")
+    return value
+
+
+def number(value: Any, path: Path, where: str, what: str = "a coordinate") -> float:
+    typed(value, (int, float), what, path, where)
+    try:
+        result = float(value)
+    except OverflowError:
+        result = math.inf
+    if not math.isfinite(result):
+        fail(path, where, f"{value!r} is not a finite number")
+    return result
+
+
+def size(value: Any, path: Path, where: str) -> int:
+    """A positive integral width or height (979 or 979.0)."""
+    result = number(value, path, where, "a size")
+    if result <= 0 or result != int(result):
+        fail(path, where, f"must be a positive integer, got {value!r}")
+    return int(result)
+
+
+def category(value: Any, path: Path, where: str) -> str:
+    typed(value, str, "the category", path, where)
+    if not value.strip():
+        fail(path, where, "the category is empty")
+    return value
+
+
+def in_image(value: float, limit: int, path: Path, where: str) -> float:
+    """`value` checked to lie within the tolerance of [0, limit - 1]."""
+    if not -EDGE_TOLERANCE <= value <= limit - 1 + EDGE_TOLERANCE:
+        fail(path, where, f"{value:g} lies outside the image (0..{limit - 1}, tolerance {EDGE_TOLERANCE:g} px)")
+    return value
+
+
+def bbox(value: Any, width: int, height: int, path: Path, where: str) -> Box:
+    """An inclusive pixel box from a file's [x1, y1, x2, y2] (or [[x1, y1], [x2, y2]]).
+
+    The LangSplat protocol counts pixel (x, y) as inside when x1 <= x <= x2 and y1 <= y <= y2, so
+    fractional bounds become (ceil x1, ceil y1, floor x2, floor y2): the same pixels, as integers.
+    """
+    typed(value, list, "bbox", path, where)
+    if len(value) == 2 and all(isinstance(pair, list) and len(pair) == 2 for pair in value):
+        value = value[0] + value[1]
+    if len(value) != 4:
+        fail(path, where, f"bbox must be [x1, y1, x2, y2], got {len(value)} values")
+    x1, y1, x2, y2 = (number(v, path, f"{where}[{i}]") for i, v in enumerate(value))
+    if x2 < x1 or y2 < y1:
+        fail(path, where, f"bbox {value} has x2 < x1 or y2 < y1")
+    for index, (coordinate, limit) in enumerate(zip((x1, y1, x2, y2), (width, height) * 2)):
+        in_image(coordinate, limit, path, f"{where}[{index}]")
+    box = (max(0, math.ceil(x1)), max(0, math.ceil(y1)), min(width - 1, math.floor(x2)),
+           min(height - 1, math.floor(y2)))
+    if box[0] > box[2] or box[1] > box[3]:
+        fail(path, where, f"bbox {value} contains no whole pixel")
+    return box
+
+
+def info(data: dict[str, Any], path: Path) -> tuple[dict[str, Any], str, str, int, int]:
+    """(info, image_name, name, height, width) of a frame's `info` entry."""
+    entry = typed(get(data, "info", path, ""), dict, "info", path, "info")
+    image_name = typed(get(entry, "name", path, "info"), str, "the image name", path, "info.name")
+    name = Path(image_name).stem
+    if not name:
+        fail(path, "info.name", f"image name {image_name!r} has no file name stem")
+    width = size(get(entry, "width", path, "info"), path, "info.width")
+    height = size(get(entry, "height", path, "info"), path, "info.height")
+    return entry, image_name, name, height, width
+
+
+def objects(data: dict[str, Any], path: Path) -> list[dict[str, Any]]:
+    entries = typed(get(data, "objects", path, ""), list, "objects", path, "objects")
+    for index, entry in enumerate(entries):
+        typed(entry, dict, "an object entry", path, f"objects[{index}]")
+    return entries
+
+
+def read_frames(folder: str | Path, read_one: Callable[[Path], LabelledFrame]) -> list[LabelledFrame]:
+    """Every label file of `folder` read by `read_one`; frame names must be distinct."""
+    frames = [read_one(path) for path in label_files(folder)]
+    first: dict[str, LabelledFrame] = {}
+    for frame in frames:
+        if frame.name in first:
+            raise InputError(f"{frame.source}: frame name {frame.name!r} (image {frame.image_name!r}) is "
+                             f"also the frame of {first[frame.name].source}")
+        first[frame.name] = frame
+    return frames
+
+
+def distinct(boxes: Iterable[Box]) -> tuple[Box, ...]:
+    """`boxes` without repeats, first occurrences in order (a repeat never changes a hit)."""
+    return tuple(dict.fromkeys(boxes))
+
+
+def frames_to_write(frames: Iterable[LabelledFrame], folder: Path) -> list[LabelledFrame]:
+    """`frames` checked for writing: LabelledFrame, distinct names usable as file names."""
+    frames = list(frames)
+    names: set[str] = set()
+    for index, frame in enumerate(frames):
+        if not isinstance(frame, LabelledFrame):
+            raise InputError(f"{folder}: frame {index} is a {type(frame).__name__}, not a LabelledFrame")
+        if frame.name in (".", "..") or Path(frame.name).name != frame.name or "\\" in frame.name:
+            raise InputError(f"{folder}: frame name {frame.name!r} cannot be a file name")
+        if frame.name in names:
+            raise InputError(f"{folder}: frame name {frame.name!r} appears twice")
+        names.add(frame.name)
+    return frames
+
+
+def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    """`write(temporary)` then rename onto `path`, so an interrupted write leaves no half file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(handle)
+    try:
+        write(Path(temporary))
+        os.replace(temporary, path)
+    finally:
+        Path(temporary).unlink(missing_ok=True)
+
+
+def write_json(path: Path, value: Any) -> None:
+    write_atomic(path, lambda temporary: temporary.write_text(json.dumps(value, indent=1) + "\n",
+                                                                encoding="utf-8"))
+
+
+def int_list(values: np.ndarray) -> list:
+    """Nested lists of Python ints (JSON cannot hold numpy integers)."""
+    return np.asarray(values).astype(int).tolist()
