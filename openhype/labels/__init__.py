@@ -1,7 +1,7 @@
-"""Evaluation label files: LERF-OVS (LangSplat's layout).
+"""Evaluation label files: LERF-OVS (LangSplat's layout) and ScanNet++ (the OpenHype release's).
 
-The reader returns `LabelledFrame`s (name, image name, label size, prompts with (H, W) bool
-masks, a kind and inclusive pixel boxes); the writer takes them back to files that read back to
+Both readers return `LabelledFrame`s (name, image name, label size, prompts with (H, W) bool
+masks, a kind and inclusive pixel boxes); both writers take them back to files that read back to
 equal frames. Every bad label file raises one `InputError` naming the file and the entry.
 
 Convention: masks are (H, W) bool at the label's own size; boxes are inclusive (x0, y0, x1, y1);
@@ -15,7 +15,9 @@ frames to the scene's frame names by image-name stem.
 
 from openhype.labels.align import match_frames, protocol_size, resize_relevancy
 from openhype.labels.lerf_ovs import mask_to_polygons, rasterise, read_lerf_ovs, write_lerf_ovs
+from openhype.labels.scannetpp import read_scannetpp, write_scannetpp
 from openhype.labels.types import KINDS, LabelledFrame, LabelledPrompt, boxes_of, hit_any
 
 __all__ = ["KINDS", "LabelledFrame", "LabelledPrompt", "boxes_of", "hit_any", "mask_to_polygons", "match_frames",
-           "protocol_size", "rasterise", "read_lerf_ovs", "resize_relevancy", "write_lerf_ovs"]
+           "protocol_size", "rasterise", "read_lerf_ovs", "read_scannetpp", "resize_relevancy", "write_lerf_ovs",
+           "write_scannetpp"]
