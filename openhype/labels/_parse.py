@@ -29,13 +29,14 @@ def fail(path: Path, where: str, message: str) -> NoReturn:
 
 
 def label_files(folder: str | Path) -> list[Path]:
-    """Every `*.json` directly in `folder`, sorted by name."""
+    """Every `*.json` directly in `folder`, sorted by name; hidden files (".name.json", such as
+    macOS's "._frame_00001.json") are not label files."""
     folder = Path(folder)
     if not folder.exists():
         raise InputError(f"{folder}: label folder not found")
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder (expected a folder of per-frame label JSON files)")
-    files = sorted(path for path in folder.glob("*.json") if path.is_file())
+    files = sorted(path for path in folder.glob("*.json") if path.is_file() and not path.name.startswith("."))
     if not files:
         raise InputError(f"{folder}: no label files (*.json) in the folder")
     return files
@@ -54,7 +55,7 @@ def load_object(path: Path) -> dict[str, Any]:
     except (OSError, RecursionError) as error:
         fail(path, "", f"cannot be read ({error})")
     if not isinstance(data, dict):
-        fail(path, "", f"the top level must be a JSON object, got {type(data).__name__}")
+        fail(path, "", f"the top level must be a JSON object, got {_json_name(type(data))}")
     return data
 
 
@@ -64,16 +65,25 @@ def get(mapping: dict[str, Any], key: str, path: Path, where: str) -> Any:
     return mapping[key]
 
 
-def typed(value: Any, kind: type | tuple[type, ...], what: str, path: Path, where: str) -> Any:
-    # bool is an int in Python; a true/false where a number or list belongs is still wrong
+_JSON_NAMES = {dict: "a JSON object", list: "a list", str: "a string", int: "a number", float: "a number",
+               bool: "true or false", type(None): "null"}
+
+
+def _json_name(kind: type | tuple[type, ...]) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join(dict.fromkeys(_JSON_NAMES.get(k, k.__name__) for k in kinds))
+
+
+def typed(value: Any, kind: type | tuple[type, ...], path: Path, where: str) -> Any:
+    """`value` if it has JSON type `kind` (dict, list, str, bool, or (int, float) for numbers)."""
+    # bool is an int in Python; a true/false where a number belongs is still wrong
     if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
-        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        fail(path, where, f"{what} must be {names}, got {type(value).__name__} {value!r:.40}")
+        fail(path, where, f"must be {_json_name(kind)}, got {_json_name(type(value))} {value!r:.40}")
     return value
 
 
-def number(value: Any, path: Path, where: str, what: str = "a coordinate") -> float:
-    typed(value, (int, float), what, path, where)
+def number(value: Any, path: Path, where: str) -> float:
+    typed(value, (int, float), path, where)
     try:
         result = float(value)
     except OverflowError:
@@ -85,14 +95,14 @@ def number(value: Any, path: Path, where: str, what: str = "a coordinate") -> fl
 
 def size(value: Any, path: Path, where: str) -> int:
     """A positive integral width or height (979 or 979.0)."""
-    result = number(value, path, where, "a size")
+    result = number(value, path, where)
     if result <= 0 or result != int(result):
         fail(path, where, f"must be a positive integer, got {value!r}")
     return int(result)
 
 
 def category(value: Any, path: Path, where: str) -> str:
-    typed(value, str, "the category", path, where)
+    typed(value, str, path, where)
     if not value.strip():
         fail(path, where, "the category is empty")
     return value
@@ -111,14 +121,16 @@ def bbox(value: Any, width: int, height: int, path: Path, where: str) -> Box:
     The LangSplat protocol counts pixel (x, y) as inside when x1 <= x <= x2 and y1 <= y <= y2, so
     fractional bounds become (ceil x1, ceil y1, floor x2, floor y2): the same pixels, as integers.
     """
-    typed(value, list, "bbox", path, where)
+    typed(value, list, path, where)
     if len(value) == 2 and all(isinstance(pair, list) and len(pair) == 2 for pair in value):
         value = value[0] + value[1]
     if len(value) != 4:
         fail(path, where, f"bbox must be [x1, y1, x2, y2], got {len(value)} values")
     x1, y1, x2, y2 = (number(v, path, f"{where}[{i}]") for i, v in enumerate(value))
-    if x2 < x1 or y2 < y1:
-        fail(path, where, f"bbox {value} has x2 < x1 or y2 < y1")
+    if x2 < x1:
+        fail(path, where, f"bbox {value} has x2 < x1")
+    if y2 < y1:
+        fail(path, where, f"bbox {value} has y2 < y1")
     for index, (coordinate, limit) in enumerate(zip((x1, y1, x2, y2), (width, height) * 2)):
         in_image(coordinate, limit, path, f"{where}[{index}]")
     box = (max(0, math.ceil(x1)), max(0, math.ceil(y1)), min(width - 1, math.floor(x2)),
@@ -130,8 +142,8 @@ def bbox(value: Any, width: int, height: int, path: Path, where: str) -> Box:
 
 def info(data: dict[str, Any], path: Path) -> tuple[dict[str, Any], str, str, int, int]:
     """(info, image_name, name, height, width) of a frame's `info` entry."""
-    entry = typed(get(data, "info", path, ""), dict, "info", path, "info")
-    image_name = typed(get(entry, "name", path, "info"), str, "the image name", path, "info.name")
+    entry = typed(get(data, "info", path, ""), dict, path, "info")
+    image_name = typed(get(entry, "name", path, "info"), str, path, "info.name")
     name = Path(image_name).stem
     if not name:
         fail(path, "info.name", f"image name {image_name!r} has no file name stem")
@@ -141,9 +153,9 @@ def info(data: dict[str, Any], path: Path) -> tuple[dict[str, Any], str, str, in
 
 
 def objects(data: dict[str, Any], path: Path) -> list[dict[str, Any]]:
-    entries = typed(get(data, "objects", path, ""), list, "objects", path, "objects")
+    entries = typed(get(data, "objects", path, ""), list, path, "objects")
     for index, entry in enumerate(entries):
-        typed(entry, dict, "an object entry", path, f"objects[{index}]")
+        typed(entry, dict, path, f"objects[{index}]")
     return entries
 
 

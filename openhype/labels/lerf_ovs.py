@@ -4,7 +4,8 @@ Layout: a folder with `frame_00001.json` next to the frame's image `frame_00001.
     {"info": {"name": "frame_00001.jpg", "width": W, "height": H},
      "objects": [{"category": "...", "bbox": [x1, y1, x2, y2],
                   "segmentation": [[x, y], [x, y], ...]}, ...]}
-Every `*.json` directly in the folder is read (LangSplat globs `frame_*.json`); images are not needed.
+Every `*.json` directly in the folder is read, hidden files aside (LangSplat globs `frame_*.json`);
+images are not needed.
 
 Convention: coordinates are pixel coordinates (x = column, y = row); masks are (H, W) bool at
 the label's size; boxes are inclusive (see `openhype.labels.types`). A polygon is rasterised as
@@ -125,7 +126,7 @@ def mask_to_polygons(mask: np.ndarray, mode: str = "exact") -> list[np.ndarray]:
 
 def _polygon(value: Any, width: int, height: int, path: Path, where: str) -> np.ndarray:
     """(N, 2) float64 vertices of a `segmentation` entry, checked."""
-    parse.typed(value, list, "segmentation", path, where)
+    parse.typed(value, list, path, where)
     if len(value) < 3:
         parse.fail(path, where, f"a polygon needs at least 3 points, got {len(value)}")
     points = np.empty((len(value), 2), dtype=np.float64)
@@ -150,13 +151,13 @@ def _read_frame(path: Path, kind: str) -> LabelledFrame:
                           f"{where}.segmentation")
         entry_kind = kind
         if "is_part" in entry:
-            is_part = parse.typed(entry["is_part"], bool, "is_part", path, f"{where}.is_part")
+            is_part = parse.typed(entry["is_part"], bool, path, f"{where}.is_part")
             entry_kind = "part" if is_part else "object"
         prompt = prompts.setdefault(text, {"mask": np.zeros((height, width), dtype=bool), "boxes": [],
                                            "kind": entry_kind, "first": index})
         if prompt["kind"] != entry_kind:
-            parse.fail(path, f"{where}.is_part", f"category {text!r} is a {entry_kind} here but a "
-                                                 f"{prompt['kind']} in objects[{prompt['first']}]")
+            parse.fail(path, f"{where}.is_part", f"category {text!r} is {entry_kind!r} here but "
+                                                 f"{prompt['kind']!r} in objects[{prompt['first']}]")
         prompt["mask"] |= rasterise(points, height, width)
         prompt["boxes"].append(box)
     labelled = tuple(LabelledPrompt(text, prompt["kind"], prompt["mask"], parse.distinct(prompt["boxes"]))

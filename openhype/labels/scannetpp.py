@@ -1,6 +1,6 @@
 """ScanNet++ labels in the OpenHype release's benchmark layout: one JSON per frame plus mask PNGs.
 
-Layout: a folder of per-frame JSON files (every `*.json` directly in it), each
+Layout: a folder of per-frame JSON files (every `*.json` directly in it, hidden files aside), each
     {"info": {"name": "DSC01234.JPG", "width": W, "height": H, "camera": {...}, ...},
      "objects": [{"category": "...", "bbox": [x1, y1, x2, y2], "path_to_mask": "masks/...png",
                   "is_part": false}, ...]}
@@ -34,12 +34,14 @@ MASKS_FOLDER = "masks"  # the writer's mask PNGs: masks/<frame name>/<prompt ind
 
 def _mask_image(json_path: Path, value: Any, height: int, width: int, where: str) -> np.ndarray:
     """(H, W) bool mask of the PNG that `path_to_mask` names, relative to the JSON file."""
-    relative = parse.typed(value, str, "path_to_mask", json_path, where)
+    relative = parse.typed(value, str, json_path, where)
     if not relative.strip():
         parse.fail(json_path, where, "path_to_mask is empty")
     path = json_path.parent / relative
-    if not path.is_file():
+    if not path.exists():
         parse.fail(json_path, where, f"mask image {path} not found")
+    if not path.is_file():
+        parse.fail(json_path, where, f"mask image {path} is not a file")
     try:
         with Image.open(path) as image:
             mode = image.mode
@@ -58,7 +60,7 @@ def _mask_image(json_path: Path, value: Any, height: int, width: int, where: str
 def _read_frame(path: Path) -> LabelledFrame:
     data = parse.load_object(path)
     entry, image_name, name, height, width = parse.info(data, path)
-    camera = parse.typed(parse.get(entry, "camera", path, "info"), dict, "camera", path, "info.camera")
+    camera = parse.typed(parse.get(entry, "camera", path, "info"), dict, path, "info.camera")
     prompts: dict[str, dict[str, Any]] = {}  # category -> mask, boxes, kind, first entry
     for index, item in enumerate(parse.objects(data, path)):
         where = f"objects[{index}]"
@@ -66,13 +68,13 @@ def _read_frame(path: Path) -> LabelledFrame:
         box = parse.bbox(parse.get(item, "bbox", path, where), width, height, path, f"{where}.bbox")
         mask = _mask_image(path, parse.get(item, "path_to_mask", path, where), height, width,
                            f"{where}.path_to_mask")
-        is_part = parse.typed(item.get("is_part", False), bool, "is_part", path, f"{where}.is_part")
+        is_part = parse.typed(item.get("is_part", False), bool, path, f"{where}.is_part")
         kind = "part" if is_part else "object"
         prompt = prompts.setdefault(text, {"mask": np.zeros((height, width), dtype=bool), "boxes": [],
                                            "kind": kind, "first": index})
         if prompt["kind"] != kind:
-            parse.fail(path, f"{where}.is_part", f"category {text!r} is a {kind} here but a "
-                                                 f"{prompt['kind']} in objects[{prompt['first']}]")
+            parse.fail(path, f"{where}.is_part", f"category {text!r} is {kind!r} here but "
+                                                 f"{prompt['kind']!r} in objects[{prompt['first']}]")
         prompt["mask"] |= mask
         prompt["boxes"].append(box)
     labelled = tuple(LabelledPrompt(text, prompt["kind"], prompt["mask"], parse.distinct(prompt["boxes"]))

@@ -44,8 +44,10 @@ def test_reads_masks_boxes_kinds_and_the_camera(tmp_path):
         "info": {"name": "DSC01234.JPG", "width": 8, "height": 6, "camera": CAMERA, "scene": "0a5c013435"},
         "objects": [
             {"category": "chair", "bbox": [1, 2, 5, 3], "path_to_mask": "masks/seat.png", "is_part": False},
-            {"category": "legs of the chair", "bbox": [1, 4, 1, 5], "path_to_mask": "masks/leg_a.png", "is_part": True},
-            {"category": "legs of the chair", "bbox": [5, 4, 5, 5], "path_to_mask": "masks/leg_b.png", "is_part": True},
+            {"category": "legs of the chair", "bbox": [1, 4, 1, 5], "path_to_mask": "masks/leg_a.png",
+             "is_part": True},
+            {"category": "legs of the chair", "bbox": [5, 4, 5, 5], "path_to_mask": "masks/leg_b.png",
+             "is_part": True},
             {"category": "floor", "bbox": [0, 0, 7, 5.5], "path_to_mask": "masks/seat.png"},
         ]})
     [frame] = read_scannetpp(tmp_path)
