@@ -18,13 +18,12 @@ OPENHYPE_LAYERS = {
     # 0: storage and config (what every stage reads and writes)
     "openhype": 0, "openhype.errors": 0, "openhype.atomic": 0, "openhype.config": 0, "openhype.device": 0,
     "openhype.run_store": 0, "openhype.mask_data": 0, "openhype.latents": 0, "openhype.hierarchy": 0,
-    "openhype.image_metrics": 0, "openhype.data": 0,
+    "openhype.image_metrics": 0, "openhype.data": 0, "openhype.labels": 0,
     # 1: the stages
     "openhype.masks": 1, "openhype.encoders": 1, "openhype.synth": 1, "openhype.preprocess": 1,
     "openhype.autoencoder_training": 1, "openhype.supervision": 1, "openhype.training": 1, "openhype.query": 1,
     # 2: what is made from trained runs
     "openhype.protocol": 2, "openhype.evaluation": 2, "openhype.export": 2, "openhype.pictures": 2,
-    "openhype.labels": 2,
     # 3..5
     "openhype.compare": 3, "openhype.verbs": 4, "openhype.cli": 5,
 }

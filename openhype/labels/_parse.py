@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, Callable, Iterable, NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -189,23 +188,6 @@ def frames_to_write(frames: Iterable[LabelledFrame], folder: Path) -> list[Label
             raise InputError(f"{folder}: frame name {frame.name!r} appears twice")
         names.add(frame.name)
     return frames
-
-
-def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """`write(temporary)` then rename onto `path`, so an interrupted write leaves no half file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(handle)
-    try:
-        write(Path(temporary))
-        os.replace(temporary, path)
-    finally:
-        Path(temporary).unlink(missing_ok=True)
-
-
-def write_json(path: Path, value: Any) -> None:
-    write_atomic(path, lambda temporary: temporary.write_text(json.dumps(value, indent=1) + "\n",
-                                                                encoding="utf-8"))
 
 
 def int_list(values: np.ndarray) -> list:

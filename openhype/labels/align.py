@@ -8,8 +8,8 @@ first (`resize_relevancy`, bilinear). The protocol's filters then scale with the
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import cv2
 import numpy as np

@@ -29,12 +29,15 @@ would: holes are then filled on reading. An empty mask cannot be written (no pol
 
 from __future__ import annotations
 
+import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import cv2
 import numpy as np
 
+from openhype import atomic
 from openhype.errors import InputError
 from openhype.labels import _parse as parse
 from openhype.labels.types import KINDS, LabelledFrame, LabelledPrompt
@@ -210,5 +213,5 @@ def write_lerf_ovs(folder: str | Path, frames: Iterable[LabelledFrame], polygons
     paths = []
     for name, document in documents:
         paths.append(folder / f"{name}.json")
-        parse.write_json(paths[-1], document)
+        atomic.write_text(paths[-1], json.dumps(document, indent=1) + "\n")
     return paths

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 from PIL import Image
 
+from openhype import atomic
 from openhype.errors import InputError
 from openhype.labels import _parse as parse
 from openhype.labels.types import LabelledFrame, LabelledPrompt
@@ -127,7 +129,7 @@ def write_scannetpp(folder: str | Path, frames: Iterable[LabelledFrame]) -> list
     paths = []
     for name, document, images in documents:
         for relative, data in images.items():
-            parse.write_atomic(folder / relative, lambda temporary, data=data: temporary.write_bytes(data))
+            atomic.write_bytes(folder / relative, data)
         paths.append(folder / f"{name}.json")
-        parse.write_json(paths[-1], document)
+        atomic.write_text(paths[-1], json.dumps(document, indent=1) + "\n")
     return paths

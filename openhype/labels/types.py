@@ -16,8 +16,9 @@ read from) takes no part in it.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class LabelledPrompt:
         object.__setattr__(self, "boxes", boxes)
 
     @classmethod
-    def from_annotation(cls, annotation: Any) -> "LabelledPrompt":
+    def from_annotation(cls, annotation: Any) -> LabelledPrompt:
         """The `LabelledPrompt` of a `PromptAnnotation` (its one box becomes `boxes`)."""
         return cls(annotation.prompt, annotation.kind, annotation.mask, (tuple(annotation.box),))
 
