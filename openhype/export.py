@@ -23,7 +23,7 @@ from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.run_store import RunStore
 from representations.base import ExportOptions
-from representations.ply import write_ply
+from representations.ply import check_output_path, write_ply
 from representations.registry import export_field, field_kind
 
 
@@ -48,17 +48,6 @@ def feature_comments(store: RunStore, name: str, kind: str) -> dict[str, str]:
     }
 
 
-def check_output_path(out: str | Path) -> Path:
-    out = Path(out)
-    if out.suffix.lower() != ".ply":
-        raise InputError(f"{out}: the output must be a .ply file")
-    if out.is_dir():
-        raise InputError(f"{out}: is a directory")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise InputError(f"{out.parent}: is a file, not a folder")
-    return out
-
-
 def write_exported_ply(out: Path, table, comments: dict[str, Any]) -> None:
     """Write a vertex table atomically; an unwritable place is bad input naming it."""
     try:
@@ -72,7 +61,10 @@ def export_run(store: RunStore, config: Config, out: str | Path, kind: str,
                options: ExportOptions = ExportOptions()) -> dict[str, Any]:
     """Write the trained field `kind` of the run to `out` (.ply); returns a summary
     (path, field, format, points, feature_dim)."""
-    out = check_output_path(out)
+    try:
+        out = check_output_path(out)
+    except ValueError as error:
+        raise InputError(str(error)) from None
     if options.max_points < 1:
         raise InputError(f"--max-points: must be at least 1, got {options.max_points}")
     if field_kind(kind).exporter is None:

@@ -19,7 +19,8 @@ this very output) and `inputs` (upstream artifact -> its digest when this one wa
 stamp key matches what it would compute now reuses its output; a downstream artifact whose recorded input
 digest differs from the input's current digest is stale, and loading it is refused with a message that
 says what to rerun. Every write goes through `openhype.atomic`; a stamp is written last, so an artifact
-without a stamp is unfinished and never reused.
+without a stamp is unfinished and never reused. torch and the loaders are imported where a load or save
+needs them: opening a run and checking its config stay instant.
 """
 
 from __future__ import annotations
@@ -34,19 +35,21 @@ import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-
-from hyperbolic.autoencoder import HyperbolicAutoencoder
 from openhype import atomic
 from openhype.config import Config, dump_config, read_yaml_file, section_from_dict
-from openhype.data import Scene, load_scene
 from openhype.errors import InputError
-from openhype.latents import MaskLatents, latents_from_bytes, latents_to_bytes
 from openhype.mask_data import SPLITS, MaskData, load_mask_data, read_manifest
-from representations.base import SceneField
 from representations.registry import build_field, field_config_class
+
+if TYPE_CHECKING:
+    import torch
+
+    from hyperbolic.autoencoder import HyperbolicAutoencoder
+    from openhype.data import Scene
+    from openhype.latents import MaskLatents
+    from representations.base import SceneField
 
 STAMP = "stamp.json"
 BASELINE_2D = "2d-baseline"
@@ -93,6 +96,8 @@ def _read_stamp(folder: Path) -> Stamp | None:
 
 
 def _torch_bytes(value: Any) -> bytes:
+    import torch
+
     buffer = io.BytesIO()
     torch.save(value, buffer)
     return buffer.getvalue()
@@ -100,6 +105,8 @@ def _torch_bytes(value: Any) -> bytes:
 
 def _load_torch(path: Path, what: str, rerun: str) -> Any:
     """torch.load of a run file; a truncated or foreign file is bad input naming the file."""
+    import torch
+
     try:
         return torch.load(path, map_location="cpu", weights_only=False)
     except FileNotFoundError:
@@ -250,6 +257,8 @@ class RunStore:
     def scene(self) -> Scene:
         """The scene the run was made from (RUN/run.json)."""
         if "scene" not in self._cache:
+            from openhype.data import load_scene
+
             self._cache["scene"] = load_scene(Path(self.run_info()["scene"]))
         return self._cache["scene"]
 
@@ -293,6 +302,8 @@ class RunStore:
     def save_autoencoder(self, model: HyperbolicAutoencoder, metadata: dict[str, Any], latents: MaskLatents,
                          key: str, inputs: dict[str, str], summary: dict[str, Any]) -> Stamp:
         """Write the auto-encoder, the latents and (last) their stamp, which keeps `summary`."""
+        from openhype.latents import latents_to_bytes
+
         model_bytes = _torch_bytes(model.to_checkpoint(metadata))
         latent_bytes = latents_to_bytes(latents)
         stamp = Stamp("autoencoder", key, digest_of(model_bytes, latent_bytes), inputs, summary)
@@ -318,6 +329,8 @@ class RunStore:
     def autoencoder(self) -> HyperbolicAutoencoder:
         """The run's auto-encoder (eval mode), refused when stale."""
         if "autoencoder" not in self._cache:
+            from hyperbolic.autoencoder import HyperbolicAutoencoder
+
             self._current_autoencoder_stamp()
             checkpoint = _load_torch(self.autoencoder_file, "auto-encoder checkpoint", f"openhype train-ae {self.root}")
             try:
@@ -330,6 +343,8 @@ class RunStore:
     def latents(self) -> MaskLatents:
         """Every train mask's latent and extrapolated target, refused when stale."""
         if "latents" not in self._cache:
+            from openhype.latents import latents_from_bytes
+
             self._current_autoencoder_stamp()
             try:
                 data = self.latents_file.read_bytes()
@@ -386,6 +401,8 @@ class RunStore:
         try:
             kind, settings, state = saved["kind"], saved["config"], saved["state_dict"]
             field_config = section_from_dict(field_config_class(kind), settings, f"{path}: config")
+            import torch
+
             torch.manual_seed(0)  # a builder may draw; its draws are overwritten by the state dict
             field = build_field(kind, field_config, self.scene().scene_init())
             field.load_state_dict(state)

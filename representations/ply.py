@@ -20,6 +20,19 @@ COMMENT_PREFIX = "openhype "
 FEATURE_PREFIX = "f_hyp_"
 
 
+def check_output_path(out: str | Path) -> Path:
+    """`out` as a Path, or ValueError when it cannot be a PLY file to write (no .ply suffix, a folder,
+    a parent that is a file). Checks only the name and the file system, instantly."""
+    out = Path(out)
+    if out.suffix.lower() != ".ply":
+        raise ValueError(f"{out}: the output must be a .ply file")
+    if out.is_dir():
+        raise ValueError(f"{out}: is a directory")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise ValueError(f"{out.parent}: is a file, not a folder")
+    return out
+
+
 def vertex_table(columns: dict[str, np.ndarray], dtypes: dict[str, str] | None = None) -> np.ndarray:
     """A structured array from named (N,) columns, in the order given; float32 unless `dtypes` says
     otherwise (e.g. {"red": "u1"})."""

@@ -21,11 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.evaluation import evaluate_baseline_2d, evaluate_field
     from openhype.run_store import BASELINE_2D
     from openhype.verbs.common import chosen_kind, open_run
 
     store, config = open_run(args)
+    from openhype.evaluation import evaluate_baseline_2d, evaluate_field
+
     if args.field == BASELINE_2D:
         kind, results = BASELINE_2D, evaluate_baseline_2d(store, config, progress=not args.quiet)
     else:

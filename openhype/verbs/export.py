@@ -23,12 +23,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.export import check_output_path, export_run
+    from openhype.errors import InputError
     from openhype.verbs.common import chosen_kind, open_run
+    from representations.ply import check_output_path
+
+    try:
+        check_output_path(args.out)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    store, config = open_run(args)
+    from openhype.export import export_run
     from representations.base import ExportOptions
 
-    check_output_path(args.out)
-    store, config = open_run(args)
     summary = export_run(store, config, args.out, chosen_kind(args, config),
                          ExportOptions(max_points=args.max_points, seed=args.seed))
     what = "Gaussians" if summary["format"] == "3dgs" else "points"

@@ -29,8 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.data import load_scene
-    from openhype.preprocess import preprocess
     from openhype.run_store import RunStore
     from openhype.verbs.common import resolve_config
 
@@ -42,6 +40,9 @@ def run(args: argparse.Namespace) -> None:
     if args.encoder:
         flags.append(f"preprocess.encoder={args.encoder}")
     config = resolve_config(args, store, extra_overrides=flags)
+    from openhype.data import load_scene
+    from openhype.preprocess import preprocess
+
     scene = load_scene(Path(args.scene))
     with store.lock("preprocess"):
         result = preprocess(scene, store, config.preprocess, progress=not args.quiet, force=args.force)

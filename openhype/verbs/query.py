@@ -23,18 +23,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    import numpy as np
-
     from openhype.errors import InputError
-    from openhype.pictures import overlay, picture_slug, side_by_side, write_png
-    from openhype.protocol import Protocol, segment
-    from openhype.query import engine_for, query_view
     from openhype.verbs.common import chosen_kind, open_run, test_frame
 
     if not args.prompt.strip():
         raise InputError("PROMPT is empty")
     store, config = open_run(args)
     kind = chosen_kind(args, config)
+    import numpy as np
+
+    from openhype.pictures import overlay, picture_slug, side_by_side, write_png
+    from openhype.protocol import Protocol, segment
+    from openhype.query import engine_for, query_view
+
     frame = test_frame(store, args.view)
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)

@@ -17,14 +17,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    import torch
-
-    from openhype.device import resolve_device
-    from openhype.pictures import write_png
     from openhype.verbs.common import chosen_kind, open_run, test_frame
 
     store, config = open_run(args)
     kind = chosen_kind(args, config)
+    import torch
+
+    from openhype.device import resolve_device
+    from openhype.pictures import write_png
+
     frame = test_frame(store, args.view)
     field = store.load_field(kind, resolve_device(config.query.device, "query.device"))
     with torch.no_grad():

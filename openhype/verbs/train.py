@@ -25,12 +25,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.training import train_run_field
     from openhype.verbs.common import open_run
 
     flags = [f"field.kind={args.field}"] if args.field else []
     flags += [f"train.steps={args.steps}"] if args.steps is not None else []
-    store, config = open_run(args, flags)
+    store, config = open_run(args, flags)  # checked before the stage (and torch) is imported
+    from openhype.training import train_run_field
+
     with store.lock("train"):
         summary = train_run_field(store, config, config.field.kind, progress=not args.quiet, force=args.force)
         store.save_config(config)

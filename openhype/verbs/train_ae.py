@@ -20,10 +20,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.autoencoder_training import train_run_autoencoder
     from openhype.verbs.common import open_run
 
     store, config = open_run(args, [f"autoencoder.epochs={args.epochs}"] if args.epochs is not None else [])
+    from openhype.autoencoder_training import train_run_autoencoder
+
     with store.lock("train-ae"):
         summary = train_run_autoencoder(store, config.autoencoder, progress=not args.quiet, force=args.force)
         store.save_config(config)

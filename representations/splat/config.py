@@ -1,4 +1,7 @@
-"""Hyperparameters of the splat field (INRIA 3DGS / gsplat DefaultStrategy constants where they apply)."""
+"""Hyperparameters of the splat field (INRIA 3DGS / gsplat DefaultStrategy constants where they apply).
+
+Torch-free, so that loading a config stays instant.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +9,23 @@ import dataclasses
 from typing import Literal
 
 from representations.settings import setting
-from representations.splat.strategy import DefaultStrategy
+
+
+@dataclasses.dataclass(frozen=True)
+class StrategyConfig:
+    """Densification and pruning (gsplat DefaultStrategy values; `strategy.DefaultStrategy` runs them)."""
+
+    prune_opa: float = setting(0.005, minimum=0, below=1)
+    grow_grad2d: float = setting(0.0002, minimum=0)
+    grow_scale3d: float = setting(0.01, minimum=0)
+    prune_scale3d: float = setting(0.1, above=0)
+    refine_start_iter: int = setting(500, minimum=0)
+    refine_stop_iter: int = setting(15000, minimum=0)
+    refine_every: int = setting(100, minimum=1)
+    reset_every: int = setting(3000, minimum=1)
+    reset_opacity: float = setting(0.01, above=0, below=1)
+    split_scale_divisor: float = setting(1.6, above=1)
+    max_gaussians: int = setting(1_000_000, minimum=1)
 
 
 @dataclasses.dataclass
@@ -40,4 +59,4 @@ class SplatConfig:
     # Densification: the strategy's hyperparameters (gsplat DefaultStrategy values; the opacity reset
     # really fires here), set as field.splat.strategy.KEY.
     densify: bool = True
-    strategy: DefaultStrategy = dataclasses.field(default_factory=DefaultStrategy)
+    strategy: StrategyConfig = dataclasses.field(default_factory=StrategyConfig)

@@ -18,6 +18,7 @@ from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.rasterize import rasterize
+from representations.splat.strategy import DefaultStrategy
 
 
 class SplatField(SceneField):
@@ -32,7 +33,7 @@ class SplatField(SceneField):
         self.scene_scale = float(scene_scale)
         self.gaussians = torch.nn.ParameterDict(
             {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
-        self.strategy = config.strategy
+        self.strategy = DefaultStrategy.from_config(config.strategy)
         self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed)
 
     @property

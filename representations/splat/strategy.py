@@ -14,23 +14,17 @@ from typing import Any
 
 import torch
 
-from representations.settings import setting
 from representations.splat import param_ops
+from representations.splat.config import StrategyConfig
 
 
 @dataclasses.dataclass(frozen=True)
-class DefaultStrategy:
-    prune_opa: float = setting(0.005, minimum=0, below=1)
-    grow_grad2d: float = setting(0.0002, minimum=0)
-    grow_scale3d: float = setting(0.01, minimum=0)
-    prune_scale3d: float = setting(0.1, above=0)
-    refine_start_iter: int = setting(500, minimum=0)
-    refine_stop_iter: int = setting(15000, minimum=0)
-    refine_every: int = setting(100, minimum=1)
-    reset_every: int = setting(3000, minimum=1)
-    reset_opacity: float = setting(0.01, above=0, below=1)
-    split_scale_divisor: float = setting(1.6, above=1)
-    max_gaussians: int = setting(1_000_000, minimum=1)
+class DefaultStrategy(StrategyConfig):
+    """The densification schedule with the hyperparameters of a `StrategyConfig`."""
+
+    @classmethod
+    def from_config(cls, config: StrategyConfig) -> DefaultStrategy:
+        return cls(**dataclasses.asdict(config))
 
     def initialize_state(self, n_gaussians: int, scene_scale: float, seed: int = 0) -> dict[str, Any]:
         generator = torch.Generator().manual_seed(seed)
