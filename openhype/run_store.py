@@ -209,7 +209,9 @@ class RunStore:
     def lock(self, command: str) -> Iterator[None]:
         """Hold RUN/.lock while `command` writes into the run: a second writer is refused. The lock is an
         advisory `flock`, released when the process ends (also by a crash or a kill); the file is removed
-        when the command finishes."""
+        when the command finishes, and a run folder this command created is removed if it stays empty.
+        Holding it, the temporaries of an earlier killed writer are cleared away."""
+        created = not self.root.exists()
         self.root.mkdir(parents=True, exist_ok=True)
         handle = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o666)
         try:
@@ -222,10 +224,13 @@ class RunStore:
                 raise InputError(f"{self.root}: in use by {holder}; wait for it to finish") from None
             os.ftruncate(handle, 0)
             os.pwrite(handle, f"`openhype {command}` (pid {os.getpid()})".encode(), 0)
+            atomic.remove_partials(self.root)  # what a killed writer left; no writer can be working now
             try:
                 yield
             finally:
                 self.lock_file.unlink(missing_ok=True)  # still held: no other writer can be between
+                if created and not any(self.root.iterdir()):
+                    self.root.rmdir()  # a command that failed before writing leaves no empty run behind
         finally:
             os.close(handle)
 

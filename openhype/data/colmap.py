@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from openhype.data.colmap_files import check_model_files
 from openhype.data.images import check_image
 from openhype.data.poses import check_rigid
 from openhype.data.scene import Frame
@@ -68,6 +69,7 @@ def load_colmap(model: Path, check_images: bool = True) -> tuple[list[Frame], np
     for stem in MODEL_FILES:
         if not ((model / f"{stem}.bin").is_file() or (model / f"{stem}.txt").is_file()):
             raise InputError(f"{model}: COLMAP model lacks {stem}.bin / {stem}.txt")
+    check_model_files(model)  # before pycolmap, which trusts the declared counts
     try:
         reconstruction = pycolmap.Reconstruction(str(model))
     except Exception as error:  # pycolmap raises plain RuntimeErrors on broken files

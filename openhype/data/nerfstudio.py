@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +89,11 @@ def _split_of(meta: dict, file_paths: list[str], path: Path) -> list[str | None]
     if train is None and test is None:
         return list(_default_split(len(file_paths)))
     train, test = train or set(), test or set()
+    listed = {os.path.normpath(p) for p in file_paths}
+    unknown = sorted((train | test) - listed)
+    if unknown:
+        raise InputError(f"{path}: {unknown[0]} is listed in a split but no frame has that file_path"
+                         + (f" ({len(unknown) - 1} more)" if len(unknown) > 1 else ""))
     splits: list[str | None] = []
     for file_path in file_paths:
         normalised = os.path.normpath(file_path)
@@ -130,9 +136,12 @@ def load_transforms(path: Path, check_images: bool = True) -> tuple[list[Frame],
     stems = [Path(p).stem for p in file_paths]
     unique_stems = len(set(stems)) == len(stems)
     splits = _split_of(meta, file_paths, path)
-    frames = []
+    frames, left_out = [], 0
     for index, (raw, file_path, split) in enumerate(zip(raw_frames, file_paths, splits)):
-        if split is None:
+        if split is None:  # nerfstudio leaves it out too; its image must still exist
+            if not (path.parent / file_path).is_file():
+                raise InputError(f"{path.parent / file_path}: image file not found (frame {index}, in no split)")
+            left_out += 1
             continue
         where = f"{path}: frame {index} ({file_path})"
         fx, fy, cx, cy, width, height = _intrinsics(meta, raw, where)
@@ -147,6 +156,9 @@ def load_transforms(path: Path, check_images: bool = True) -> tuple[list[Frame],
         frames.append(Frame(name, image_path, camera, split))
     if not frames:
         raise InputError(f"{path}: no frame is listed in train_filenames or test_filenames")
+    if left_out:
+        print(f"note: {path}: {left_out} frame(s) in neither train_filenames nor test_filenames are left out",
+              file=sys.stderr)
     points = colors = None
     if "ply_file_path" in meta:
         if not isinstance(meta["ply_file_path"], str):

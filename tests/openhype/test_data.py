@@ -74,6 +74,37 @@ def test_truncated_png(copy, tmp_path, capsys):
     _scene_info_fails(copy, tmp_path, capsys, "frame_00004.png")
 
 
+def test_truncated_jpeg_is_caught_when_the_scene_loads(copy, tmp_path, capsys):
+    # JPEG has no checksums to verify: only a full decode finds the missing end
+    png = copy / "images" / "frame_00003.png"
+    from PIL import Image
+
+    jpeg = copy / "images" / "frame_00003.jpg"
+    Image.open(png).convert("RGB").save(jpeg, quality=95)
+    data = jpeg.read_bytes()
+    jpeg.write_bytes(data[: len(data) // 2])
+    def to_jpeg(meta):
+        for key in ("frames", "train_filenames", "val_filenames", "test_filenames"):
+            for index, entry in enumerate(meta.get(key, [])):
+                if key == "frames" and entry["file_path"] == "images/frame_00003.png":
+                    entry["file_path"] = "images/frame_00003.jpg"
+                elif entry == "images/frame_00003.png":
+                    meta[key][index] = "images/frame_00003.jpg"
+
+    _edit_transforms(copy, to_jpeg)
+    message = _scene_info_fails(copy, tmp_path, capsys, "frame_00003.jpg")
+    assert "truncated" in message
+
+
+def test_a_split_naming_no_frame_and_a_missing_image_outside_the_splits_are_errors(copy, tmp_path, capsys):
+    _edit_transforms(copy, lambda meta: meta["train_filenames"].append("images/typo.png"))
+    assert "images/typo.png" in _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
+    _edit_transforms(copy, lambda meta: meta["train_filenames"].remove("images/typo.png")
+                     or meta["train_filenames"].remove("images/frame_00001.png"))
+    (copy / "images" / "frame_00001.png").unlink()
+    assert "no split" in _scene_info_fails(copy, tmp_path, capsys, "frame_00001.png")
+
+
 def test_transforms_without_intrinsics(copy, tmp_path, capsys):
     _edit_transforms(copy, lambda meta: meta.pop("fl_x"))
     message = _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
