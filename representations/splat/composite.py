@@ -5,17 +5,23 @@ Convention: one camera; pixel (row, col) has flat index `row * width + col` and 
 conics (N, 3), activated opacities (N,), depths (N,) for the order, radii (N, 2) (0 = culled),
 and colours (N, C) with any channel count C. Constants follow gsplat / INRIA 3DGS:
 alpha = min(0.99, opacity * exp(-sigma)), pairs with alpha < 1/255 are skipped, and a pixel stops
-before the Gaussian after which its transmittance would fall to <= 1e-4.
+before the Gaussian after which its transmittance would fall to <= 1e-4. Every tensor made here
+lives on the device of the inputs; pair maths runs in the inputs' dtype, row bounds and
+log-transmittance sums in float64.
 
 Design (why it is fast on a CPU): the (pixel, Gaussian) pairs inside every projected box are
 enumerated row by row with `repeat_interleave`, pairs below the alpha threshold are dropped, the
 rest are stably sorted by pixel (they were generated in depth order, so each pixel's pairs stay
-front to back), and transmittances come from a segmented cumulative sum of log(1 - alpha) in
-float64. The weights form two sparse CSR matrices (pixel x Gaussian and its transpose), so the
-forward pass and the colour gradient are single sparse-dense products over all C channels, and
-the per-pair colour/gradient dot products are one sampled matrix product. The backward pass uses
-the closed-form gradient of front-to-back compositing (as gsplat's kernel) instead of autograd
-over the pair list, so no (pairs x C) tensor is ever stored.
+front to back; 16-bit pixel keys take numpy's radix sort), and transmittances come from a
+segmented cumulative sum of log(1 - alpha) in float64. Each chunk's pairs keep their generation
+(Gaussian-major) order and their rank inside their pixel, so the final pixel-major order is one
+scatter, not a second sort. The weights form two sparse CSR matrices (pixel x Gaussian and its
+transpose), so the forward pass and the colour gradient are single sparse-dense products over all
+C channels, and the per-pair colour/gradient dot products are one sampled matrix product. The
+backward pass uses the closed-form gradient of front-to-back compositing (as gsplat's kernel)
+instead of autograd over the pair list, so no (pairs x C) tensor is ever stored; the per-Gaussian
+factors (opacity, conic) are taken out of the per-pair sums. All per-pair gathers and sums are
+1-D (2-D `index_select` / `index_add_` are several times slower per element on a CPU).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import torch
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255.0
 TRANSMITTANCE_MIN = 1e-4
+LOG_TRANSMITTANCE_MIN = math.log(TRANSMITTANCE_MIN)
 
 
 def _take(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -44,8 +51,42 @@ def _csr(crow: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, shape: tu
 
 def _crow(rows: torch.Tensor, n_rows: int) -> torch.Tensor:
     """CSR row pointers (n_rows + 1,) for sorted row indices."""
-    counts = torch.bincount(rows, minlength=n_rows)
+    return _crow_from_counts(torch.bincount(rows, minlength=n_rows))
+
+
+def _crow_from_counts(counts: torch.Tensor) -> torch.Tensor:
     return torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+
+
+def _stable_argsort(keys: torch.Tensor, n_keys: int) -> torch.Tensor:
+    """Permutation (K,) that stably sorts int64 keys (K,) with values in [0, n_keys)."""
+    if keys.device.type == "cpu":
+        array = keys.numpy()
+        if n_keys <= 1 << 16:
+            # numpy sorts 16-bit keys stably with a radix sort, ~3x faster than a 64-bit sort.
+            array = array.astype(np.uint16)
+        return torch.from_numpy(np.argsort(array, kind="stable"))
+    return torch.sort(keys, stable=True).indices
+
+
+def _nonzero(mask: torch.Tensor) -> torch.Tensor:
+    """Indices (K,) of the True entries of a 1-D bool mask (numpy's is ~3x faster on a CPU)."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return mask.nonzero().squeeze(1)
+
+
+def _repeat(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """values (R,) with entry r repeated counts[r] times (numpy's is ~4x faster on a CPU)."""
+    if values.device.type == "cpu":
+        return torch.from_numpy(np.repeat(values.numpy(), counts.numpy()))
+    return torch.repeat_interleave(values, counts)
+
+
+def _segment_arange(counts: torch.Tensor) -> torch.Tensor:
+    """0..counts[r]-1 for every segment r, concatenated (sum(counts),)."""
+    total = int(counts.sum())
+    return torch.arange(total, device=counts.device) - _repeat(counts.cumsum(0) - counts, counts)
 
 
 def _row_spans(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor,
@@ -71,9 +112,8 @@ def _row_spans(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Ten
     y1 = torch.minimum(torch.floor(my + ry - 0.5), torch.floor(my - 0.5 + y_extent)).clamp(-1, height - 1)
     box_h = (y1 - y0 + 1).clamp_min(0).long()
     box_h = torch.where(limit > 0, box_h, torch.zeros_like(box_h))
-    g = torch.repeat_interleave(torch.arange(means2d.shape[0]), box_h)
-    row_start = torch.cumsum(box_h, 0) - box_h
-    row_y = _take(y0, g) + (torch.arange(g.numel()) - _take(row_start, g)).double()
+    g = _repeat(torch.arange(means2d.shape[0], device=means2d.device), box_h)
+    row_y = _take(y0, g) + _segment_arange(box_h).double()
     dy = row_y + 0.5 - _take(my, g)
     ga = _take(a, g)
     qa, qb, qc = 0.5 * ga, _take(b, g) * dy, 0.5 * _take(c, g) * dy * dy - _take(limit, g)
@@ -102,44 +142,69 @@ def _alive_rows(rows: dict, select: torch.Tensor, done: torch.Tensor, width: int
     y, x0, count = _take(rows["y"], select), _take(rows["x0"], select), _take(rows["count"], select)
     base = y * (width + 1) + x0
     n_alive = _take(prefix, base + count) - _take(prefix, base)
-    return _take(select, (n_alive > 0).nonzero().squeeze(1))
+    return _take(select, _nonzero(n_alive > 0))
 
 
-def _chunk_pairs(rows: dict, select: torch.Tensor, opacities: torch.Tensor, done: torch.Tensor | None,
-                 dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    """The pairs of rows `select` with alpha >= 1/255 at pixels not yet stopped, Gaussian-major."""
+def _chunk_pairs(rows: dict, select: torch.Tensor, done: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    """The K pairs of rows `select` with alpha >= 1/255 at pixels not yet stopped, Gaussian-major.
+
+    Returns per pair: row (index into `rows`), lx (index inside the row), pix, alpha and
+    grad_vis = exp(-sigma) where alpha is not clamped at 0.99, else 0 (alpha's gradient gate),
+    all (K,); the floats in the pair dtype of `rows["qa_p"]`.
+    """
     count = _take(rows["count"], select)
-    first_pair = torch.cumsum(count, 0) - count
-    pair_row = torch.repeat_interleave(torch.arange(select.numel()), count)
-    lx = torch.arange(pair_row.numel()) - _take(first_pair, pair_row)
-    table = torch.stack([_take(rows[k], select) for k in ("qa", "qb", "qc")]
-                        + [_take(opacities.double(), _take(rows["gauss"], select))], -1).to(dtype)
-    per_pair = _take(table, pair_row)
-    lxf = lx.to(dtype)
-    sigma = (per_pair[:, 0] * lxf + per_pair[:, 1]) * lxf + per_pair[:, 2]
+    row = _repeat(select, count)
+    lx = _segment_arange(count)
+    lxf = lx.to(rows["qa_p"].dtype)
+    sigma = (_take(rows["qa_p"], row) * lxf + _take(rows["qb_p"], row)) * lxf + _take(rows["qc_p"], row)
     vis = torch.exp(-sigma)
-    alpha = torch.clamp(per_pair[:, 3] * vis, max=ALPHA_MAX)
+    raw = _take(rows["opacity_p"], row) * vis
+    alpha = torch.clamp(raw, max=ALPHA_MAX)
     keep = (sigma >= 0) & (alpha >= ALPHA_MIN)
-    keep = keep.nonzero().squeeze(1)
-    row = _take(select, _take(pair_row, keep))
-    lx = _take(lx, keep)
     pix = _take(rows["pix0"], row) + lx
     if done is not None:
-        alive = (~_take(done, pix)).nonzero().squeeze(1)
-        keep, row, lx, pix = _take(keep, alive), _take(row, alive), _take(lx, alive), _take(pix, alive)
+        keep &= ~_take(done, pix)
+    keep = _nonzero(keep)
     return {
-        "pix": pix, "rank": _take(rows["gauss"], row),
-        "floats": torch.stack([_take(alpha, keep), _take(vis, keep),
-                               (_take(rows["dx0"], row) + lx.double()).to(dtype),
-                               _take(rows["dy"], row).to(dtype)], -1),
+        "row": _take(row, keep), "lx": _take(lx, keep), "pix": _take(pix, keep), "alpha": _take(alpha, keep),
+        "grad_vis": _take(torch.where(raw <= ALPHA_MAX, vis, torch.zeros_like(vis)), keep),
     }
 
 
-def _stable_argsort(keys: torch.Tensor) -> torch.Tensor:
-    if keys.device.type == "cpu":
-        # numpy's stable sort is a timsort that merges the already sorted runs quickly.
-        return torch.from_numpy(np.argsort(keys.numpy(), kind="stable"))
-    return torch.sort(keys, stable=True).indices
+def _composite_chunk(chunk: dict, log_t: torch.Tensor, done: torch.Tensor, n_included: torch.Tensor) -> dict:
+    """Composite one chunk's K pairs behind all earlier chunks' pairs.
+
+    Updates the per-pixel state (H*W,) in place: log_t (float64 log transmittance after the
+    included pairs), done (pixel stopped), n_included (included pairs so far). Returns the chunk's
+    included pairs in their Gaussian-major order: the `chunk` entries plus log_t_before (float64,
+    before the pair) and slot (the pair's front-to-back rank among its pixel's included pairs).
+    """
+    n_pixels, n_pairs = log_t.numel(), chunk["pix"].numel()
+    perm = _stable_argsort(chunk["pix"], n_pixels)
+    pix = _take(chunk["pix"], perm)
+    log_keep = torch.log1p(-_take(chunk["alpha"], perm).double())
+    csum = torch.cumsum(log_keep, 0)
+    counts = torch.bincount(pix, minlength=n_pixels)
+    first = (counts.cumsum(0) - counts).clamp_max(n_pairs - 1)
+    # Segmented sum: subtract each pixel's running total before its first pair, add its state.
+    start_value = (_take(csum, first) - _take(log_keep, first)) - log_t
+    log_t_after = csum - _take(start_value, pix)
+    included = log_t_after > LOG_TRANSMITTANCE_MIN
+    # log_t_after falls along a pixel's pairs, so the included pairs are a prefix of them and a
+    # pixel stops exactly when its last pair is excluded.
+    done |= (counts > 0) & ~_take(included, (first + counts - 1).clamp_min(0))
+    # Back to generation order: `at` is where each included pair sits in the pixel-sorted chunk.
+    sorted_at = torch.empty_like(perm).scatter_(0, perm, torch.arange(n_pairs, device=perm.device))
+    gm = _nonzero(_take(included, sorted_at))
+    at = _take(sorted_at, gm)
+    out = {key: _take(value, gm) for key, value in chunk.items()}
+    log_keep = _take(log_keep, at)
+    # A pixel's pairs keep their front-to-back order here, so index_add sums them in that order.
+    log_t.index_add_(0, out["pix"], log_keep)
+    out["log_t_before"] = _take(log_t_after, at) - log_keep
+    out["slot"] = _take(n_included, out["pix"]) + at - _take(first, out["pix"])
+    n_included += torch.bincount(out["pix"], minlength=n_pixels)
+    return out
 
 
 def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
@@ -150,76 +215,76 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     Gaussians are processed front to back in chunks of about `chunk_pairs` candidate pairs
     (default 4 per pixel); rows and pairs at pixels whose compositing already stopped are skipped,
     which saves most of the work in dense scenes without changing the result.
-    Returns `order (M,)` (visible Gaussians front to back; "rank" indexes it) and, for the P pairs
-    that contribute (pixel-major, front to back inside a pixel): pix, rank, alpha, transmittance
-    before the pair, weight, dx, dy, vis; the same pairs Gaussian-major (`t_rank`, `t_pix`,
-    `t_weight`); and `final_transmittance (H*W,)`.
+    Returns `order (M,)` (visible Gaussians front to back; "rank" indexes it), `crow (H*W + 1,)`
+    and, for the P pairs that contribute, pixel-major (front to back inside a pixel): pix, rank,
+    alpha, transmittance before the pair, weight; Gaussian-major (by rank, then pixel): t_rank,
+    t_pix, t_weight, t_dx, t_dy (offsets of the pixel centre from the mean), t_grad_vis (see
+    `_chunk_pairs`) and t_to_pm (each pair's pixel-major position); and `final_transmittance (H*W,)`.
     """
-    dtype = means2d.dtype
+    dtype, device = means2d.dtype, means2d.device
     n_pixels = width * height
     chunk_pairs = chunk_pairs or 4 * n_pixels
     with torch.no_grad():
-        visible = (radii > 0).all(-1).nonzero().squeeze(1)
+        visible = _nonzero((radii > 0).all(-1))
         order = _take(visible, torch.argsort(_take(depths, visible), stable=True))
         opacities_o = _take(opacities, order)
         rows = _row_spans(_take(means2d, order), _take(conics, order), opacities_o, _take(radii, order),
                           width, height)
+        # Per-row copies in the pair dtype, so a pair gathers 1-D columns only.
+        for key in ("qa", "qb", "qc", "dy"):
+            rows[key + "_p"] = rows[key].to(dtype)
+        rows["opacity_p"] = _take(opacities_o.double(), rows["gauss"]).to(dtype)
         # Chunk boundaries fall between rows (rows are Gaussian-major, so between Gaussians' rows
         # too is not required: a Gaussian split over two chunks keeps its depth rank).
         row_cum = torch.cumsum(rows["count"], 0)
         n_chunks = max(1, -(-int(row_cum[-1]) // chunk_pairs)) if row_cum.numel() else 1
-        bounds = torch.searchsorted(row_cum, torch.arange(1, n_chunks) * chunk_pairs).tolist()
+        bounds = torch.searchsorted(row_cum, torch.arange(1, n_chunks, device=device) * chunk_pairs).tolist()
         bounds = [0, *bounds, rows["count"].numel()]
 
-        log_t = torch.zeros(n_pixels, dtype=torch.float64)  # after the included pairs so far
-        done = torch.zeros(n_pixels, dtype=torch.bool)
+        log_t = torch.zeros(n_pixels, dtype=torch.float64, device=device)  # after the included pairs so far
+        done = torch.zeros(n_pixels, dtype=torch.bool, device=device)
+        n_included = torch.zeros(n_pixels, dtype=torch.long, device=device)
         pieces = []
-        for start, stop in zip(bounds[:-1], bounds[1:]):
-            select = torch.arange(start, stop)
-            if pieces:
+        for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:])):
+            select = torch.arange(start, stop, device=device)
+            if index:
                 select = _alive_rows(rows, select, done, width, height)
-            chunk = _chunk_pairs(rows, select, opacities_o, done if pieces else None, dtype)
-            perm = _stable_argsort(chunk["pix"])
-            pix = _take(chunk["pix"], perm)
-            log_keep = torch.log1p(-_take(chunk["floats"][:, 0], perm).double())
-            csum = torch.cumsum(log_keep, 0)
-            crow = _crow(pix, n_pixels)
-            counts = crow[1:] - crow[:-1]
-            first = crow[:-1].clamp_max(max(pix.numel() - 1, 0))
-            start_value = (_take(csum - log_keep, first) if pix.numel() else log_t) - log_t
-            log_t_after = csum - torch.repeat_interleave(start_value, counts)
-            included_mask = log_t_after > math.log(TRANSMITTANCE_MIN)
-            done[_take(pix, (~included_mask).nonzero().squeeze(1))] = True
-            inc = included_mask.nonzero().squeeze(1)
-            log_t.index_add_(0, _take(pix, inc), _take(log_keep, inc))
-            # Gaussian-major order of this chunk's included pairs (the pre-sort order).
-            included_gm = torch.zeros_like(included_mask)
-            included_gm[_take(perm, inc)] = True
-            pieces.append({
-                "pix": chunk["pix"], "rank": chunk["rank"], "floats": chunk["floats"],
-                "log_t_before": torch.zeros(perm.numel(), dtype=torch.float64).index_copy_(
-                    0, _take(perm, inc), _take(log_t_after - log_keep, inc)),
-                "included_gm": included_gm,
-            })
+            chunk = _chunk_pairs(rows, select, done if index else None)
+            if chunk["pix"].numel():
+                pieces.append(_composite_chunk(chunk, log_t, done, n_included))
+        return _assemble(pieces, rows, n_included, log_t, order, width, dtype)
 
-        def cat(key):
-            return torch.cat([piece[key] for piece in pieces])
 
-        gm = cat("included_gm").nonzero().squeeze(1)
-        t_pix, t_rank, t_floats = _take(cat("pix"), gm), _take(cat("rank"), gm), _take(cat("floats"), gm)
-        t_log_t = _take(cat("log_t_before"), gm)
-        t_weight = t_floats[:, 0] * torch.exp(t_log_t).to(dtype)
-        # Pixel-major order: the chunks are depth ordered, so a stable sort by pixel keeps depth.
-        perm = _stable_argsort(t_pix)
-        floats = _take(t_floats, perm)
-        return {
-            "order": order, "pix": _take(t_pix, perm), "rank": _take(t_rank, perm),
-            "alpha": floats[:, 0], "vis": floats[:, 1], "dx": floats[:, 2], "dy": floats[:, 3],
-            "transmittance": torch.exp(_take(t_log_t, perm)).to(dtype), "weight": _take(t_weight, perm),
-            "final_transmittance": torch.exp(log_t).to(dtype),
-            "t_rank": t_rank, "t_pix": t_pix, "t_weight": t_weight,
-            "n_pixels": n_pixels, "width": width,
-        }
+def _assemble(pieces: list[dict], rows: dict, n_included: torch.Tensor, log_t: torch.Tensor,
+              order: torch.Tensor, width: int, dtype: torch.dtype) -> dict:
+    """The pair list of `build_pair_list` from the chunks' included pairs (Gaussian-major)."""
+    keys = ("row", "lx", "pix", "alpha", "grad_vis", "log_t_before", "slot")
+    if pieces:
+        gm = {key: torch.cat([piece[key] for piece in pieces]) for key in keys}
+    else:
+        gm = {key: torch.zeros(0, dtype=dtype if key in ("alpha", "grad_vis") else torch.long,
+                               device=log_t.device) for key in keys}
+        gm["log_t_before"] = gm["log_t_before"].double()
+    crow = _crow_from_counts(n_included)
+    # A pair's pixel-major position: its pixel's first slot plus its rank inside the pixel.
+    to_pm = _take(crow, gm["pix"]) + gm["slot"]
+    transmittance = torch.exp(gm["log_t_before"]).to(dtype)
+    t_weight = gm["alpha"] * transmittance
+    t_rank = _take(rows["gauss"], gm["row"])
+
+    def pixel_major(values: torch.Tensor) -> torch.Tensor:
+        return torch.empty_like(values).scatter_(0, to_pm, values)
+
+    return {
+        "order": order, "crow": crow, "rank": pixel_major(t_rank), "alpha": pixel_major(gm["alpha"]),
+        "pix": _repeat(torch.arange(log_t.numel(), device=log_t.device), n_included),
+        "transmittance": pixel_major(transmittance), "weight": pixel_major(t_weight),
+        "final_transmittance": torch.exp(log_t).to(dtype),
+        "t_rank": t_rank, "t_pix": gm["pix"], "t_weight": t_weight, "t_to_pm": to_pm,
+        "t_dx": (_take(rows["dx0"], gm["row"]) + gm["lx"].double()).to(dtype),
+        "t_dy": _take(rows["dy_p"], gm["row"]), "t_grad_vis": gm["grad_vis"],
+        "n_pixels": log_t.numel(), "width": width,
+    }
 
 
 class _Composite(torch.autograd.Function):
@@ -230,8 +295,7 @@ class _Composite(torch.autograd.Function):
     def forward(ctx, colors, means2d, conics, opacities, pairs):
         n_gauss = colors.shape[0]
         n_pixels = pairs["n_pixels"]
-        matrix = _csr(_crow(pairs["pix"], n_pixels), pairs["rank"], pairs["weight"].to(colors.dtype),
-                      (n_pixels, n_gauss))
+        matrix = _csr(pairs["crow"], pairs["rank"], pairs["weight"].to(colors.dtype), (n_pixels, n_gauss))
         image = matrix @ colors if n_gauss else colors.new_zeros(n_pixels, colors.shape[1])
         alpha = 1.0 - pairs["final_transmittance"].to(colors.dtype)
         ctx.pairs = pairs
@@ -247,10 +311,7 @@ class _Composite(torch.autograd.Function):
         dtype = colors.dtype
         grad_image = grad_image.contiguous() if grad_image is not None else colors.new_zeros(n_pixels, colors.shape[1])
         grad_alpha = grad_alpha if grad_alpha is not None else colors.new_zeros(n_pixels)
-        pix, rank = pairs["pix"], pairs["rank"]
-        alpha = pairs["alpha"].to(dtype)
-        transmittance = pairs["transmittance"].to(dtype)
-        if pix.numel() == 0:
+        if pairs["pix"].numel() == 0:
             zeros = torch.zeros_like
             return zeros(colors), zeros(means2d), zeros(conics), zeros(opacities), None
 
@@ -262,34 +323,51 @@ class _Composite(torch.autograd.Function):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             q = torch.sparse.sampled_addmm(matrix, grad_image, colors.T.contiguous(), beta=0.0).values()
-        # Compositing gradient: d out/d alpha_i = T_i c_i - (sum_{k>i} w_k c_k) / (1 - alpha_i);
-        # d (1 - T_final)/d alpha_i = T_final / (1 - alpha_i).
-        weighted = (pairs["weight"].to(torch.float64) * q.double())
-        csum = torch.cumsum(weighted, 0)
-        crow = _crow(pix, n_pixels)
-        last = (crow[1:] - 1).clamp_min(0)
-        behind = (_take(_take(csum, last), pix) - csum).to(dtype)
-        one_minus = 1.0 - alpha
-        grad_pair_alpha = (transmittance * q - behind / one_minus
-                           + _take(grad_alpha * pairs["final_transmittance"].to(dtype), pix) / one_minus)
+        grad_pair_alpha = _grad_pair_alpha(pairs, q, grad_alpha, dtype)
+        return (grad_colors, *_grad_gaussians(pairs, _take(grad_pair_alpha, pairs["t_to_pm"]), conics, opacities),
+                None)
 
-        # alpha = min(0.99, o exp(-sigma)): no gradient where clamped (as gsplat).
-        dx, dy, vis = pairs["dx"].to(dtype), pairs["dy"].to(dtype), pairs["vis"].to(dtype)
-        a, b, c = _take(conics, rank).unbind(-1)
-        opacity = _take(opacities, rank)
-        unclamped = (opacity * vis <= ALPHA_MAX).to(dtype)
-        grad_opacity_pair = grad_pair_alpha * vis * unclamped
-        grad_sigma = -grad_pair_alpha * opacity * vis * unclamped
-        per_pair = torch.stack([
-            -grad_sigma * (a * dx + b * dy),
-            -grad_sigma * (b * dx + c * dy),
-            grad_sigma * 0.5 * dx * dx,
-            grad_sigma * dx * dy,
-            grad_sigma * 0.5 * dy * dy,
-            grad_opacity_pair,
-        ], dim=-1)
-        per_gauss = torch.zeros(n_gauss, 6, dtype=dtype).index_add_(0, rank, per_pair)
-        return grad_colors, per_gauss[:, :2], per_gauss[:, 2:5], per_gauss[:, 5], None
+
+def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """d loss / d alpha (P,) of every pair (pixel-major) from q (P,) and grad_alpha (H*W,).
+
+    Compositing gradient: d out/d alpha_i = T_i c_i - (sum_{k>i} w_k c_k) / (1 - alpha_i);
+    d (1 - T_final)/d alpha_i = T_final / (1 - alpha_i).
+    """
+    pix = pairs["pix"]
+    alpha, transmittance = pairs["alpha"].to(dtype), pairs["transmittance"].to(dtype)
+    # The sum behind a pair is a difference of running sums: float64 keeps it exact enough.
+    csum = torch.cumsum(pairs["weight"].to(torch.float64) * q.double(), 0)
+    last = (pairs["crow"][1:] - 1).clamp_min(0)
+    behind = (_take(_take(csum, last), pix) - csum).to(dtype)
+    one_minus = 1.0 - alpha
+    return (transmittance * q - behind / one_minus
+            + _take(grad_alpha * pairs["final_transmittance"].to(dtype), pix) / one_minus)
+
+
+def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Gradients of means2d (M, 2), conics (M, 3), opacities (M,) from d loss/d alpha (P,), Gaussian-major.
+
+    alpha = min(0.99, o exp(-sigma)) with sigma = 0.5 (a dx² + c dy²) + b dx dy: per pair
+    d alpha/d o = grad_vis and d alpha/d sigma = -o grad_vis, so with u = grad_pair_alpha * grad_vis
+    the Gaussian's opacity and conic come out of its sums of u, u dx, u dy, u dx², u dx dy, u dy².
+    """
+    dx, dy, rank = pairs["t_dx"].to(grad_pair_alpha.dtype), pairs["t_dy"].to(grad_pair_alpha.dtype), pairs["t_rank"]
+    u = grad_pair_alpha * pairs["t_grad_vis"].to(grad_pair_alpha.dtype)
+    u_dx, u_dy = u * dx, u * dy
+    zeros = grad_pair_alpha.new_zeros(conics.shape[0])
+
+    def per_gauss(values: torch.Tensor) -> torch.Tensor:
+        return zeros.clone().scatter_add_(0, rank, values)
+
+    s, s_x, s_y = per_gauss(u), per_gauss(u_dx), per_gauss(u_dy)
+    s_xx, s_xy, s_yy = per_gauss(u_dx * dx), per_gauss(u_dx * dy), per_gauss(u_dy * dy)
+    a, b, c = conics.unbind(-1)
+    # d sigma/d mean = -(a dx + b dy, b dx + c dy); d sigma/d conic = (dx²/2, dx dy, dy²/2).
+    grad_means = torch.stack([opacities * (a * s_x + b * s_y), opacities * (b * s_x + c * s_y)], dim=-1)
+    grad_conics = -opacities[:, None] * torch.stack([0.5 * s_xx, s_xy, 0.5 * s_yy], dim=-1)
+    return grad_means, grad_conics, s
 
 
 def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
