@@ -145,64 +145,69 @@ def _alive_rows(rows: dict, select: torch.Tensor, done: torch.Tensor, width: int
     return _take(select, _nonzero(n_alive > 0))
 
 
-def _chunk_pairs(rows: dict, select: torch.Tensor, done: torch.Tensor | None) -> dict[str, torch.Tensor]:
-    """The K pairs of rows `select` with alpha >= 1/255 at pixels not yet stopped, Gaussian-major.
+def _chunk_pairs(rows: dict, select: torch.Tensor, done: torch.Tensor | None) -> tuple[dict, torch.Tensor]:
+    """The K candidate pairs of rows `select` (Gaussian-major) and the indices (K',) of those with
+    alpha >= 1/255 at pixels not yet stopped.
 
-    Returns per pair: row (index into `rows`), lx (index inside the row), pix, alpha and
-    grad_vis = exp(-sigma) where alpha is not clamped at 0.99, else 0 (alpha's gradient gate),
-    all (K,); the floats in the pair dtype of `rows["qa_p"]`.
+    Returns per candidate (K,): rank, pix, raw = opacity * exp(-sigma) (alpha before the 0.99
+    clamp) and grad_vis = exp(-sigma) where alpha is not clamped, else 0 (alpha's gradient gate);
+    floats in the pair dtype of `rows["qa_p"]`.
     """
     count = _take(rows["count"], select)
-    row = _repeat(select, count)
+    # Per-row values repeated along the row (a repeat is cheaper than a gather per pair).
+    per_row = {key: _repeat(_take(rows[key], select), count)
+               for key in ("gauss", "pix0", "qa_p", "qb_p", "qc_p", "opacity_p")}
     lx = _segment_arange(count)
-    lxf = lx.to(rows["qa_p"].dtype)
-    sigma = (_take(rows["qa_p"], row) * lxf + _take(rows["qb_p"], row)) * lxf + _take(rows["qc_p"], row)
+    lxf = lx.to(per_row["qa_p"].dtype)
+    sigma = (per_row["qa_p"] * lxf + per_row["qb_p"]) * lxf + per_row["qc_p"]
     vis = torch.exp(-sigma)
-    raw = _take(rows["opacity_p"], row) * vis
-    alpha = torch.clamp(raw, max=ALPHA_MAX)
-    keep = (sigma >= 0) & (alpha >= ALPHA_MIN)
-    pix = _take(rows["pix0"], row) + lx
+    raw = per_row["opacity_p"] * vis
+    pix = per_row["pix0"] + lx
+    keep = (sigma >= 0) & (raw >= ALPHA_MIN)  # min(0.99, raw) >= 1/255 exactly when raw >= 1/255
     if done is not None:
         keep &= ~_take(done, pix)
-    keep = _nonzero(keep)
-    return {
-        "row": _take(row, keep), "lx": _take(lx, keep), "pix": _take(pix, keep), "alpha": _take(alpha, keep),
-        "grad_vis": _take(torch.where(raw <= ALPHA_MAX, vis, torch.zeros_like(vis)), keep),
-    }
+    grad_vis = torch.where(raw <= ALPHA_MAX, vis, torch.zeros_like(vis))
+    return {"rank": per_row["gauss"], "pix": pix, "raw": raw, "grad_vis": grad_vis}, _nonzero(keep)
 
 
-def _composite_chunk(chunk: dict, log_t: torch.Tensor, done: torch.Tensor, n_included: torch.Tensor) -> dict:
-    """Composite one chunk's K pairs behind all earlier chunks' pairs.
+def _composite_chunk(candidates: dict, kept: torch.Tensor, log_t: torch.Tensor, done: torch.Tensor,
+                     n_included: torch.Tensor) -> dict:
+    """Composite one chunk's kept pairs behind all earlier chunks' pairs.
 
     Updates the per-pixel state (H*W,) in place: log_t (float64 log transmittance after the
     included pairs), done (pixel stopped), n_included (included pairs so far). Returns the chunk's
-    included pairs in their Gaussian-major order: the `chunk` entries plus log_t_before (float64,
-    before the pair) and slot (the pair's front-to-back rank among its pixel's included pairs).
+    I included pairs in their Gaussian-major order, each (I,): rank, pix, alpha, grad_vis,
+    transmittance (before the pair) and slot (the pair's front-to-back rank among its pixel's
+    included pairs, over all chunks so far).
     """
-    n_pixels, n_pairs = log_t.numel(), chunk["pix"].numel()
-    perm = _stable_argsort(chunk["pix"], n_pixels)
-    pix = _take(chunk["pix"], perm)
-    log_keep = torch.log1p(-_take(chunk["alpha"], perm).double())
+    n_pixels, n_kept = log_t.numel(), kept.numel()
+    kept_pix = _take(candidates["pix"], kept)
+    perm = _stable_argsort(kept_pix, n_pixels)
+    pix = _take(kept_pix, perm)
+    alpha = torch.clamp(_take(candidates["raw"], _take(kept, perm)), max=ALPHA_MAX)
+    log_keep = torch.log1p(-alpha.double())
     csum = torch.cumsum(log_keep, 0)
     counts = torch.bincount(pix, minlength=n_pixels)
-    first = (counts.cumsum(0) - counts).clamp_max(n_pairs - 1)
+    first = (counts.cumsum(0) - counts).clamp_max(n_kept - 1)
     # Segmented sum: subtract each pixel's running total before its first pair, add its state.
     start_value = (_take(csum, first) - _take(log_keep, first)) - log_t
     log_t_after = csum - _take(start_value, pix)
     included = log_t_after > LOG_TRANSMITTANCE_MIN
     # log_t_after falls along a pixel's pairs, so the included pairs are a prefix of them and a
     # pixel stops exactly when its last pair is excluded.
-    done |= (counts > 0) & ~_take(included, (first + counts - 1).clamp_min(0))
+    last = (first + counts - 1).clamp_min(0)
+    done |= (counts > 0) & ~_take(included, last)
     # Back to generation order: `at` is where each included pair sits in the pixel-sorted chunk.
-    sorted_at = torch.empty_like(perm).scatter_(0, perm, torch.arange(n_pairs, device=perm.device))
+    sorted_at = torch.empty_like(perm).scatter_(0, perm, torch.arange(n_kept, device=perm.device))
     gm = _nonzero(_take(included, sorted_at))
-    at = _take(sorted_at, gm)
-    out = {key: _take(value, gm) for key, value in chunk.items()}
-    log_keep = _take(log_keep, at)
+    at, source = _take(sorted_at, gm), _take(kept, gm)
+    out = {"rank": _take(candidates["rank"], source), "pix": _take(kept_pix, gm), "alpha": _take(alpha, at),
+           "grad_vis": _take(candidates["grad_vis"], source),
+           "transmittance": torch.exp(_take(log_t_after - log_keep, at)).to(alpha.dtype),
+           # rank in the pixel = included pairs of earlier chunks + position in this chunk's run
+           "slot": at + _take(n_included - first, _take(kept_pix, gm))}
     # A pixel's pairs keep their front-to-back order here, so index_add sums them in that order.
-    log_t.index_add_(0, out["pix"], log_keep)
-    out["log_t_before"] = _take(log_t_after, at) - log_keep
-    out["slot"] = _take(n_included, out["pix"]) + at - _take(first, out["pix"])
+    log_t.index_add_(0, out["pix"], _take(log_keep, at))
     n_included += torch.bincount(out["pix"], minlength=n_pixels)
     return out
 
@@ -218,8 +223,8 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     Returns `order (M,)` (visible Gaussians front to back; "rank" indexes it), `crow (H*W + 1,)`
     and, for the P pairs that contribute, pixel-major (front to back inside a pixel): pix, rank,
     alpha, transmittance before the pair, weight; Gaussian-major (by rank, then pixel): t_rank,
-    t_pix, t_weight, t_dx, t_dy (offsets of the pixel centre from the mean), t_grad_vis (see
-    `_chunk_pairs`) and t_to_pm (each pair's pixel-major position); and `final_transmittance (H*W,)`.
+    t_pix, t_weight, t_grad_vis (see `_chunk_pairs`), t_to_pm (each pair's pixel-major position)
+    and `t_crow (M + 1,)`; and `final_transmittance (H*W,)`.
     """
     dtype, device = means2d.dtype, means2d.device
     n_pixels = width * height
@@ -230,8 +235,8 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
         opacities_o = _take(opacities, order)
         rows = _row_spans(_take(means2d, order), _take(conics, order), opacities_o, _take(radii, order),
                           width, height)
-        # Per-row copies in the pair dtype, so a pair gathers 1-D columns only.
-        for key in ("qa", "qb", "qc", "dy"):
+        # Per-row copies in the pair dtype (the pair maths runs in it).
+        for key in ("qa", "qb", "qc"):
             rows[key + "_p"] = rows[key].to(dtype)
         rows["opacity_p"] = _take(opacities_o.double(), rows["gauss"]).to(dtype)
         # Chunk boundaries fall between rows (rows are Gaussian-major, so between Gaussians' rows
@@ -249,40 +254,36 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
             select = torch.arange(start, stop, device=device)
             if index:
                 select = _alive_rows(rows, select, done, width, height)
-            chunk = _chunk_pairs(rows, select, done if index else None)
-            if chunk["pix"].numel():
-                pieces.append(_composite_chunk(chunk, log_t, done, n_included))
-        return _assemble(pieces, rows, n_included, log_t, order, width, dtype)
+            candidates, kept = _chunk_pairs(rows, select, done if index else None)
+            if kept.numel():
+                pieces.append(_composite_chunk(candidates, kept, log_t, done, n_included))
+        return _assemble(pieces, n_included, log_t, order, width, dtype)
 
 
-def _assemble(pieces: list[dict], rows: dict, n_included: torch.Tensor, log_t: torch.Tensor,
-              order: torch.Tensor, width: int, dtype: torch.dtype) -> dict:
+def _assemble(pieces: list[dict], n_included: torch.Tensor, log_t: torch.Tensor, order: torch.Tensor,
+              width: int, dtype: torch.dtype) -> dict:
     """The pair list of `build_pair_list` from the chunks' included pairs (Gaussian-major)."""
-    keys = ("row", "lx", "pix", "alpha", "grad_vis", "log_t_before", "slot")
+    keys = ("rank", "pix", "alpha", "grad_vis", "transmittance", "slot")
     if pieces:
         gm = {key: torch.cat([piece[key] for piece in pieces]) for key in keys}
     else:
-        gm = {key: torch.zeros(0, dtype=dtype if key in ("alpha", "grad_vis") else torch.long,
+        gm = {key: torch.zeros(0, dtype=dtype if key in ("alpha", "grad_vis", "transmittance") else torch.long,
                                device=log_t.device) for key in keys}
-        gm["log_t_before"] = gm["log_t_before"].double()
     crow = _crow_from_counts(n_included)
     # A pair's pixel-major position: its pixel's first slot plus its rank inside the pixel.
     to_pm = _take(crow, gm["pix"]) + gm["slot"]
-    transmittance = torch.exp(gm["log_t_before"]).to(dtype)
-    t_weight = gm["alpha"] * transmittance
-    t_rank = _take(rows["gauss"], gm["row"])
 
     def pixel_major(values: torch.Tensor) -> torch.Tensor:
         return torch.empty_like(values).scatter_(0, to_pm, values)
 
+    alpha, transmittance = pixel_major(gm["alpha"]), pixel_major(gm["transmittance"])
     return {
-        "order": order, "crow": crow, "rank": pixel_major(t_rank), "alpha": pixel_major(gm["alpha"]),
+        "order": order, "crow": crow, "rank": pixel_major(gm["rank"]), "alpha": alpha,
         "pix": _repeat(torch.arange(log_t.numel(), device=log_t.device), n_included),
-        "transmittance": pixel_major(transmittance), "weight": pixel_major(t_weight),
+        "transmittance": transmittance, "weight": alpha * transmittance,
         "final_transmittance": torch.exp(log_t).to(dtype),
-        "t_rank": t_rank, "t_pix": gm["pix"], "t_weight": t_weight, "t_to_pm": to_pm,
-        "t_dx": (_take(rows["dx0"], gm["row"]) + gm["lx"].double()).to(dtype),
-        "t_dy": _take(rows["dy_p"], gm["row"]), "t_grad_vis": gm["grad_vis"],
+        "t_crow": _crow(gm["rank"], order.numel()), "t_rank": gm["rank"], "t_pix": gm["pix"],
+        "t_weight": gm["alpha"] * gm["transmittance"], "t_to_pm": to_pm, "t_grad_vis": gm["grad_vis"],
         "n_pixels": log_t.numel(), "width": width,
     }
 
@@ -316,16 +317,14 @@ class _Composite(torch.autograd.Function):
             return zeros(colors), zeros(means2d), zeros(conics), zeros(opacities), None
 
         # d image / d colour_g = sum over g's pairs of weight * grad at the pixel.
-        transposed = _csr(_crow(pairs["t_rank"], n_gauss), pairs["t_pix"], pairs["t_weight"].to(dtype),
-                          (n_gauss, n_pixels))
+        transposed = _csr(pairs["t_crow"], pairs["t_pix"], pairs["t_weight"].to(dtype), (n_gauss, n_pixels))
         grad_colors = transposed @ grad_image
         # q_k = <grad at pixel of pair k, colour of its Gaussian>, as one sampled product.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             q = torch.sparse.sampled_addmm(matrix, grad_image, colors.T.contiguous(), beta=0.0).values()
-        grad_pair_alpha = _grad_pair_alpha(pairs, q, grad_alpha, dtype)
-        return (grad_colors, *_grad_gaussians(pairs, _take(grad_pair_alpha, pairs["t_to_pm"]), conics, opacities),
-                None)
+        grad_pair_alpha = _take(_grad_pair_alpha(pairs, q, grad_alpha, dtype), pairs["t_to_pm"])
+        return (grad_colors, *_grad_gaussians(pairs, grad_pair_alpha, means2d, conics, opacities), None)
 
 
 def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -345,28 +344,37 @@ def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dty
             + _take(grad_alpha * pairs["final_transmittance"].to(dtype), pix) / one_minus)
 
 
-def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _pixel_moments(width: int, height: int, like: torch.Tensor) -> torch.Tensor:
+    """(H*W, 6) float64 [1, x, y, x², x y, y²] of every pixel centre (x, y) = (col + 0.5, row + 0.5)."""
+    y, x = torch.meshgrid(torch.arange(height, dtype=torch.float64, device=like.device) + 0.5,
+                          torch.arange(width, dtype=torch.float64, device=like.device) + 0.5, indexing="ij")
+    x, y = x.reshape(-1), y.reshape(-1)
+    return torch.stack([torch.ones_like(x), x, y, x * x, x * y, y * y], dim=-1)
+
+
+def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, means2d: torch.Tensor, conics: torch.Tensor,
+                    opacities: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Gradients of means2d (M, 2), conics (M, 3), opacities (M,) from d loss/d alpha (P,), Gaussian-major.
 
-    alpha = min(0.99, o exp(-sigma)) with sigma = 0.5 (a dx² + c dy²) + b dx dy: per pair
-    d alpha/d o = grad_vis and d alpha/d sigma = -o grad_vis, so with u = grad_pair_alpha * grad_vis
-    the Gaussian's opacity and conic come out of its sums of u, u dx, u dy, u dx², u dx dy, u dy².
+    alpha = min(0.99, o exp(-sigma)) with sigma = 0.5 (a dx² + c dy²) + b dx dy and (dx, dy) the
+    pixel centre minus the mean: per pair d alpha/d o = grad_vis and d alpha/d sigma = -o grad_vis,
+    so with u = grad_pair_alpha * grad_vis a Gaussian needs only its sums of u, u dx, u dy, u dx²,
+    u dx dy, u dy². Those are central moments of u over its pixels: one sparse product of u with the
+    pixels' raw moments (float64, where expanding around the mean loses only a few digits).
     """
-    dx, dy, rank = pairs["t_dx"].to(grad_pair_alpha.dtype), pairs["t_dy"].to(grad_pair_alpha.dtype), pairs["t_rank"]
-    u = grad_pair_alpha * pairs["t_grad_vis"].to(grad_pair_alpha.dtype)
-    u_dx, u_dy = u * dx, u * dy
-    zeros = grad_pair_alpha.new_zeros(conics.shape[0])
-
-    def per_gauss(values: torch.Tensor) -> torch.Tensor:
-        return zeros.clone().scatter_add_(0, rank, values)
-
-    s, s_x, s_y = per_gauss(u), per_gauss(u_dx), per_gauss(u_dy)
-    s_xx, s_xy, s_yy = per_gauss(u_dx * dx), per_gauss(u_dx * dy), per_gauss(u_dy * dy)
+    n_pixels = pairs["n_pixels"]
+    u = (grad_pair_alpha * pairs["t_grad_vis"].to(grad_pair_alpha.dtype)).double()
+    weights = _csr(pairs["t_crow"], pairs["t_pix"], u, (conics.shape[0], n_pixels))
+    s, s_x, s_y, s_xx, s_xy, s_yy = (weights @ _pixel_moments(pairs["width"], n_pixels // pairs["width"], u)).unbind(-1)
+    mx, my = means2d.double().unbind(-1)
+    e_x, e_y = s_x - mx * s, s_y - my * s  # sums of u dx, u dy
+    e_xx, e_xy, e_yy = s_xx - mx * (s_x + e_x), s_xy - mx * s_y - my * e_x, s_yy - my * (s_y + e_y)
+    dtype = grad_pair_alpha.dtype
+    e_x, e_y, e_xx, e_xy, e_yy, s = (value.to(dtype) for value in (e_x, e_y, e_xx, e_xy, e_yy, s))
     a, b, c = conics.unbind(-1)
     # d sigma/d mean = -(a dx + b dy, b dx + c dy); d sigma/d conic = (dx²/2, dx dy, dy²/2).
-    grad_means = torch.stack([opacities * (a * s_x + b * s_y), opacities * (b * s_x + c * s_y)], dim=-1)
-    grad_conics = -opacities[:, None] * torch.stack([0.5 * s_xx, s_xy, 0.5 * s_yy], dim=-1)
+    grad_means = torch.stack([opacities * (a * e_x + b * e_y), opacities * (b * e_x + c * e_y)], dim=-1)
+    grad_conics = -opacities[:, None] * torch.stack([0.5 * e_xx, e_xy, 0.5 * e_yy], dim=-1)
     return grad_means, grad_conics, s
 
 
