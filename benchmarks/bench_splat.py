@@ -6,26 +6,38 @@
    evaluates every Gaussian at every pixel, so its cost per row is uniform).
    Scene: 20k Gaussians initialised INRIA-style (KD-tree scales) from points on the surface of a
    cube [-1, 1]³ seen from 3.5 units, opacities uniform in [0.1, 0.9].
+   Then thread scaling at 128²: the same timing at 1, 2, 4, ... torch threads (up to
+   os.cpu_count()). `--baseline REV` also times the compositor of git revision REV
+   (`representations/splat/composite.py` there) alternately with today's in the same process,
+   so a before/after comparison sees the same machine load.
 2. RGB-only training of the splat field on a synthetic scene (`openhype synth`), test PSNR and time.
 
-Usage: python benchmarks/bench_splat.py [--part timing|psnr|all] [--scene DIR] [--steps N] [--dense-iters N]
+Usage: python benchmarks/bench_splat.py [--part timing|psnr|all] [--threads N] [--baseline REV]
+       [--scene DIR] [--steps N] [--dense-iters N]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
+import representations.splat.rasterize as rasterize_module  # noqa: E402
 from representations.splat.gaussians import gaussians_from_points  # noqa: E402
 from representations.splat.rasterize import rasterize  # noqa: E402
 from tests.splat_dense_reference import dense_rasterize  # noqa: E402
+
+CURRENT = "today"
 
 
 def cube_surface_scene(n: int, channels: int, seed: int = 0):
@@ -67,22 +79,86 @@ def dense_iteration(params, view, K, size, rows, band=4):
         (image.sum() + alpha.sum() + depth.sum()).backward()
 
 
-def timing(dense_iters: int, dense_rows: int) -> None:
+def baseline_composite(revision: str):
+    """`composite` of representations/splat/composite.py at a git revision, loaded as a module."""
+    source = subprocess.run(["git", "show", f"{revision}:representations/splat/composite.py"], cwd=ROOT,
+                            check=True, capture_output=True, text=True).stdout
+    module = types.ModuleType(f"composite_at_{revision}")
+    exec(compile(source, f"{revision}:representations/splat/composite.py", "exec"), module.__dict__)
+    return module.composite
+
+
+def time_variants(variants: dict, params, view, K, size, repeats: int = 5) -> dict[str, dict]:
+    """Wall and CPU seconds of `repeats` iterations per compositor variant (name -> composite),
+    run alternately so that each sees the same machine load; rasterize's compositor is swapped."""
+    original = rasterize_module.composite
+    results = {name: {"wall": [], "cpu": []} for name in variants}
+    try:
+        for name, composite in variants.items():  # warm-up
+            rasterize_module.composite = composite
+            results[name]["n_pairs"] = iteration(params, view, K, size)["n_pairs"]
+        for _ in range(repeats):
+            for name, composite in variants.items():
+                rasterize_module.composite = composite
+                start, start_cpu = time.perf_counter(), time.process_time()
+                iteration(params, view, K, size)
+                results[name]["wall"].append(time.perf_counter() - start)
+                results[name]["cpu"].append(time.process_time() - start_cpu)
+    finally:
+        rasterize_module.composite = original
+    return results
+
+
+def summary(result: dict) -> str:
+    wall = sorted(result["wall"])
+    return (f"wall best {wall[0]:.3f} s, median {wall[len(wall) // 2]:.3f} s, "
+            f"CPU time best {min(result['cpu']):.3f} s")
+
+
+def scaling_threads() -> list[int]:
+    """1, 2, 4, ... up to os.cpu_count() (and it), always 1 and 2."""
+    most = max(2, os.cpu_count() or 1)
+    counts = [1, 2]
+    while counts[-1] * 2 <= most:
+        counts.append(counts[-1] * 2)
+    return counts if counts[-1] == most else [*counts, most]
+
+
+def thread_scaling(variants: dict, size: int = 128) -> None:
+    params = cube_surface_scene(20_000, 35)
+    view, K = camera(size)
+    threads = torch.get_num_threads()
+    print(f"thread scaling, 20k Gaussians {size}x{size} (os.cpu_count() = {os.cpu_count()}):", flush=True)
+    try:
+        first = {}
+        for count in scaling_threads():
+            torch.set_num_threads(count)
+            for name, result in time_variants(variants, params, view, K, size).items():
+                best = min(result["wall"])
+                first.setdefault(name, best)
+                label = "" if len(variants) == 1 else f"{name:>10s} "
+                print(f"  {label}{count:2d} threads: {summary(result)}  (speed-up {first[name] / best:.2f}x)",
+                      flush=True)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def timing(dense_iters: int, dense_rows: int, variants: dict) -> None:
+    """Fwd+bwd timings of every variant (name -> composite; CURRENT first, then a baseline)."""
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    baseline = next((name for name in variants if name != CURRENT), None)
     for size in (128, 256):
         params = cube_surface_scene(20_000, 35)
         view, K = camera(size)
-        meta = iteration(params, view, K, size)  # warm-up
-        times, cpu = [], []
-        for _ in range(5):
-            start, start_cpu = time.perf_counter(), time.process_time()
-            iteration(params, view, K, size)
-            times.append(time.perf_counter() - start)
-            cpu.append(time.process_time() - start_cpu)
-        best, median = min(times), sorted(times)[len(times) // 2]
-        line = (f"rasterize fwd+bwd  20k Gaussians  {size}x{size}  35 ch + depth: wall best {best:.3f} s, "
-                f"median {median:.3f} s, CPU time best {min(cpu):.3f} s  ({meta['n_pairs']} composited pairs)")
-        print(line, flush=True)
+        results = time_variants(variants, params, view, K, size)
+        for name, result in results.items():
+            label = "" if len(variants) == 1 else f"[{name}] "
+            print(f"{label}rasterize fwd+bwd  20k Gaussians  {size}x{size}  35 ch + depth: {summary(result)}  "
+                  f"({result['n_pairs']} composited pairs)", flush=True)
+        if baseline:
+            ratio = min(results[baseline]["wall"]) / min(results[CURRENT]["wall"])
+            print(f"  {ratio:.2f}x faster than {baseline} (best wall times, same process)", flush=True)
+        median = sorted(results[CURRENT]["wall"])[len(results[CURRENT]["wall"]) // 2]
         if dense_iters > 0:
             rows = min(dense_rows, size)
             start = time.perf_counter()
@@ -124,10 +200,18 @@ def main() -> None:
     parser.add_argument("--dense-rows", type=int, default=8, help="rows the dense reference is timed on")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (on a shared 2-core machine 2 threads oversubscribe badly)")
+    parser.add_argument("--baseline", default=None, metavar="REV",
+                        help="also time the compositor of this git revision, alternately in the same process")
+    parser.add_argument("--no-scaling", action="store_true", help="skip the thread-scaling timings")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.part in ("timing", "all"):
-        timing(args.dense_iters, args.dense_rows)
+        variants = {CURRENT: rasterize_module.composite}
+        if args.baseline:
+            variants[args.baseline] = baseline_composite(args.baseline)
+        timing(args.dense_iters, args.dense_rows, variants)
+        if not args.no_scaling:
+            thread_scaling(variants)
     if args.part in ("psnr", "all"):
         if args.scene is None:
             parser.error("--scene is needed for the PSNR run (make one with `openhype synth DIR`)")

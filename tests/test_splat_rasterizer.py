@@ -150,3 +150,35 @@ def test_bad_input_is_rejected():
         rasterize(*params, view, K, WIDTH, HEIGHT, backend="vulkan")
     with pytest.raises(ValueError, match="CUDA"):
         rasterize(*params, view, K, WIDTH, HEIGHT, backend="gsplat")
+
+
+def test_image_over_65536_pixels_matches_dense_reference():
+    # Pixel keys no longer fit 16 bits here, so the pair list takes the general stable sort.
+    width, height = 272, 256
+    params = random_scene(9, n=12, channels=3)
+    view, _ = camera()
+    K = torch.tensor([[300.0, 0, 136.0], [0, 300.0, 128.0], [0, 0, 1]])
+    image, alpha, depth, _ = rasterize(*params, view, K, width, height)
+    reference = dense_rasterize(*params, view, K, width, height)
+    assert reference[1].max() > 0.5
+    for name, a, b in zip(("image", "alpha", "depth"), (image, alpha, depth), reference):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0, msg=name)
+
+
+def test_device_generic_torch_path_equals_numpy_path(monkeypatch):
+    # On CUDA the compositor uses torch's sort/nonzero/repeat_interleave; on a CPU numpy's.
+    from representations.splat import composite as composite_module
+
+    params = random_scene(10, n=80, dtype=torch.float64)
+    view, K = camera(torch.float64)
+
+    def render_and_grads():
+        outputs = rasterize(*params, view, K, WIDTH, HEIGHT)[:3]
+        loss = sum((o * (i + 1)).sum() for i, o in enumerate(outputs))
+        return [o.detach() for o in outputs], torch.autograd.grad(loss, params)
+
+    fast = render_and_grads()
+    monkeypatch.setattr(composite_module, "NUMPY_ON_CPU", False)
+    generic = render_and_grads()
+    for a, b in zip(fast[0] + list(fast[1]), generic[0] + list(generic[1])):
+        assert torch.equal(a, b)

@@ -6,22 +6,26 @@ conics (N, 3), activated opacities (N,), depths (N,) for the order, radii (N, 2)
 and colours (N, C) with any channel count C. Constants follow gsplat / INRIA 3DGS:
 alpha = min(0.99, opacity * exp(-sigma)), pairs with alpha < 1/255 are skipped, and a pixel stops
 before the Gaussian after which its transmittance would fall to <= 1e-4. Every tensor made here
-lives on the device of the inputs; pair maths runs in the inputs' dtype, row bounds and
-log-transmittance sums in float64.
+lives on the device of the inputs. Pair maths (sigma, alpha, weights) runs in the inputs' dtype;
+row bounds, log-transmittance sums, the running sums behind a pair and the backward's moment sums
+in float64. Pixel and Gaussian indices of pairs are int32.
 
 Design (why it is fast on a CPU): the (pixel, Gaussian) pairs inside every projected box are
-enumerated row by row with `repeat_interleave`, pairs below the alpha threshold are dropped, the
-rest are stably sorted by pixel (they were generated in depth order, so each pixel's pairs stay
-front to back; 16-bit pixel keys take numpy's radix sort), and transmittances come from a
-segmented cumulative sum of log(1 - alpha) in float64. Each chunk's pairs keep their generation
-(Gaussian-major) order and their rank inside their pixel, so the final pixel-major order is one
-scatter, not a second sort. The weights form two sparse CSR matrices (pixel x Gaussian and its
-transpose), so the forward pass and the colour gradient are single sparse-dense products over all
-C channels, and the per-pair colour/gradient dot products are one sampled matrix product. The
-backward pass uses the closed-form gradient of front-to-back compositing (as gsplat's kernel)
-instead of autograd over the pair list, so no (pairs x C) tensor is ever stored; the per-Gaussian
-factors (opacity, conic) are taken out of the per-pair sums. All per-pair gathers and sums are
-1-D (2-D `index_select` / `index_add_` are several times slower per element on a CPU).
+enumerated row by row (per-row values repeated along the row), pairs below the alpha threshold
+are dropped, the rest are stably sorted by pixel (they were generated in depth order, so each
+pixel's pairs stay front to back; pixel keys below 2^16 take numpy's radix sort), and
+transmittances come from a segmented cumulative sum of log(1 - alpha) in float64. Gaussians go
+front to back in chunks, which skips the pairs at pixels that have already stopped; each chunk
+writes its included pairs in generation (Gaussian-major) order with their rank inside their
+pixel, so the pixel-major list is one scatter, not a second sort. The weights form two sparse CSR
+matrices (pixel x Gaussian and its transpose), so the forward pass and the colour gradient are
+single sparse-dense products over all C channels, and the per-pair colour/gradient dot products
+are one sampled matrix product. The backward pass uses the closed-form gradient of front-to-back
+compositing (as gsplat's kernel) instead of autograd over the pair list, so no (pairs x C) tensor
+is ever stored; a Gaussian's mean, conic and opacity gradients come from six moments of its
+pairs' alpha gradients, one more sparse product. Per-pair data stay 1-D columns (2-D index_select
+/ index_add_ over all pairs are several times slower per element on a CPU), and on CPU tensors
+numpy's nonzero, repeat and 16-bit sort replace torch's (3-4x faster there).
 """
 
 from __future__ import annotations
@@ -36,6 +40,13 @@ ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255.0
 TRANSMITTANCE_MIN = 1e-4
 LOG_TRANSMITTANCE_MIN = math.log(TRANSMITTANCE_MIN)
+# numpy's sort / nonzero / repeat for CPU tensors; the torch calls are the device-generic path
+# (tests switch this off to check that both give the same pair list).
+NUMPY_ON_CPU = True
+
+
+def _numpy_ok(tensor: torch.Tensor) -> bool:
+    return NUMPY_ON_CPU and tensor.device.type == "cpu"
 
 
 def _take(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -44,9 +55,10 @@ def _take(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 
 def _csr(crow: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A CSR matrix; crow takes the index dtype of cols (int32 indices make the products faster)."""
     with warnings.catch_warnings():  # sparse CSR support is flagged "beta" by torch
         warnings.simplefilter("ignore")
-        return torch.sparse_csr_tensor(crow, cols, values, size=shape, check_invariants=False)
+        return torch.sparse_csr_tensor(crow.to(cols.dtype), cols, values, size=shape, check_invariants=False)
 
 
 def _crow(rows: torch.Tensor, n_rows: int) -> torch.Tensor:
@@ -59,8 +71,8 @@ def _crow_from_counts(counts: torch.Tensor) -> torch.Tensor:
 
 
 def _stable_argsort(keys: torch.Tensor, n_keys: int) -> torch.Tensor:
-    """Permutation (K,) that stably sorts int64 keys (K,) with values in [0, n_keys)."""
-    if keys.device.type == "cpu":
+    """Permutation (K,) int64 that stably sorts integer keys (K,) with values in [0, n_keys)."""
+    if _numpy_ok(keys):
         array = keys.numpy()
         if n_keys <= 1 << 16:
             # numpy sorts 16-bit keys stably with a radix sort, ~3x faster than a 64-bit sort.
@@ -71,16 +83,17 @@ def _stable_argsort(keys: torch.Tensor, n_keys: int) -> torch.Tensor:
 
 def _nonzero(mask: torch.Tensor) -> torch.Tensor:
     """Indices (K,) of the True entries of a 1-D bool mask (numpy's is ~3x faster on a CPU)."""
-    if mask.device.type == "cpu":
+    if _numpy_ok(mask):
         return torch.from_numpy(np.flatnonzero(mask.numpy()))
     return mask.nonzero().squeeze(1)
 
 
 def _repeat(values: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-    """values (R,) with entry r repeated counts[r] times (numpy's is ~4x faster on a CPU)."""
-    if values.device.type == "cpu":
-        return torch.from_numpy(np.repeat(values.numpy(), counts.numpy()))
-    return torch.repeat_interleave(values, counts)
+    """values (R, ...) with entry r repeated counts[r] times along dim 0 (numpy's is ~4x faster
+    on a CPU, and repeating the 16-byte rows of a 2-D table costs about as much as one column)."""
+    if _numpy_ok(values):
+        return torch.from_numpy(np.repeat(values.numpy(), counts.numpy(), axis=0))
+    return torch.repeat_interleave(values, counts, dim=0)
 
 
 def _segment_arange(counts: torch.Tensor) -> torch.Tensor:
@@ -149,36 +162,40 @@ def _chunk_pairs(rows: dict, select: torch.Tensor, done: torch.Tensor | None) ->
     """The K candidate pairs of rows `select` (Gaussian-major) and the indices (K',) of those with
     alpha >= 1/255 at pixels not yet stopped.
 
-    Returns per candidate (K,): rank, pix, raw = opacity * exp(-sigma) (alpha before the 0.99
+    Returns per candidate (K,): rank and pix (int32), raw = opacity * exp(-sigma) (alpha before the 0.99
     clamp) and grad_vis = exp(-sigma) where alpha is not clamped, else 0 (alpha's gradient gate);
-    floats in the pair dtype of `rows["qa_p"]`.
+    floats in the pair dtype of `rows["floats"]`.
     """
     count = _take(rows["count"], select)
-    # Per-row values repeated along the row (a repeat is cheaper than a gather per pair).
-    per_row = {key: _repeat(_take(rows[key], select), count)
-               for key in ("gauss", "pix0", "qa_p", "qb_p", "qc_p", "opacity_p")}
-    lx = _segment_arange(count)
-    lxf = lx.to(per_row["qa_p"].dtype)
-    sigma = (per_row["qa_p"] * lxf + per_row["qb_p"]) * lxf + per_row["qc_p"]
+    first = (count.cumsum(0) - count).to(torch.int32)
+    gauss, pix0 = _take(rows["ints"], select).unbind(-1)
+    # Per-row values repeated along the row (cheaper than a gather per pair): with the pair index
+    # k, lx = k - first and pix = k + (pix0 - first). numpy repeats 16-byte rows fastest, so the
+    # int table carries a fourth (unused) column.
+    ints = _repeat(torch.stack([gauss, pix0 - first, first, first], dim=-1), count)
+    floats = _repeat(_take(rows["floats"], select), count)
+    qa, qb, qc, opacity = floats.unbind(-1)
+    k = torch.arange(ints.shape[0], dtype=torch.int32, device=select.device)
+    lx = (k - ints[:, 2]).to(qa.dtype)
+    sigma = (qa * lx + qb) * lx + qc
     vis = torch.exp(-sigma)
-    raw = per_row["opacity_p"] * vis
-    pix = per_row["pix0"] + lx
+    raw = opacity * vis
+    pix = k + ints[:, 1]
     keep = (sigma >= 0) & (raw >= ALPHA_MIN)  # min(0.99, raw) >= 1/255 exactly when raw >= 1/255
     if done is not None:
         keep &= ~_take(done, pix)
     grad_vis = torch.where(raw <= ALPHA_MAX, vis, torch.zeros_like(vis))
-    return {"rank": per_row["gauss"], "pix": pix, "raw": raw, "grad_vis": grad_vis}, _nonzero(keep)
+    return {"rank": ints[:, 0], "pix": pix, "raw": raw, "grad_vis": grad_vis}, _nonzero(keep)
 
 
 def _composite_chunk(candidates: dict, kept: torch.Tensor, log_t: torch.Tensor, done: torch.Tensor,
-                     n_included: torch.Tensor) -> dict:
+                     n_included: torch.Tensor, out: dict, offset: int) -> int:
     """Composite one chunk's kept pairs behind all earlier chunks' pairs.
 
     Updates the per-pixel state (H*W,) in place: log_t (float64 log transmittance after the
-    included pairs), done (pixel stopped), n_included (included pairs so far). Returns the chunk's
-    I included pairs in their Gaussian-major order, each (I,): rank, pix, alpha, grad_vis,
-    transmittance (before the pair) and slot (the pair's front-to-back rank among its pixel's
-    included pairs, over all chunks so far).
+    included pairs), done (pixel stopped), n_included (included pairs so far). Writes the chunk's
+    I included pairs, in their Gaussian-major order, to out[key][offset:offset + I] (buffers made
+    by `_pair_buffers`) and returns I.
     """
     n_pixels, n_kept = log_t.numel(), kept.numel()
     kept_pix = _take(candidates["pix"], kept)
@@ -201,15 +218,28 @@ def _composite_chunk(candidates: dict, kept: torch.Tensor, log_t: torch.Tensor, 
     sorted_at = torch.empty_like(perm).scatter_(0, perm, torch.arange(n_kept, device=perm.device))
     gm = _nonzero(_take(included, sorted_at))
     at, source = _take(sorted_at, gm), _take(kept, gm)
-    out = {"rank": _take(candidates["rank"], source), "pix": _take(kept_pix, gm), "alpha": _take(alpha, at),
-           "grad_vis": _take(candidates["grad_vis"], source),
-           "transmittance": torch.exp(_take(log_t_after - log_keep, at)).to(alpha.dtype),
-           # rank in the pixel = included pairs of earlier chunks + position in this chunk's run
-           "slot": at + _take(n_included - first, _take(kept_pix, gm))}
+    # Written straight into the output buffers (no concatenation at the end).
+    piece = {key: value[offset:offset + gm.numel()] for key, value in out.items()}
+    torch.index_select(candidates["rank"], 0, source, out=piece["rank"])
+    torch.index_select(kept_pix, 0, gm, out=piece["pix"])
+    torch.index_select(alpha, 0, at, out=piece["alpha"])
+    torch.index_select(candidates["grad_vis"], 0, source, out=piece["grad_vis"])
+    piece["transmittance"].copy_(torch.exp(_take(log_t_after - log_keep, at)))
+    # Rank in the pixel = included pairs of earlier chunks + position in this chunk's run.
+    torch.add(at, _take(n_included - first, piece["pix"]), out=piece["slot"])
     # A pixel's pairs keep their front-to-back order here, so index_add sums them in that order.
-    log_t.index_add_(0, out["pix"], _take(log_keep, at))
-    n_included += torch.bincount(out["pix"], minlength=n_pixels)
-    return out
+    log_t.index_add_(0, piece["pix"], _take(log_keep, at))
+    n_included += torch.bincount(piece["pix"], minlength=n_pixels)
+    return gm.numel()
+
+
+def _pair_buffers(capacity: int, dtype: torch.dtype, device: torch.device) -> dict[str, torch.Tensor]:
+    """Empty per-pair outputs of the chunks, Gaussian-major: rank, pix (int32), alpha, grad_vis,
+    transmittance before the pair (pair dtype) and slot (the pair's front-to-back rank among its
+    pixel's included pairs, over all chunks), each (capacity,)."""
+    types = {"rank": torch.int32, "pix": torch.int32, "alpha": dtype, "grad_vis": dtype,
+             "transmittance": dtype, "slot": torch.long}
+    return {key: torch.empty(capacity, dtype=value, device=device) for key, value in types.items()}
 
 
 def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
@@ -235,10 +265,10 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
         opacities_o = _take(opacities, order)
         rows = _row_spans(_take(means2d, order), _take(conics, order), opacities_o, _take(radii, order),
                           width, height)
-        # Per-row copies in the pair dtype (the pair maths runs in it).
-        for key in ("qa", "qb", "qc"):
-            rows[key + "_p"] = rows[key].to(dtype)
-        rows["opacity_p"] = _take(opacities_o.double(), rows["gauss"]).to(dtype)
+        # Per-row tables: the sigma coefficients and opacity in the pair dtype, rank and first pixel.
+        rows["floats"] = torch.stack([rows["qa"], rows["qb"], rows["qc"],
+                                      _take(opacities_o.double(), rows["gauss"])], dim=-1).to(dtype)
+        rows["ints"] = torch.stack([rows["gauss"], rows["pix0"]], dim=-1).to(torch.int32)
         # Chunk boundaries fall between rows (rows are Gaussian-major, so between Gaussians' rows
         # too is not required: a Gaussian split over two chunks keeps its depth rank).
         row_cum = torch.cumsum(rows["count"], 0)
@@ -249,26 +279,20 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
         log_t = torch.zeros(n_pixels, dtype=torch.float64, device=device)  # after the included pairs so far
         done = torch.zeros(n_pixels, dtype=torch.bool, device=device)
         n_included = torch.zeros(n_pixels, dtype=torch.long, device=device)
-        pieces = []
+        gm = _pair_buffers(int(row_cum[-1]) if row_cum.numel() else 0, dtype, device)
+        n_pairs = 0
         for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:])):
             select = torch.arange(start, stop, device=device)
             if index:
                 select = _alive_rows(rows, select, done, width, height)
             candidates, kept = _chunk_pairs(rows, select, done if index else None)
             if kept.numel():
-                pieces.append(_composite_chunk(candidates, kept, log_t, done, n_included))
-        return _assemble(pieces, n_included, log_t, order, width, dtype)
+                n_pairs += _composite_chunk(candidates, kept, log_t, done, n_included, gm, n_pairs)
+        return _assemble({key: value[:n_pairs] for key, value in gm.items()}, n_included, log_t, order, width)
 
 
-def _assemble(pieces: list[dict], n_included: torch.Tensor, log_t: torch.Tensor, order: torch.Tensor,
-              width: int, dtype: torch.dtype) -> dict:
-    """The pair list of `build_pair_list` from the chunks' included pairs (Gaussian-major)."""
-    keys = ("rank", "pix", "alpha", "grad_vis", "transmittance", "slot")
-    if pieces:
-        gm = {key: torch.cat([piece[key] for piece in pieces]) for key in keys}
-    else:
-        gm = {key: torch.zeros(0, dtype=dtype if key in ("alpha", "grad_vis", "transmittance") else torch.long,
-                               device=log_t.device) for key in keys}
+def _assemble(gm: dict, n_included: torch.Tensor, log_t: torch.Tensor, order: torch.Tensor, width: int) -> dict:
+    """The pair list of `build_pair_list` from the included pairs (Gaussian-major, see `_pair_buffers`)."""
     crow = _crow_from_counts(n_included)
     # A pair's pixel-major position: its pixel's first slot plus its rank inside the pixel.
     to_pm = _take(crow, gm["pix"]) + gm["slot"]
@@ -279,9 +303,9 @@ def _assemble(pieces: list[dict], n_included: torch.Tensor, log_t: torch.Tensor,
     alpha, transmittance = pixel_major(gm["alpha"]), pixel_major(gm["transmittance"])
     return {
         "order": order, "crow": crow, "rank": pixel_major(gm["rank"]), "alpha": alpha,
-        "pix": _repeat(torch.arange(log_t.numel(), device=log_t.device), n_included),
+        "pix": _repeat(torch.arange(log_t.numel(), dtype=torch.int32, device=log_t.device), n_included),
         "transmittance": transmittance, "weight": alpha * transmittance,
-        "final_transmittance": torch.exp(log_t).to(dtype),
+        "final_transmittance": torch.exp(log_t).to(gm["alpha"].dtype),
         "t_crow": _crow(gm["rank"], order.numel()), "t_rank": gm["rank"], "t_pix": gm["pix"],
         "t_weight": gm["alpha"] * gm["transmittance"], "t_to_pm": to_pm, "t_grad_vis": gm["grad_vis"],
         "n_pixels": log_t.numel(), "width": width,
@@ -322,7 +346,7 @@ class _Composite(torch.autograd.Function):
         # q_k = <grad at pixel of pair k, colour of its Gaussian>, as one sampled product.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            q = torch.sparse.sampled_addmm(matrix, grad_image, colors.T.contiguous(), beta=0.0).values()
+            q = torch.sparse.sampled_addmm(matrix, grad_image, colors.T, beta=0.0).values()
         grad_pair_alpha = _take(_grad_pair_alpha(pairs, q, grad_alpha, dtype), pairs["t_to_pm"])
         return (grad_colors, *_grad_gaussians(pairs, grad_pair_alpha, means2d, conics, opacities), None)
 
@@ -333,15 +357,14 @@ def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dty
     Compositing gradient: d out/d alpha_i = T_i c_i - (sum_{k>i} w_k c_k) / (1 - alpha_i);
     d (1 - T_final)/d alpha_i = T_final / (1 - alpha_i).
     """
-    pix = pairs["pix"]
     alpha, transmittance = pairs["alpha"].to(dtype), pairs["transmittance"].to(dtype)
     # The sum behind a pair is a difference of running sums: float64 keeps it exact enough.
     csum = torch.cumsum(pairs["weight"].to(torch.float64) * q.double(), 0)
     last = (pairs["crow"][1:] - 1).clamp_min(0)
-    behind = (_take(_take(csum, last), pix) - csum).to(dtype)
-    one_minus = 1.0 - alpha
-    return (transmittance * q - behind / one_minus
-            + _take(grad_alpha * pairs["final_transmittance"].to(dtype), pix) / one_minus)
+    # Per pixel: sum of all its w c minus the alpha gradient's T_final; per pair that less csum.
+    per_pixel = _take(csum, last) - (grad_alpha * pairs["final_transmittance"].to(dtype)).double()
+    behind_less_alpha = (_take(per_pixel, pairs["pix"]) - csum).to(dtype)
+    return transmittance * q - behind_less_alpha / (1.0 - alpha)
 
 
 def _pixel_moments(width: int, height: int, like: torch.Tensor) -> torch.Tensor:
