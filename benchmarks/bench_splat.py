@@ -27,7 +27,12 @@ import time
 import types
 from pathlib import Path
 
-import torch
+# Idle OpenMP workers sleep instead of spinning: on a shared 2-core machine spinning workers take
+# the core from the main thread, and 2 threads ran ~30x slower than 1 (set it to ACTIVE to compare).
+# It must be set before torch loads its OpenMP runtime.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -145,7 +150,8 @@ def thread_scaling(variants: dict, size: int = 128) -> None:
 
 def timing(dense_iters: int, dense_rows: int, variants: dict) -> None:
     """Fwd+bwd timings of every variant (name -> composite; CURRENT first, then a baseline)."""
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}")
     baseline = next((name for name in variants if name != CURRENT), None)
     for size in (128, 256):
         params = cube_surface_scene(20_000, 35)
