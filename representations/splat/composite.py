@@ -162,9 +162,9 @@ def _chunk_pairs(rows: dict, select: torch.Tensor, done: torch.Tensor | None) ->
     """The K candidate pairs of rows `select` (Gaussian-major) and the indices (K',) of those with
     alpha >= 1/255 at pixels not yet stopped.
 
-    Returns per candidate (K,): rank and pix (int32), raw = opacity * exp(-sigma) (alpha before the 0.99
-    clamp) and grad_vis = exp(-sigma) where alpha is not clamped, else 0 (alpha's gradient gate);
-    floats in the pair dtype of `rows["floats"]`.
+    Returns per candidate (K,): rank and pix (int32), raw = opacity * exp(-sigma) (alpha before
+    the 0.99 clamp) and grad_vis = exp(-sigma) where alpha is not clamped, else 0 (alpha's
+    gradient gate); floats in the pair dtype of `rows["floats"]`.
     """
     count = _take(rows["count"], select)
     first = (count.cumsum(0) - count).to(torch.int32)
@@ -361,7 +361,7 @@ def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dty
     # The sum behind a pair is a difference of running sums: float64 keeps it exact enough.
     csum = torch.cumsum(pairs["weight"].to(torch.float64) * q.double(), 0)
     last = (pairs["crow"][1:] - 1).clamp_min(0)
-    # Per pixel: sum of all its w c minus the alpha gradient's T_final; per pair that less csum.
+    # behind - grad_alpha T_final = (pixel total - grad_alpha T_final) - running sum: one gather.
     per_pixel = _take(csum, last) - (grad_alpha * pairs["final_transmittance"].to(dtype)).double()
     behind_less_alpha = (_take(per_pixel, pairs["pix"]) - csum).to(dtype)
     return transmittance * q - behind_less_alpha / (1.0 - alpha)
@@ -385,10 +385,10 @@ def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, means2d: torch.T
     u dx dy, u dy². Those are central moments of u over its pixels: one sparse product of u with the
     pixels' raw moments (float64, where expanding around the mean loses only a few digits).
     """
-    n_pixels = pairs["n_pixels"]
+    width, n_pixels = pairs["width"], pairs["n_pixels"]
     u = (grad_pair_alpha * pairs["t_grad_vis"].to(grad_pair_alpha.dtype)).double()
     weights = _csr(pairs["t_crow"], pairs["t_pix"], u, (conics.shape[0], n_pixels))
-    s, s_x, s_y, s_xx, s_xy, s_yy = (weights @ _pixel_moments(pairs["width"], n_pixels // pairs["width"], u)).unbind(-1)
+    s, s_x, s_y, s_xx, s_xy, s_yy = (weights @ _pixel_moments(width, n_pixels // width, u)).unbind(-1)
     mx, my = means2d.double().unbind(-1)
     e_x, e_y = s_x - mx * s, s_y - my * s  # sums of u dx, u dy
     e_xx, e_xy, e_yy = s_xx - mx * (s_x + e_x), s_xy - mx * s_y - my * e_x, s_yy - my * (s_y + e_y)
