@@ -3,15 +3,17 @@ so a crash leaves no half file and the previous version stays until the new one 
 
 Convention: temporary names are unique (`mkstemp`), hidden and marked (`.NAME.partial-XXXX`) and live in
 the target's folder (so the rename never crosses file systems); what a killed process leaves of them is
-found by that mark (`remove_partials`, run by the run store under its lock). Finished files get the permissions a plain `open`
-would give (0666 minus the umask; folders 0777 minus the umask), not mkstemp's private 0600.
+found by that mark (`remove_partials`, run by the run store under its lock). Finished files get the
+permissions a plain `open` would give (0666 minus the umask; folders 0777 minus the umask), not mkstemp's private 0600.
 `atomic_dir(path)` does the same for a whole output directory: the caller fills a temporary sibling
-directory, which replaces `path` only when the block finishes without an exception.
+directory, which replaces `path` only when the block finishes without an exception (swapped in one step
+where Linux allows it, `replace_dir`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import shutil
@@ -19,7 +21,6 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
 
 PARTIAL = ".partial-"  # in the name of every temporary
 
@@ -35,6 +36,13 @@ def remove_partials(root: str | Path) -> list[Path]:
             path.unlink(missing_ok=True)
         removed.append(path)
     return removed
+
+
+def remove_partials_of(path: str | Path) -> None:
+    """Delete what a killed writer left of `path` (its marked temporaries beside it)."""
+    path = Path(path)
+    for partial in path.parent.glob(f".{path.name}{PARTIAL}*"):
+        partial.unlink(missing_ok=True)
 
 
 def _umask() -> int:
@@ -80,6 +88,31 @@ def save_torch(path: str | Path, value: Any) -> None:
         torch.save(value, temporary)
 
 
+def _exchange(first: Path, second: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2 RENAME_EXCHANGE); False where the system cannot."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(first), at_fdcwd, os.fsencode(second), rename_exchange) == 0
+
+
+def replace_dir(source: Path, target: Path) -> None:
+    """Put the folder `source` at `target`, replacing what is there. Where the system can swap two paths
+    in one step, `target` is never missing; elsewhere the old folder is moved aside first (two renames)."""
+    if target.exists():
+        if not _exchange(source, target):
+            aside = Path(tempfile.mkdtemp(prefix=f".{target.name}{PARTIAL}old-", dir=target.parent))
+            os.replace(target, aside / target.name)
+            os.replace(source, target)
+            source = aside
+        shutil.rmtree(source)  # the old folder, now at `source` (or aside)
+    else:
+        os.replace(source, target)
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Yield an empty temporary directory beside `path`; it replaces `path` on success."""
@@ -89,13 +122,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     try:
         yield temporary
         os.chmod(temporary, 0o777 & ~_umask())
-        previous = None
-        if path.exists():  # moved aside (two renames), so the old outputs are never half-deleted
-            previous = Path(tempfile.mkdtemp(prefix=f".{path.name}{PARTIAL}old-", dir=path.parent))
-            os.replace(path, previous / path.name)
-        os.replace(temporary, path)
-        if previous is not None:
-            shutil.rmtree(previous)
+        replace_dir(temporary, path)
     finally:
         if temporary.exists():
             shutil.rmtree(temporary)

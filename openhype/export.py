@@ -51,6 +51,7 @@ def feature_comments(store: RunStore, name: str, kind: str) -> dict[str, str]:
 def write_exported_ply(out: Path, table, comments: dict[str, Any]) -> None:
     """Write a vertex table atomically; an unwritable place is bad input naming it."""
     try:
+        atomic.remove_partials_of(out)  # an earlier export to `out` that was killed
         with atomic.atomic_path(out) as temporary:
             write_ply(temporary, table, {key: ascii_line(value) for key, value in comments.items()})
     except PermissionError:

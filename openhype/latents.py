@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import zipfile
 
 import numpy as np
 import torch
@@ -60,7 +61,7 @@ def latents_from_bytes(data: bytes, where: str) -> MaskLatents:
         with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
             value = MaskLatents([str(n) for n in arrays["image_names"]], arrays["offsets"], arrays["latents"],
                                 arrays["tangents"], arrays["targets"], float(arrays["curvature"]))
-    except (OSError, KeyError, ValueError, EOFError) as error:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise InputError(f"{where}: not a readable latents file ({type(error).__name__}); run "
                          "`openhype train-ae RUN` again") from None
     rows = len(value.latents)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,7 @@ def load_image_masks(path: Path) -> ImageMasks:
                               _from_csr(data["children_offsets"], data["children_flat"])),
                 levels=[str(s) for s in data["levels"]], region_ids=data["region_ids"],
                 descriptions=[str(s) for s in data["descriptions"]])
-    except (OSError, KeyError, ValueError, EOFError) as error:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise InputError(f"{path}: not a readable preprocess file ({error}); run `openhype preprocess` again") from None
     if not np.isfinite(record.features).all():
         raise InputError(f"{path}: features contain NaN or infinite values")

@@ -312,10 +312,10 @@ class RunStore:
         model_bytes = _torch_bytes(model.to_checkpoint(metadata))
         latent_bytes = latents_to_bytes(latents)
         stamp = Stamp("autoencoder", key, digest_of(model_bytes, latent_bytes), inputs, summary)
-        (self.autoencoder_dir / STAMP).unlink(missing_ok=True)  # unfinished until the new stamp lands
-        atomic.write_bytes(self.autoencoder_file, model_bytes)
-        atomic.write_bytes(self.latents_file, latent_bytes)
-        atomic.write_json(self.autoencoder_dir / STAMP, stamp.to_json())
+        with atomic.atomic_dir(self.autoencoder_dir) as folder:  # the old one stays whole until the swap
+            atomic.write_bytes(folder / self.autoencoder_file.name, model_bytes)
+            atomic.write_bytes(folder / self.latents_file.name, latent_bytes)
+            atomic.write_json(folder / STAMP, stamp.to_json())
         for name in ("autoencoder", "latents"):
             self._cache.pop(name, None)
         return stamp
@@ -376,14 +376,18 @@ class RunStore:
 
     def save_field(self, name: str, kind: str, settings: dict[str, Any], field: SceneField,
                    summary: dict[str, Any], key: str, inputs: dict[str, str]) -> Stamp:
-        """Write a trained field, its summary (train.json) and its stamp (last)."""
+        """Write a trained field, its summary (train.json) and its stamp into a new folder that replaces
+        field/NAME whole (with the training's checkpoint moved into it), so a finished field is never
+        half replaced."""
         state = {name_: tensor.detach().cpu() for name_, tensor in field.state_dict().items()}
         field_bytes = _torch_bytes({"kind": kind, "config": settings, "state_dict": state})
         stamp = Stamp("field", key, digest_of(field_bytes), inputs, {"kind": kind, "steps": summary.get("steps")})
-        (self.field_dir(name) / STAMP).unlink(missing_ok=True)
-        atomic.write_bytes(self.field_file(name), field_bytes)
-        atomic.write_json(self.train_info_file(name), summary)
-        atomic.write_json(self.field_dir(name) / STAMP, stamp.to_json())
+        with atomic.atomic_dir(self.field_dir(name)) as folder:
+            atomic.write_bytes(folder / self.field_file(name).name, field_bytes)
+            atomic.write_json(folder / self.train_info_file(name).name, summary)
+            atomic.write_json(folder / STAMP, stamp.to_json())
+            if self.checkpoint_file(name).exists():
+                os.replace(self.checkpoint_file(name), folder / self.checkpoint_file(name).name)
         return stamp
 
     def current_field_stamp(self, name: str) -> Stamp:
