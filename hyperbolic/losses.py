@@ -103,3 +103,33 @@ def field_feature_loss(predicted: torch.Tensor, target: torch.Tensor, *, c: floa
 def tangent_mse_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Ablation: squared Euclidean error of the tangent vectors, mean over D.  (..., D) -> (...)."""
     return (predicted - target).pow(2).mean(-1)
+
+
+def _unit(x: torch.Tensor) -> torch.Tensor:
+    return x / lorentz.safe_norm(x)
+
+
+def angle_norm_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """A field loss that averages views: |target|^2 (1 - cos angle) + (|pred| - |target|)^2.  (..., D) -> (...).
+
+    For a small angle the first term is half the squared arc |target| angle at the target's radius, so the
+    sum over several views' targets is minimised by their mean direction (a quadratic in the angle, where
+    the geodesic distance between boundary points grows like 2 ln angle and pulls the prediction onto one
+    target). Unlike the tangent MSE, whose direction term 2 |pred| |target| (1 - cos) shrinks the norm where
+    the targets disagree, the norm is pulled only by its own term, to the targets' radius (the boundary).
+    Finite at the origin and for coincident vectors (the unit vectors use `safe_norm`).
+    """
+    cosine = (_unit(predicted) * _unit(target)).sum(-1)
+    target_norm = lorentz.safe_norm(target).squeeze(-1)
+    return target_norm.pow(2) * (1.0 - cosine) + (lorentz.safe_norm(predicted).squeeze(-1) - target_norm).pow(2)
+
+
+def geodesic_at_radius_loss(predicted: torch.Tensor, target: torch.Tensor, *, radius: float = 1.0,
+                            c: float = 1.0) -> torch.Tensor:
+    """The geodesic loss with both directions first moved to a reference `radius` (where the hyperbolic
+    distance is nearly linear in the angle, so views are averaged in the sense of a median), plus the
+    release's norm term at their own radii.  (..., D) -> (...)."""
+    at_radius = lorentz.dist(lorentz.expmap0(radius * _unit(predicted), c=c),
+                             lorentz.expmap0(radius * _unit(target), c=c), c=c)
+    norm_gap = lorentz.safe_norm(predicted).squeeze(-1) - lorentz.safe_norm(target).squeeze(-1)
+    return at_radius + norm_gap.pow(2)

@@ -2,8 +2,11 @@
 
 Convention: `OUT/seed-S/` is one run directory per encoder noise seed S (its preprocessing and
 auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`.
-A row is a field with the full method (hyperbolic targets extrapolated to the boundary, geodesic loss,
-softmax aggregation), an ablation of one of those choices, or the 2D baseline (no 3D field). Metrics are
+A row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary,
+geodesic loss, softmax aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation
+fixes what the field is supervised with and by which loss (`SUPERVISION_ABLATIONS`, the rows of the
+paper's "NeRF supervision" table and this project's losses); an aggregation ablation re-scores the
+same field. Rows carry the name of the paper's row where it has one. Metrics are
 averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
 Each finished unit of work (a field or ablation with its rows, the 2D baseline) is recorded in
 `OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the config it ran under and the
@@ -34,10 +37,22 @@ from openhype.run_store import BASELINE_2D, RunStore
 from openhype.training import train_run_field
 from representations.registry import registered_fields
 
-# ablation name -> training-config change (None: an aggregation ablation, no retraining)
-TRAINING_ABLATIONS = {"no-extrapolation": {"target": "latent"}, "tangent-mse": {"feature_loss": "tangent_mse"}}
+# ablation name -> (train.target, train.feature_loss): what the field is supervised with, and how
+SUPERVISION_ABLATIONS = {
+    "clip": ("clip", "tangent_mse"),  # renders the mask's encoder feature; queried without traversal
+    "hyp-tangent": ("latent", "tangent_mse"),
+    "hyperbolic": ("latent", "geodesic"),
+    "extrapolated-geodesic": ("extrapolated", "geodesic"),  # the paper's full method
+    "extrapolated-tangent-mse": ("extrapolated", "tangent_mse"),
+    "angle-norm": ("extrapolated", "angle_norm"),
+    "geodesic-at-radius": ("extrapolated", "geodesic_at_radius"),
+}
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
-ABLATIONS = tuple(TRAINING_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
+ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
+# the rows of the paper's tables (NeRF supervision, path aggregation, 2D vs 3D)
+PAPER_ROWS = {"clip": "CLIP", "hyp-tangent": "Hyp. Tan.", "hyperbolic": "Hyperbolic",
+              "extrapolated-geodesic": "+ Extrap.", "max": "Max", "mean": "Mean", "sum": "Sum",
+              "2d": "2D (mask hierarchy + features on the test views)"}
 
 METRICS = ("object_miou", "object_acc", "part_miou", "part_acc", "overall_miou", "overall_acc", "psnr",
            "train_s", "query_ms_per_view", "field_megabytes")
@@ -53,6 +68,29 @@ def row_metrics(results: dict[str, Any]) -> dict[str, float | None]:
         "query_ms_per_view": results["timings"].get("query_ms_per_view"),
         "field_megabytes": results.get("field_megabytes"),
     }
+
+
+def ablation_config(config: Config, kind: str, ablation: str, encoder_dim: int) -> Config:
+    """The config of a supervision ablation of field `kind` (a clip field renders the encoder's width)."""
+    target, feature_loss = SUPERVISION_ABLATIONS[ablation]
+    train = dataclasses.replace(config.train, target=target, feature_loss=feature_loss)
+    field = config.field.replace(kind, feature_dim=encoder_dim) if target == "clip" else config.field
+    return dataclasses.replace(config, train=train, field=field)
+
+
+def paper_row(config: Config, ablation: str | None, aggregation: str = "softmax") -> str:
+    """The paper's name of a row ('' where it has none): the supervision first, then the aggregation."""
+    if ablation is None:  # the configured method: named by what it is
+        supervision = next((name for name, settings in SUPERVISION_ABLATIONS.items()
+                            if settings == (config.train.target, config.train.feature_loss)), None)
+    else:
+        supervision = ablation
+    names = [PAPER_ROWS.get(supervision, "")] if supervision else [""]
+    if aggregation != "softmax":
+        names.append(PAPER_ROWS.get(aggregation, ""))
+    elif names == ["+ Extrap."]:
+        names.append("Softmax")
+    return ", ".join(name for name in names if name)
 
 
 def _check(fields: list[str], ablations: list[str]) -> None:
@@ -86,13 +124,13 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
             preprocess(scene, store, seed_config.preprocess, progress=progress)
             store.save_config(seed_config)
             train_run_autoencoder(store, seed_config.autoencoder, progress=progress)
+            encoder_dim = store.mask_data(splits=()).encoder_dim
             rows: dict[str, dict] = {}
             for kind in fields:
                 rows.update(_recorded(store, seed_config, kind, aggregations,
                                       functools.partial(_field_rows, kind=kind, progress=progress)))
-                for ablation in [a for a in ablations if a in TRAINING_ABLATIONS]:
-                    train_config = dataclasses.replace(seed_config.train, **TRAINING_ABLATIONS[ablation])
-                    variant_config = dataclasses.replace(seed_config, train=train_config)
+                for ablation in [a for a in ablations if a in SUPERVISION_ABLATIONS]:
+                    variant_config = ablation_config(seed_config, kind, ablation, encoder_dim)
                     rows.update(_recorded(store, variant_config, store.field_name(kind, ablation), ("softmax",),
                                           functools.partial(_field_rows, kind=kind, progress=progress,
                                                             variant=ablation)))
@@ -103,7 +141,8 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
     table = {"scene": str(scene_path), "seeds": seeds, "encoder": encoder,
-             "rows": [{"name": name, **_mean_std(values)} for name, values in per_seed.items()],
+             "rows": [{"name": name, "paper": values[0].get("paper", ""), **_mean_std(values)}
+                      for name, values in per_seed.items()],
              "per_seed": per_seed}
     atomic.write_json(out / "compare.json", table)
     atomic.write_text(out / "compare.md", compare_markdown(table))
@@ -116,7 +155,9 @@ def _row_label(base: str, aggregation: str) -> str:
 
 def _baseline_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], progress: bool) -> dict[str, dict]:
     """Evaluate the 2D baseline: one row per aggregation."""
-    return {_row_label("2D baseline", name): row_metrics(results)
+    return {_row_label("2D baseline", name): {**row_metrics(results),
+                                               "paper": ", ".join(filter(None, [PAPER_ROWS["2d"],
+                                                                                PAPER_ROWS.get(name, "")]))}
             for name, results in evaluate_baseline_2d(store, config, aggregations, progress).items()}
 
 
@@ -126,7 +167,7 @@ def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], 
     record is stale here, so a finished field of other settings is replaced (`force`)."""
     train_run_field(store, config, kind, variant=variant, progress=progress, force=True)
     base = kind if variant is None else f"{kind} ({variant})"
-    return {_row_label(base, name): row_metrics(results)
+    return {_row_label(base, name): {**row_metrics(results), "paper": paper_row(config, variant, name)}
             for name, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
 
 
@@ -157,14 +198,14 @@ def _mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:
 
 def compare_markdown(table: dict[str, Any]) -> str:
     """The comparison table as Markdown (mean ± std over seeds where there are several)."""
-    headers = ["row", "object mIoU", "object acc", "part mIoU", "part acc", "overall mIoU", "overall acc",
-               "test PSNR (dB)", "train (s)", "query (ms/view)", "field (MB)"]
+    headers = ["row", "paper's row", "object mIoU", "object acc", "part mIoU", "part acc", "overall mIoU",
+               "overall acc", "test PSNR (dB)", "train (s)", "query (ms/view)", "field (MB)"]
     lines = [f"# Comparison on `{table['scene']}`", "",
              f"Encoder: {table['encoder']}. Seeds of the encoder noise: {table['seeds']}. IoU and accuracy in "
              "percent; 'field (MB)' is the size of the trained field's parameters and buffers.", "",
              "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for row in table["rows"]:
-        cells = [row["name"]]
+        cells = [row["name"], row.get("paper", "")]
         for metric in METRICS:
             value = row[metric]
             if value is None:

@@ -61,6 +61,11 @@ class PreprocessConfig:
     label_noise_sigma: float | None = setting(None, minimum=0)  # set to override the calibration
     label_noise_seed: int = setting(0, minimum=0)
     min_mask_pixels: int = setting(20, minimum=1)
+    # The paper's noisy-view study: Gaussian noise of this sigma (per feature element, then re-normalised)
+    # on the crop features of this share of the train views (drawn with `noisy_view_seed`).
+    noisy_view_fraction: float = setting(0.0, minimum=0, maximum=1)
+    noisy_view_sigma: float = setting(0.2, minimum=0)
+    noisy_view_seed: int = setting(0, minimum=0)
     device: Device = "auto"  # where OpenCLIP runs
 
 
@@ -141,8 +146,15 @@ class TrainConfig:
 
     steps: int = setting(1500, minimum=1)
     feature_loss_weight: float = setting(0.05, minimum=0)
-    target: Literal["extrapolated", "latent"] = "extrapolated"  # latent: no extrapolation (ablation)
-    feature_loss: Literal["geodesic", "tangent_mse"] = "geodesic"
+    # what a pixel is supervised with: its smallest mask's latent extrapolated to the boundary (the paper),
+    # the latent itself (ablation), or the mask's encoder feature (the paper's CLIP row: the field then
+    # renders D = the encoder's width and is queried without traversal)
+    target: Literal["extrapolated", "latent", "clip"] = "extrapolated"
+    # the per-pixel loss (`openhype.supervision.pixel_loss`): geodesic (the paper), tangent_mse,
+    # angle_norm (averages views in angle, keeps the norm), geodesic_at_radius (geodesic between the
+    # directions at `reference_radius`)
+    feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "geodesic"
+    reference_radius: float = setting(1.0, above=0)
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)
     device: Device = "auto"  # auto: CUDA when available

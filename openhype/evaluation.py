@@ -26,7 +26,7 @@ from openhype.errors import InputError
 from openhype.image_metrics import psnr
 from openhype.mask_data import ImageMasks
 from openhype.protocol import Protocol, hit, iou, localisation_peaks, segment, summarise
-from openhype.query import DecodedView, QueryEngine, aggregate, engine_for
+from openhype.query import DecodedView, QueryEngine, aggregate, engine_for, renders_language
 from openhype.run_store import BASELINE_2D, RunStore
 from representations.base import SceneField
 
@@ -42,6 +42,7 @@ class ViewMaps:
     tangent_map: torch.Tensor
     rgb: np.ndarray | None
     seconds: float
+    language: bool = False  # the map holds encoder features (a field trained on clip targets), not tangents
 
 
 ViewSource = Callable[[Frame], ViewMaps]
@@ -94,7 +95,7 @@ def evaluate_views(store: RunStore, config: Config, name: str, source: ViewSourc
     psnrs, map_s, traversal_s, decoding_s = [], [], [], []
     for frame in tqdm(frames, desc=f"eval {name}", unit="view", disable=not progress):
         view = source(frame)
-        decoded = engine.decode_view(view.tangent_map)
+        decoded = engine.view(view.tangent_map, view.language)
         if view.rgb is not None:
             target = scene.load_image(frame).astype(np.float32) / 255.0
             psnrs.append(psnr(torch.from_numpy(view.rgb), torch.from_numpy(target)))
@@ -117,7 +118,7 @@ def evaluate_views(store: RunStore, config: Config, name: str, source: ViewSourc
             for aggregation in aggregations}
 
 
-def rendered_views(field: SceneField) -> ViewSource:
+def rendered_views(field: SceneField, language: bool = False) -> ViewSource:
     """A trained field's view source: render the frame, time it."""
 
     @torch.no_grad()
@@ -125,7 +126,7 @@ def rendered_views(field: SceneField) -> ViewSource:
         started = time.perf_counter()
         out = field.render(frame.camera)
         seconds = time.perf_counter() - started
-        return ViewMaps(out.feature, out.rgb.clamp(0, 1).cpu().numpy(), seconds)
+        return ViewMaps(out.feature, out.rgb.clamp(0, 1).cpu().numpy(), seconds, language)
 
     return source
 
@@ -138,11 +139,14 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     stamp = store.current_field_stamp(name)
     field = store.load_field(name, resolve_device(config.query.device, "query.device"))
     train_info = store.train_info(name)
+    language = renders_language(store, name)
     extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss"),
-                       "steps": train_info.get("steps")}, "field_megabytes": field_megabytes(field)}
+                       "steps": train_info.get("steps")}, "field_megabytes": field_megabytes(field),
+             "query": "language features scored directly (no traversal)" if language else "geodesic traversal"}
     aggregations = tuple(aggregations or (config.query.aggregation,))
-    return evaluate_views(store, config, name, rendered_views(field), aggregations, train_s=train_info.get("train_s"),
-                          made_from={"field": stamp.digest}, extra=extra, progress=progress)
+    return evaluate_views(store, config, name, rendered_views(field, language), aggregations,
+                          train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
+                          progress=progress)
 
 
 def field_megabytes(field: SceneField) -> float:

@@ -56,6 +56,8 @@ def write_exported_ply(out: Path, table, comments: dict[str, Any]) -> None:
             write_ply(temporary, table, {key: ascii_line(value) for key, value in comments.items()})
     except PermissionError:
         raise InputError(f"{out.parent}: not writable") from None
+    except OSError as error:  # a full disk, a read-only file system
+        raise InputError(f"{out}: cannot write ({error.strerror})") from None
 
 
 def export_run(store: RunStore, config: Config, out: str | Path, kind: str,

@@ -21,7 +21,7 @@ from hyperbolic import lorentz
 from openhype import atomic
 from openhype.config import Config
 from openhype.errors import InputError
-from openhype.query import engine_for, query_view
+from openhype.query import engine_for, query_view, renders_language
 from openhype.run_store import RunStore
 
 
@@ -321,7 +321,7 @@ def write_run_pictures(store: RunStore, config: Config, kind: str, prompts: list
                              latents.curvature, store.picture_file("poincare-disk.png"))]
     if not prompts:
         return written
-    rendered = query_view(field, engine, frame.camera)
+    rendered = query_view(field, engine, frame.camera, renders_language(store, kind))
     for prompt in prompts:
         steps = engine.step_relevancy(rendered.decoded, prompt)
         final = engine.relevancy(rendered.decoded, prompt).cpu().numpy()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,22 @@ def process_image(image: np.ndarray, frame: Any, split: str, generator: MaskGene
     return image_masks(name, split, mask_set, hierarchy, features)
 
 
+def noisy_views(frames: list, config: PreprocessConfig) -> set[str]:
+    """The names of the train frames whose features get the noisy-view study's noise (a seeded draw of
+    round(fraction * count) frames)."""
+    count = int(round(config.noisy_view_fraction * len(frames)))
+    chosen = np.random.default_rng(config.noisy_view_seed).permutation(len(frames))[:count]
+    return {frames[int(index)].name for index in chosen}
+
+
+def with_feature_noise(record: ImageMasks, sigma: float, seed: int) -> ImageMasks:
+    """`record` with N(0, sigma^2) added to every feature element, rows re-normalised (the paper's noisy
+    views: at sigma 0.2 on 512-d CLIP features a feature keeps a cosine of ~0.22 to its clean self)."""
+    rng = np.random.default_rng([seed, zlib.crc32(record.name.encode())])
+    noisy = record.features + rng.normal(0.0, sigma, record.features.shape).astype(np.float32)
+    return dataclasses.replace(record, features=normalise_rows(noisy, f"{record.name}: noisy features"))
+
+
 # ------------------------------------------------------------------------------------- cache key
 def _hash_files(root: Path, skip: Path | None = None) -> str:
     """sha256 over the relative paths and bytes of every visible file under `root`."""
@@ -102,6 +119,9 @@ def relevant_settings(config: PreprocessConfig) -> dict[str, Any]:
     if config.encoder == "openclip":
         settings.update(openclip_model=config.openclip_model,
                         openclip_checkpoint=_file_identity(config.openclip_checkpoint))
+    if config.noisy_view_fraction > 0:
+        settings.update(noisy_view_fraction=config.noisy_view_fraction, noisy_view_sigma=config.noisy_view_sigma,
+                        noisy_view_seed=config.noisy_view_seed)
     if config.encoder == "label":
         from openhype.encoders.label import SENTENCE_DIM, calibrated_sigma
 
@@ -151,6 +171,8 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
         "settings": relevant_settings(config), "splits": {split: [] for split in SPLITS},
     }
     total = sum(len(f) for f in frames.values())
+    noisy = noisy_views(frames["train"], config) if config.noisy_view_fraction > 0 else set()
+    manifest["noisy_views"] = sorted(noisy)
     with atomic.atomic_dir(store.preprocess_dir) as folder, \
             tqdm(total=total, desc="preprocess", unit="img", disable=not progress) as bar:
         for split in SPLITS:
@@ -158,6 +180,8 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
             for index, frame in enumerate(frames[split]):
                 record = process_image(scene.load_image(frame), frame, split, generator, encoder, synthetic,
                                        config.min_mask_pixels)
+                if split == "train" and record.name in noisy:
+                    record = with_feature_noise(record, config.noisy_view_sigma, config.noisy_view_seed)
                 relative = f"{split}/{index:05d}.npz"
                 save_image_masks(folder / relative, record)
                 manifest["splits"][split].append({"name": record.name, "file": relative, "num_masks": len(record)})

@@ -114,6 +114,22 @@ class QueryEngine:
                            {"traversal_s": traversal_s, "decoding_s": decoding_s})
 
     @torch.no_grad()
+    def language_view(self, feature_map: torch.Tensor) -> DecodedView:
+        """(H, W, F) features already in the encoder's space (a field trained on `train.target=clip`) ->
+        a DecodedView of one step: no traversal, no decoding."""
+        if feature_map.ndim != 3 or feature_map.shape[-1] != self._canonical.shape[-1]:
+            raise InputError(f"feature map must be (H, W, {self._canonical.shape[-1]}), got {tuple(feature_map.shape)}")
+        height, width, _ = feature_map.shape
+        features = torch.nn.functional.normalize(feature_map.reshape(height * width, 1, -1).float().to(self.device),
+                                                 dim=-1)
+        canonical_max = (features @ self._canonical.T).max(dim=-1).values
+        return DecodedView(height, width, features.half(), canonical_max, {"traversal_s": 0.0, "decoding_s": 0.0})
+
+    def view(self, feature_map: torch.Tensor, language: bool = False) -> DecodedView:
+        """`language_view` for language features, else `decode_view` (hyperbolic tangent features)."""
+        return self.language_view(feature_map) if language else self.decode_view(feature_map)
+
+    @torch.no_grad()
     def step_relevancies(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
         """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first: one pass
         over the view's decoded features serves every prompt (converting them from float16 dominates)."""
@@ -148,6 +164,11 @@ def engine_for(store: RunStore, config: QueryConfig) -> QueryEngine:
     return QueryEngine(store.autoencoder(), text_encoder(spec, config.device), config, device)
 
 
+def renders_language(store: RunStore, name: str) -> bool:
+    """Whether field NAME was trained on encoder features (`train.target=clip`) instead of tangents."""
+    return store.train_info(name).get("target") == "clip"
+
+
 @dataclasses.dataclass
 class ViewQuery:
     """A rendered and decoded view: rgb (H, W, 3) float in [0, 1] on the CPU, its `DecodedView`, and the
@@ -159,9 +180,10 @@ class ViewQuery:
 
 
 @torch.no_grad()
-def query_view(field: SceneField, engine: QueryEngine, camera: Camera) -> ViewQuery:
-    """Render `camera` with `field` and decode every pixel's geodesic."""
+def query_view(field: SceneField, engine: QueryEngine, camera: Camera, language: bool = False) -> ViewQuery:
+    """Render `camera` with `field` and decode every pixel's geodesic (`language`: the field renders
+    encoder features, scored directly)."""
     started = time.perf_counter()
     out = field.render(camera)
     render_s = time.perf_counter() - started
-    return ViewQuery(out.rgb.clamp(0, 1).cpu().numpy(), engine.decode_view(out.feature), render_s)
+    return ViewQuery(out.rgb.clamp(0, 1).cpu().numpy(), engine.view(out.feature, language), render_s)

@@ -1,10 +1,12 @@
-"""Per-pixel feature supervision of a field from the auto-encoder's latents.
+"""Per-pixel feature supervision of a field from the auto-encoder's latents (or the masks' features).
 
 Convention: every train pixel is supervised by the target of the SMALLEST mask covering it (the lowest
 level of its hierarchy); pixels covered by no mask are not supervised. Targets are tangent vectors at
 the origin: by default the mask latent extrapolated along its geodesic to the boundary (the paper);
-`train.target = latent` uses the mask's own latent (ablation: no extrapolation). The loss is the
-geodesic field loss of `hyperbolic.losses` or, as an ablation, `train.feature_loss = tangent_mse`.
+`train.target = latent` uses the mask's own latent (ablation: no extrapolation); `train.target = clip`
+uses the mask's encoder feature itself (the paper's CLIP row; the field renders language features).
+The loss is `train.feature_loss` (`pixel_loss`): the paper's geodesic field loss of `hyperbolic.losses`,
+or the tangent MSE, the angle + norm loss, or the geodesic at a reference radius.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import dataclasses
 import functools
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 from hyperbolic import losses
@@ -42,12 +45,20 @@ class FeatureSupervision:
                                   self.loss, self.weight)
 
 
-def pixel_loss(name: str, curvature: float) -> PixelLoss:
-    """The per-pixel loss called `name` (a `TrainConfig.feature_loss` choice): (P, D), (P, D) -> (P,)."""
+LANGUAGE_LOSSES = ("tangent_mse", "angle_norm")  # losses that make sense on encoder features (target clip)
+
+
+def pixel_loss(config: TrainConfig, curvature: float) -> PixelLoss:
+    """The per-pixel loss `config.feature_loss` names: (P, D), (P, D) -> (P,)."""
+    name = config.feature_loss
     if name == "geodesic":
         return functools.partial(losses.field_feature_loss, c=curvature)
     if name == "tangent_mse":
         return losses.tangent_mse_loss
+    if name == "angle_norm":
+        return losses.angle_norm_loss
+    if name == "geodesic_at_radius":
+        return functools.partial(losses.geodesic_at_radius_loss, radius=config.reference_radius, c=curvature)
     raise ValueError(f"train.feature_loss: no loss {name!r}")
 
 
@@ -55,7 +66,13 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
     """Index maps (train frame -> (H, W) row of the target table) and the target table (M, D)."""
     if [r.name for r in mask_data.train] != latents.image_names:
         raise InputError("RUN/autoencoder/latents.npz does not match RUN/preprocess (run `openhype train-ae` again)")
-    table = latents.targets if config.target == "extrapolated" else latents.tangents
+    if config.target == "clip" and config.feature_loss not in LANGUAGE_LOSSES:
+        raise InputError(f"train.feature_loss: {config.feature_loss} is a loss on hyperbolic features; with "
+                         f"train.target=clip use {' or '.join(LANGUAGE_LOSSES)}")
+    if config.target == "clip":
+        table = np.concatenate([record.features for record in mask_data.train]).astype(np.float32)
+    else:
+        table = latents.targets if config.target == "extrapolated" else latents.tangents
     index_maps = {}
     for image, record in enumerate(mask_data.train):
         smallest = torch.from_numpy(record.smallest_covering()) if len(record) else None
@@ -63,5 +80,5 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
             continue
         rows = latents.rows(image)
         index_maps[record.name] = torch.where(smallest >= 0, smallest + rows.start, smallest)
-    return FeatureSupervision(torch.from_numpy(table).float(), index_maps,
-                              pixel_loss(config.feature_loss, latents.curvature), config.feature_loss_weight)
+    return FeatureSupervision(torch.from_numpy(table).float(), index_maps, pixel_loss(config, latents.curvature),
+                              config.feature_loss_weight)

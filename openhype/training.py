@@ -197,6 +197,10 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
     device = resolve_device(config.train.device, "train.device")
     supervision = build_supervision(store.mask_data(), store.latents(), config.train)
     field = new_field(store, config, kind).to(device)
+    if field.feature_dim != supervision.targets.shape[1]:
+        raise InputError(f"field.{kind}.feature_dim is {field.feature_dim}, but train.target={config.train.target} "
+                         f"gives {supervision.targets.shape[1]}-dimensional targets "
+                         f"(--set field.{kind}.feature_dim={supervision.targets.shape[1]})")
     resume = store.load_checkpoint(name)
     if resume is not None and (resume.get("fingerprint") != key or resume["step"] > steps):
         print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "

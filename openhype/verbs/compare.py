@@ -1,10 +1,14 @@
 """Compare fields (and ablations, and the 2D baseline) on one scene: OUT/compare.md and OUT/compare.json.
 
 The preprocessing and the auto-encoder are computed once per encoder-noise seed and shared by every
-row. Rows: each field with the full method; --ablations adds no-extrapolation and tangent-mse
-(retrained per field) and max / mean / sum aggregation (same fields, other aggregation); the 2D
-baseline applies the same masks, encoder and auto-encoder directly to the test views (no 3D field).
---seeds N repeats everything with N noise seeds of the label encoder and reports mean ± std.
+row. Rows: each field with the configured method; --ablations adds supervision ablations, retrained per
+field (the paper's NeRF-supervision rows: clip = the field renders the mask's encoder feature, MSE, no
+traversal; hyp-tangent = the mask's own latent, tangent MSE; hyperbolic = own latent, geodesic loss;
+extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse, angle-norm,
+geodesic-at-radius) and max / mean / sum aggregation (same fields, other aggregation); the 2D baseline
+applies the same masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names
+the paper's row it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder
+and reports mean ± std.
 """
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT", help="output folder")
     parser.add_argument("--fields", default="splat,nerf", help="comma-separated field kinds (default splat,nerf)")
     parser.add_argument("--ablations", default="",
-                        help="comma-separated: no-extrapolation, tangent-mse, max, mean, sum (default none)")
+                        help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
+                             "extrapolated-tangent-mse, angle-norm, geodesic-at-radius, max, mean, sum "
+                             "(default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

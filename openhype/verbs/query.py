@@ -34,12 +34,12 @@ def run(args: argparse.Namespace) -> None:
 
     from openhype.pictures import overlay, picture_slug, side_by_side, write_png
     from openhype.protocol import Protocol, segment
-    from openhype.query import engine_for, query_view
+    from openhype.query import engine_for, query_view, renders_language
 
     frame = test_frame(store, args.view)
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
-    view = query_view(field, engine, frame.camera)
+    view = query_view(field, engine, frame.camera, renders_language(store, kind))
     relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
     mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
     mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * view.rgb)

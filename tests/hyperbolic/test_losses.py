@@ -113,3 +113,30 @@ def test_field_feature_loss_grows_with_the_error_and_pulls_toward_the_target():
 
 def test_tangent_mse():
     assert float(losses.tangent_mse_loss(torch.ones(2, 4), torch.zeros(2, 4)).mean()) == 1.0
+
+
+AVERAGING_LOSSES = [losses.angle_norm_loss, lambda p, t: losses.geodesic_at_radius_loss(p, t, radius=1.0)]
+
+
+@pytest.mark.parametrize("loss", AVERAGING_LOSSES)
+@pytest.mark.parametrize("case", ["coincident", "origin", "beyond_boundary", "opposite"])
+def test_averaging_losses_have_finite_gradients_at_degenerate_points(loss, case):
+    target = lorentz.to_boundary(torch.randn(4, 8, dtype=torch.float64, generator=torch.Generator().manual_seed(3)))
+    predicted = {"coincident": target.clone(), "origin": torch.zeros_like(target),
+                 "beyond_boundary": 3.0 * target, "opposite": -target}[case].requires_grad_(True)
+    value = loss(predicted, target)
+    value.sum().backward()
+    assert torch.isfinite(value).all() and torch.isfinite(predicted.grad).all()
+    if case == "coincident":
+        assert torch.allclose(value, torch.zeros_like(value), atol=1e-6)
+
+
+def test_the_angle_norm_loss_keeps_the_norm_where_tangent_mse_shrinks_it():
+    from hyperbolic.consensus import consensus, noisy_boundary_targets
+
+    generator = torch.Generator().manual_seed(0)
+    truth = torch.randn(32, dtype=torch.float64, generator=generator)
+    targets = noisy_boundary_targets(truth, 10, 0.5, generator)
+    radius = lorentz.BOUNDARY_RADIUS
+    assert float(consensus(losses.angle_norm_loss, targets).norm()) == pytest.approx(radius, rel=1e-2)
+    assert float(consensus(losses.tangent_mse_loss, targets).norm()) < 0.9 * radius

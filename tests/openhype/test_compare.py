@@ -2,6 +2,8 @@
 
 import json
 
+import torch
+
 from openhype.cli import main
 
 
@@ -9,33 +11,40 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
     scene, out = tmp_path / "scene", tmp_path / "out"
     assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
                  "--height", "30", "--set", "synth.surface_points=800"]) == 0
-    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,no-extrapolation",
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,hyperbolic,clip",
                  "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
                  "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
     table = json.loads((out / "compare.json").read_text())
     names = [row["name"] for row in table["rows"]]
-    assert names == ["splat", "splat (max aggregation)", "splat (no-extrapolation)", "nerf", "nerf (max aggregation)",
-                     "nerf (no-extrapolation)", "2D baseline", "2D baseline (max aggregation)"]
+    assert names == ["splat", "splat (max aggregation)", "splat (hyperbolic)", "splat (clip)", "nerf",
+                     "nerf (max aggregation)", "nerf (hyperbolic)", "nerf (clip)", "2D baseline",
+                     "2D baseline (max aggregation)"]
+    papers = {row["name"]: row["paper"] for row in table["rows"]}
+    assert papers["splat"] == "+ Extrap., Softmax" and papers["splat (max aggregation)"] == "+ Extrap., Max"
+    assert papers["nerf (hyperbolic)"] == "Hyperbolic" and papers["splat (clip)"] == "CLIP"
+    assert papers["2D baseline"].startswith("2D")
+    saved = torch.load(out / "seed-0" / "field" / "splat-clip" / "field.pt", weights_only=False)
+    assert saved["config"]["feature_dim"] == 384  # a clip field renders the encoder's width
     assert table["seeds"] == 2 and all(len(v) == 2 for v in table["per_seed"].values())
     splat = table["rows"][0]
     assert 0 <= splat["part_miou"]["mean"] <= 100 and splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0
     assert table["rows"][-2]["psnr"] is None  # the 2D baseline renders nothing
     markdown = (out / "compare.md").read_text()
     assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
-    assert (out / "seed-0" / "field" / "nerf-no-extrapolation" / "field.pt").exists()
+    assert (out / "seed-0" / "field" / "nerf-hyperbolic" / "field.pt").exists()
 
     # a second run with the same settings reuses every recorded unit; a lost record redoes only its unit
     fields = sorted((out / "seed-0" / "field").glob("*/field.pt"))
     written = {path: path.stat().st_mtime_ns for path in fields}
-    (out / "seed-1" / "compare" / "nerf-no-extrapolation.json").unlink()
-    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,no-extrapolation",
+    (out / "seed-1" / "compare" / "nerf-hyperbolic.json").unlink()
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,hyperbolic,clip",
                  "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
                  "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
     assert {path: path.stat().st_mtime_ns for path in fields} == written
     again = json.loads((out / "compare.json").read_text())
     assert [row["name"] for row in again["rows"]] == names
     assert again["per_seed"]["splat"] == table["per_seed"]["splat"]
-    assert (out / "seed-1" / "compare" / "nerf-no-extrapolation.json").exists()
+    assert (out / "seed-1" / "compare" / "nerf-hyperbolic.json").exists()
 
 
 def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):

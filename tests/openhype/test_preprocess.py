@@ -165,3 +165,24 @@ def test_cli_preprocess_and_bad_input(scene, tmp_path, capsys, monkeypatch):
     assert main(["preprocess", str(scene.root), str(tmp_path / "r3"), "--masks", "sam", "--quiet"]) == 2
     assert "sam_checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "r3" / "preprocess").exists()
+
+
+def test_noisy_views_get_noise_on_a_seeded_share_of_the_train_views(scene, gt_run, tmp_path):
+    run, _ = gt_run
+    clean = {r.name: r.features for r in load_mask_data(run.preprocess_dir).train}
+    noisy_run = RunStore(tmp_path / "noisy")
+    result = preprocess(scene, noisy_run, PreprocessConfig(noisy_view_fraction=0.34, noisy_view_sigma=0.2),
+                        progress=False)
+    noisy_names = result.manifest["noisy_views"]
+    assert len(noisy_names) == 1  # round(0.34 * 3)
+    for record in load_mask_data(noisy_run.preprocess_dir).train:
+        cosine = (record.features * clean[record.name]).sum(1)
+        if record.name in noisy_names:
+            # at D = 384, sigma 0.2: expected cosine ~ 1 / sqrt(1 + 384 * 0.04) = 0.25
+            assert 0.15 < cosine.mean() < 0.35
+            assert np.allclose(np.linalg.norm(record.features, axis=1), 1.0, atol=1e-5)
+        else:
+            assert np.allclose(cosine, 1.0, atol=1e-6)
+    test_features = [r.features for r in load_mask_data(noisy_run.preprocess_dir).test]
+    clean_test = [r.features for r in load_mask_data(run.preprocess_dir).test]
+    assert all(np.array_equal(a, b) for a, b in zip(test_features, clean_test))  # test views stay clean
