@@ -166,6 +166,10 @@ class QueryConfig:
 
     steps: int = setting(20, minimum=1, maximum=1000)
     aggregation: Literal["softmax", "max", "mean", "sum"] = "softmax"
+    negatives: Literal["stepwise", "aggregated", "none"] = "stepwise"  # where the canonical phrases enter
+    # the evaluation protocol: openhype (aggregate, filters scaled to the image) or langsplat (LERF-OVS
+    # practice: unscaled 30x30 / 7x7 filters, the step chosen by its highest smoothed relevancy)
+    protocol: Literal["openhype", "langsplat"] = "openhype"
     canonical_phrases: tuple[str, ...] = setting(("object", "things", "stuff", "texture"), nonempty=True)
     relevancy_temperature: float = setting(10.0, above=0)
     threshold: float = setting(0.4, minimum=0, maximum=1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,13 +20,14 @@ import torch
 from tqdm.auto import tqdm
 
 from hyperbolic import lorentz
-from openhype.config import Config
+from openhype.config import Config, QueryConfig
 from openhype.data import Frame, Scene
 from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.image_metrics import psnr
+from openhype.labels import boxes_of, resize_relevancy
 from openhype.mask_data import ImageMasks
-from openhype.protocol import Protocol, hit, iou, localisation_peaks, segment, summarise
+from openhype.protocol import Protocol, score_map, score_steps, summarise
 from openhype.query import DecodedView, QueryEngine, aggregate, engine_for, renders_language
 from openhype.run_store import BASELINE_2D, RunStore
 from representations.base import SceneField
@@ -48,24 +50,87 @@ class ViewMaps:
 ViewSource = Callable[[Frame], ViewMaps]
 
 
-def score_view(engine: QueryEngine, scene: Scene, frame: Frame, decoded: DecodedView,
-               protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
-    """IoU and localisation hit of every annotated prompt of one test view, for each protocol (they
-    differ in aggregation); each prompt's step relevancy is computed once for all of them."""
+@dataclasses.dataclass
+class LabelledView:
+    """A frame to evaluate: its prompts (each with `prompt`, `kind`, `mask` (h, w) bool and boxes: a
+    synthetic scene's `PromptAnnotation` or a label file's `LabelledPrompt`) and the (h, w) the protocol
+    runs at (the labels' own size; relevancy maps of another size are resized to it)."""
+
+    frame: Frame
+    prompts: list[Any]
+    size: tuple[int, int]
+
+
+def native_views(scene: Scene) -> list[LabelledView]:
+    """The test views of a synthetic scene with their own annotations."""
     if scene.synthetic is None:
-        raise InputError(f"{scene.root}: no prompt annotations (evaluation needs a synthetic scene)")
-    annotations = scene.synthetic.annotations(frame)
+        raise InputError(f"{scene.root}: no prompt annotations (evaluate with --labels DIR --format ...)")
+    frames = scene.split("test")
+    if not frames:
+        raise InputError(f"{scene.root}: no test views to evaluate")
+    return [LabelledView(frame, scene.synthetic.annotations(frame), (frame.camera.height, frame.camera.width))
+            for frame in frames]
+
+
+LABEL_FORMATS = ("lerf-ovs", "scannetpp")
+
+
+def labelled_views(scene: Scene, folder: Path, label_format: str) -> list[LabelledView]:
+    """The scene frames a label folder annotates (matched by image name, any split), with its prompts at
+    the labels' size."""
+    from openhype.labels import match_frames, read_lerf_ovs, read_scannetpp
+
+    if label_format not in LABEL_FORMATS:
+        raise InputError(f"--format: {label_format!r} is not one of {', '.join(LABEL_FORMATS)}")
+    frames = (read_lerf_ovs if label_format == "lerf-ovs" else read_scannetpp)(folder)
+    matched = match_frames(frames, [frame.name for frame in scene.frames])
+    return [LabelledView(scene.frame(name), list(labels.prompts), (labels.height, labels.width))
+            for name, labels in matched.items()]
+
+
+def suite_name(label_format: str, query: QueryConfig) -> str:
+    """The name results on other labels are stored under: format, protocol preset, negatives if not the
+    default (e.g. `lerf-ovs-langsplat`, `scannetpp-openhype-negatives-none`)."""
+    negatives = "" if query.negatives == "stepwise" else f"-negatives-{query.negatives}"
+    return f"{label_format}-{query.protocol}{negatives}"
+
+
+def _at_size(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(H, W) or (H, W, T) maps resized to size (h, w) (bilinear, each step alone)."""
+    if maps.shape[:2] == size:
+        return maps
+    if maps.ndim == 2:
+        return resize_relevancy(maps, *size)
+    return np.stack([resize_relevancy(maps[..., t], *size) for t in range(maps.shape[-1])], axis=-1)
+
+
+def score_view(engine: QueryEngine, view: LabelledView, decoded: DecodedView,
+               protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
+    """IoU and localisation hit of every prompt of one view, for each protocol; the step relevancies of a
+    prompt are computed once for all protocols that share its negatives."""
     group = max(1, _RELEVANCY_BUDGET // max(1, decoded.decoded.shape[0] * decoded.decoded.shape[1]))
     scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
-    for start in range(0, len(annotations), group):
-        chunk = annotations[start:start + group]
-        steps = engine.step_relevancies(decoded, [a.prompt for a in chunk])
-        for annotation, step_relevancy in zip(chunk, steps):
+    for start in range(0, len(view.prompts), group):
+        chunk = view.prompts[start:start + group]
+        texts = [p.prompt for p in chunk]
+        steps = {negatives: engine.step_relevancies(decoded, texts, negatives)
+                 for negatives in {p.negatives for p in protocols.values()} if negatives != "aggregated"}
+        finals = {}
+        for name, protocol in protocols.items():
+            if protocol.per_step:
+                finals[name] = steps[protocol.negatives].cpu().numpy()
+            elif protocol.negatives == "aggregated":
+                finals[name] = engine.relevancies(decoded, texts, protocol.aggregation, "aggregated").cpu().numpy()
+            else:
+                finals[name] = aggregate(steps[protocol.negatives], protocol.aggregation).cpu().numpy()
+        for index, prompt in enumerate(chunk):
+            boxes = boxes_of(prompt)
             for name, protocol in protocols.items():
-                relevancy = aggregate(step_relevancy, protocol.aggregation).cpu().numpy()
-                scored[name].append({"prompt": annotation.prompt, "kind": annotation.kind, "view": frame.name,
-                                     "iou": iou(segment(relevancy, protocol), annotation.mask),
-                                     "hit": hit(localisation_peaks(relevancy, protocol), annotation.box)})
+                maps = _at_size(finals[name][index], view.size)
+                score = score_steps if protocol.per_step else score_map
+                value, hit_ = score(maps, prompt.mask, boxes, protocol)
+                scored[name].append({"prompt": prompt.prompt, "kind": prompt.kind, "view": view.frame.name,
+                                     "iou": value, "hit": hit_})
     return scored
 
 
@@ -74,35 +139,32 @@ def protocols_for(engine: QueryEngine, width: int, aggregations: tuple[str, ...]
             for name in aggregations}
 
 
-def _test_frames(scene: Scene) -> list[Frame]:
-    frames = scene.split("test")
-    if not frames:
-        raise InputError(f"{scene.root}: no test views to evaluate")
-    return frames
-
-
 def evaluate_views(store: RunStore, config: Config, name: str, source: ViewSource,
                    aggregations: tuple[str, ...], *, train_s: float | None = None, made_from: dict[str, str],
-                   extra: dict[str, Any], progress: bool = True) -> dict[str, dict[str, Any]]:
-    """results.json mappings (one per aggregation) of the tangent maps `source` gives for each test view.
-    PSNR is the mean over views that have a render; timings are per view in ms; `extra` keys are added
-    to every mapping, `made_from` names the artifacts beside the auto-encoder."""
+                   extra: dict[str, Any], progress: bool = True,
+                   views: list[LabelledView] | None = None) -> dict[str, dict[str, Any]]:
+    """results.json mappings (one per aggregation) of the tangent maps `source` gives for each view (the
+    native test views of a synthetic scene unless `views` are given). PSNR is the mean over views that
+    have a render; timings are per view in ms; `extra` keys are added to every mapping, `made_from` names
+    the artifacts beside the auto-encoder."""
     engine = engine_for(store, config.query)
     scene = store.scene()
-    frames = _test_frames(scene)
-    protocols = protocols_for(engine, frames[0].camera.width, aggregations)
+    views = native_views(scene) if views is None else views
+    protocols = protocols_for(engine, views[0].size[1], aggregations)
     prompts: dict[str, list] = {aggregation: [] for aggregation in aggregations}
     psnrs, map_s, traversal_s, decoding_s = [], [], [], []
-    for frame in tqdm(frames, desc=f"eval {name}", unit="view", disable=not progress):
-        view = source(frame)
-        decoded = engine.view(view.tangent_map, view.language)
-        if view.rgb is not None:
-            target = scene.load_image(frame).astype(np.float32) / 255.0
-            psnrs.append(psnr(torch.from_numpy(view.rgb), torch.from_numpy(target)))
-        map_s.append(view.seconds)
+    for view in tqdm(views, desc=f"eval {name}", unit="view", disable=not progress):
+        maps = source(view.frame)
+        decoded = engine.view(maps.tangent_map, maps.language)
+        if maps.rgb is not None:
+            target = scene.load_image(view.frame).astype(np.float32) / 255.0
+            psnrs.append(psnr(torch.from_numpy(maps.rgb), torch.from_numpy(target)))
+        map_s.append(maps.seconds)
         traversal_s.append(decoded.timings["traversal_s"])
         decoding_s.append(decoded.timings["decoding_s"])
-        for aggregation, scored in score_view(engine, scene, frame, decoded, protocols).items():
+        view_protocols = protocols if view.size[1] == views[0].size[1] else \
+            protocols_for(engine, view.size[1], aggregations)
+        for aggregation, scored in score_view(engine, view, decoded, view_protocols).items():
             prompts[aggregation] += scored
     timings = {"query_ms_per_view": 1000 * float(np.mean(np.add(np.add(map_s, traversal_s), decoding_s))),
                "render_ms_per_view": 1000 * float(np.mean(map_s)),
@@ -132,9 +194,10 @@ def rendered_views(field: SceneField, language: bool = False) -> ViewSource:
 
 
 def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | None = None,
-                   aggregations: tuple[str, ...] | None = None, progress: bool = True) -> dict[str, dict[str, Any]]:
+                   aggregations: tuple[str, ...] | None = None, progress: bool = True,
+                   views: list[LabelledView] | None = None) -> dict[str, dict[str, Any]]:
     """results.json contents for the trained field `kind` (or its `variant`), one per aggregation
-    (default: the config's)."""
+    (default: the config's), on `views` (default: the scene's own test annotations)."""
     name = store.field_name(kind, variant)
     stamp = store.current_field_stamp(name)
     field = store.load_field(name, resolve_device(config.query.device, "query.device"))
@@ -146,7 +209,7 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     aggregations = tuple(aggregations or (config.query.aggregation,))
     return evaluate_views(store, config, name, rendered_views(field, language), aggregations,
                           train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
-                          progress=progress)
+                          progress=progress, views=views)
 
 
 def field_megabytes(field: SceneField) -> float:
@@ -175,17 +238,18 @@ def baseline_2d_tangent_map(store: RunStore, record: ImageMasks) -> torch.Tensor
 
 
 def evaluate_baseline_2d(store: RunStore, config: Config, aggregations: tuple[str, ...] | None = None,
-                         progress: bool = True) -> dict[str, dict[str, Any]]:
-    """results.json contents of the 2D baseline on the test views."""
-    records = {record.name: record for record in store.mask_data(splits=("test",)).test}
+                         progress: bool = True, views: list[LabelledView] | None = None) -> dict[str, dict[str, Any]]:
+    """results.json contents of the 2D baseline on the test views (masks of the preprocessed test views)."""
+    mask_data = store.mask_data()
+    records = {record.name: record for record in mask_data.test + mask_data.train}  # label files may name either
 
     def source(frame: Frame) -> ViewMaps:
         if frame.name not in records:
-            raise InputError(f"{store.preprocess_dir}: no test-view masks for {frame.name}; run preprocess again")
+            raise InputError(f"{store.preprocess_dir}: no masks for {frame.name}; run preprocess again")
         started = time.perf_counter()
         tangent_map = baseline_2d_tangent_map(store, records[frame.name])
         return ViewMaps(tangent_map, None, time.perf_counter() - started)
 
     return evaluate_views(store, config, BASELINE_2D, source, tuple(aggregations or (config.query.aggregation,)),
                           made_from={"preprocess": store.preprocess_stamp().digest}, extra={"field_megabytes": None},
-                          progress=progress)
+                          progress=progress, views=views)

@@ -5,7 +5,10 @@ Traversal maps each pixel to the hyperboloid and samples `steps` points on the g
 boundary point toward the origin, boundary (finest level) first (`hyperbolic.lorentz.geodesic_to_origin`).
 Each sample is decoded to a unit language feature. Relevancy of a prompt at a step is the authors':
 min over canonical phrases j of softmax(temperature * [s_prompt, s_j])[prompt], with s the cosine
-similarities; the steps are then aggregated per pixel (softmax-weighted by default).
+similarities; the steps are then aggregated per pixel (softmax-weighted by default). `query.negatives`
+chooses where the canonical phrases enter (the paper's negative-prompt table): at every step (stepwise,
+the default), once after aggregating the prompt's and each phrase's similarities over the steps
+(aggregated), or not at all (none: the aggregated similarity itself).
 
 The decoded features of a view and their canonical-phrase similarities do not depend on the prompt: a
 `DecodedView` holds them, so every prompt of a view costs one matrix-vector product. Everything runs on
@@ -55,15 +58,20 @@ class DecodedView:
     """The prompt-independent part of a view's query.
 
     decoded: (H*W, T, F) float16 unit features along each pixel's geodesic;
-    canonical_max: (H*W, T) float32 max over canonical phrases of their cosine similarity;
+    canonical: (H*W, T, J) float32 cosine similarity of each step to each canonical phrase;
     timings: seconds of traversal and decoding.
     """
 
     height: int
     width: int
     decoded: torch.Tensor
-    canonical_max: torch.Tensor
+    canonical: torch.Tensor
     timings: dict[str, float]
+
+    @property
+    def canonical_max(self) -> torch.Tensor:
+        """(H*W, T) the largest canonical-phrase similarity of each step."""
+        return self.canonical.max(dim=-1).values
 
 
 class QueryEngine:
@@ -99,7 +107,7 @@ class QueryEngine:
         curvature = self.autoencoder.curvature
         steps = self.config.steps
         batch = max(1, self.config.decode_batch // steps)
-        decoded, canonical_max = [], []
+        decoded, canonical = [], []
         traversal_s = decoding_s = 0.0
         for chunk in flat.split(batch):
             started = time.perf_counter()
@@ -107,10 +115,10 @@ class QueryEngine:
             traversal_s += time.perf_counter() - started
             started = time.perf_counter()
             features = self.autoencoder.decode(points)  # (P, T, F)
-            canonical_max.append((features @ self._canonical.T).max(dim=-1).values)
+            canonical.append(features @ self._canonical.T)
             decoded.append(features.half())
             decoding_s += time.perf_counter() - started
-        return DecodedView(height, width, torch.cat(decoded), torch.cat(canonical_max),
+        return DecodedView(height, width, torch.cat(decoded), torch.cat(canonical),
                            {"traversal_s": traversal_s, "decoding_s": decoding_s})
 
     @torch.no_grad()
@@ -122,24 +130,52 @@ class QueryEngine:
         height, width, _ = feature_map.shape
         features = torch.nn.functional.normalize(feature_map.reshape(height * width, 1, -1).float().to(self.device),
                                                  dim=-1)
-        canonical_max = (features @ self._canonical.T).max(dim=-1).values
-        return DecodedView(height, width, features.half(), canonical_max, {"traversal_s": 0.0, "decoding_s": 0.0})
+        return DecodedView(height, width, features.half(), features @ self._canonical.T,
+                           {"traversal_s": 0.0, "decoding_s": 0.0})
 
     def view(self, feature_map: torch.Tensor, language: bool = False) -> DecodedView:
         """`language_view` for language features, else `decode_view` (hyperbolic tangent features)."""
         return self.language_view(feature_map) if language else self.decode_view(feature_map)
 
     @torch.no_grad()
-    def step_relevancies(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
-        """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first: one pass
-        over the view's decoded features serves every prompt (converting them from float16 dominates)."""
+    def similarities(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
+        """(H*W, T, M) cosine similarity of every step to each of M prompts: one pass over the view's
+        decoded features serves every prompt (converting them from float16 dominates)."""
         texts = self.text_features(prompts)  # (M, F)
         flat = view.decoded.reshape(-1, view.decoded.shape[-1])  # (H*W*T, F)
         similarity = torch.cat([chunk.float() @ texts.T for chunk in flat.split(65536)])  # (H*W*T, M)
-        similarity = similarity.reshape(view.height * view.width, -1, len(prompts))
+        return similarity.reshape(view.height * view.width, -1, len(prompts))
+
+    def _as_maps(self, values: torch.Tensor, view: DecodedView) -> torch.Tensor:
+        """(H*W, ..., M) -> (M, H, W, ...)."""
+        return values.movedim(-1, 0).reshape(values.shape[-1], view.height, view.width, *values.shape[1:-1])
+
+    @torch.no_grad()
+    def step_relevancies(self, view: DecodedView, prompts: list[str], negatives: str | None = None) -> torch.Tensor:
+        """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first
+        (negatives "stepwise": against the canonical phrases at each step; "none": the similarity)."""
+        negatives = negatives or self.config.negatives
+        if negatives == "aggregated":
+            raise InputError("query.negatives: aggregated combines the phrases after aggregation; it has no "
+                             "per-step relevancy (use stepwise or none)")
+        similarity = self.similarities(view, prompts)
+        if negatives == "none":
+            return self._as_maps(similarity, view)
         # min_j softmax(tau [s_p, s_j])[0] = sigmoid(tau (s_p - max_j s_j))
         relevancy = torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max[..., None]))
-        return relevancy.permute(2, 0, 1).reshape(len(prompts), view.height, view.width, -1)
+        return self._as_maps(relevancy, view)
+
+    @torch.no_grad()
+    def relevancies(self, view: DecodedView, prompts: list[str], aggregation: str | None = None,
+                    negatives: str | None = None) -> torch.Tensor:
+        """(M, H, W) aggregated relevancy of each of M prompts (see the module docstring for `negatives`)."""
+        aggregation, negatives = aggregation or self.config.aggregation, negatives or self.config.negatives
+        if negatives != "aggregated":
+            return aggregate(self.step_relevancies(view, prompts, negatives), aggregation)
+        prompt_score = aggregate(self._as_maps(self.similarities(view, prompts), view), aggregation)  # (M, H, W)
+        canonical = aggregate(view.canonical.transpose(1, 2), aggregation)  # (H*W, J)
+        strongest = canonical.max(dim=-1).values.reshape(view.height, view.width)
+        return torch.sigmoid(self.config.relevancy_temperature * (prompt_score - strongest))
 
     def step_relevancy(self, view: DecodedView, prompt: str) -> torch.Tensor:
         """(H, W, T) relevancy of `prompt` at every geodesic step, finest level first."""
@@ -147,7 +183,7 @@ class QueryEngine:
 
     def relevancy(self, view: DecodedView, prompt: str, aggregation: str | None = None) -> torch.Tensor:
         """(H, W) aggregated relevancy of `prompt`."""
-        return aggregate(self.step_relevancy(view, prompt), aggregation or self.config.aggregation)
+        return self.relevancies(view, [prompt], aggregation)[0]
 
 
 def text_encoder(encoder_spec: dict, device: str = "auto") -> Callable[[list[str]], np.ndarray]:

@@ -18,6 +18,8 @@ SCENE_VERSION = 1
 # what every per-frame file of a synthetic scene is called ({name} is the frame name)
 ID_MAP_PATHS = {"objects": "ids/objects/{name}.png", "parts": "ids/parts/{name}.png", "depth": "depth/{name}.npy",
                 "annotations": "annotations/{name}.json"}
+# the test annotations again, as label files of other benchmarks' formats (`openhype.labels`)
+LABEL_FOLDERS = {"lerf-ovs": "labels/lerf-ovs", "scannetpp": "labels/scannetpp"}
 
 Vector = tuple[float, float, float]
 

@@ -10,6 +10,8 @@ Layout of a scene directory `OUT/` (frame names `frame_00000` ..., training fram
     points3D.ply                 the same surface points with colours
     scene.json                   the tree group -> object -> part, labels, colours, part anchors
     annotations/NAME.json        test frames: prompts with kind, ids, pixel count, box and RLE mask
+    labels/lerf-ovs/NAME.json    the same test prompts as LERF-OVS label files (LangSplat's layout)
+    labels/scannetpp/NAME.json   ... and as the OpenHype release's ScanNet++ label files (+ masks/NAME/*.png)
 The directory is filled in a temporary sibling and renamed at the end (nothing half-written).
 """
 
@@ -24,8 +26,10 @@ from tqdm import tqdm
 
 from openhype.atomic import atomic_dir
 from openhype.config import SynthConfig
-from openhype.data.synthetic_schema import ID_MAP_PATHS, scene_json
+from openhype.data.synthetic_info import decode_rle
+from openhype.data.synthetic_schema import ID_MAP_PATHS, LABEL_FOLDERS, scene_json
 from openhype.errors import InputError
+from openhype.labels import LabelledFrame, LabelledPrompt, write_lerf_ovs, write_scannetpp
 from openhype.synth import writers
 from openhype.synth.annotate import view_prompts
 from openhype.synth.cameras import make_cameras
@@ -79,6 +83,7 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
                                     interior, rng)
     min_pixels = min_prompt_pixels(config)
     prompt_count = 0
+    labelled = []  # the test views' prompts, also written as LERF-OVS and ScanNet++ label files
     with atomic_dir(out) as folder:
         for name, camera, role in tqdm(list(zip(names, cameras, split)), desc="synth: rendering",
                                        disable=not progress, unit="view"):
@@ -93,16 +98,28 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
                 writers.write_json(folder / ID_MAP_PATHS["annotations"].format(name=name),
                                    {"frame": name, "width": camera.width, "height": camera.height,
                                     "min_pixels": min_pixels, "prompts": prompts})
+                if prompts:
+                    labelled.append(labelled_frame(name, camera, prompts))
         image_paths = [f"images/{name}.png" for name in names]
         writers.write_transforms(folder / "transforms.json", cameras, image_paths, split, "points3D.ply")
         writers.write_colmap_text(folder / "sparse" / "0", cameras, [f"{n}.png" for n in names],
                                   points, colors)
         writers.write_points_ply(folder / "points3D.ply", points, colors)
         writers.write_json(folder / "scene.json", scene_description(model, renderer, config, min_pixels))
+        write_lerf_ovs(folder / LABEL_FOLDERS["lerf-ovs"], labelled)
+        write_scannetpp(folder / LABEL_FOLDERS["scannetpp"], labelled)
     seconds = time.perf_counter() - start
     return {"views": len(cameras), "objects": len(model.objects),
             "parts": sum(len(o.parts) for o in model.objects), "points": len(points),
             "prompts": prompt_count, "seconds": seconds}
+
+
+def labelled_frame(name: str, camera, prompts: list[dict]) -> LabelledFrame:
+    """A test view's prompts as label-file frames (masks and boxes as annotated)."""
+    labelled = [LabelledPrompt(p["prompt"], p["kind"], decode_rle(p["mask"]), (tuple(p["box"]),)) for p in prompts]
+    intrinsics = {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy}
+    return LabelledFrame(name, f"{name}.png", camera.height, camera.width, tuple(labelled),
+                         camera={**intrinsics, "camera_to_world": camera.camera_to_world.tolist()})
 
 
 def scene_description(model: SceneModel, renderer: Renderer, config: SynthConfig, min_pixels: int) -> dict:

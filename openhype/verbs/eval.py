@@ -1,5 +1,11 @@
 """Evaluate a trained field on every prompt of every test view; writes RUN/eval/KIND/results.json.
 
+With --labels DIR --format lerf-ovs|scannetpp the prompts come from label files of those formats (LERF-OVS
+as LangSplat labelled it; the OpenHype release's ScanNet++ benchmark), matched to the scene's frames by
+image name and scored at the labels' own size; results go to RUN/eval/KIND/results-FORMAT-PROTOCOL.json.
+--protocol langsplat scores as LangSplat's LERF-OVS evaluation does (unscaled filters, the step chosen by
+its highest smoothed relevancy); --negatives chooses where the canonical phrases enter.
+
 The protocol of the authors' release (relevancy against canonical phrases, softmax-weighted aggregation
 over 20 geodesic steps, threshold 0.4, box and mode filters scaled to the image width, localisation by
 the maximum). results.json holds the protocol card, every prompt's IoU and hit, the summary (overall,
@@ -17,23 +23,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("run_dir", metavar="RUN", help="run directory (after `openhype train`)")
     parser.add_argument("--field", help=field_help("field to evaluate, or 2d-baseline"))
+    parser.add_argument("--labels", metavar="DIR", help="evaluate on these label files instead of the scene's own "
+                        "annotations (frames matched by image name)")
+    parser.add_argument("--format", choices=("lerf-ovs", "scannetpp"), help="the label files' format (with --labels)")
+    parser.add_argument("--protocol", choices=("openhype", "langsplat"),
+                        help="protocol preset (default: config query.protocol, openhype)")
+    parser.add_argument("--negatives", choices=("stepwise", "aggregated", "none"),
+                        help="where the canonical phrases enter (default: config query.negatives, stepwise)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from openhype.errors import InputError
     from openhype.run_store import BASELINE_2D
     from openhype.verbs.common import chosen_kind, open_run
 
-    store, config = open_run(args)
-    from openhype.evaluation import evaluate_baseline_2d, evaluate_field
+    if (args.labels is None) != (args.format is None):
+        raise InputError("--labels and --format go together")
+    flags = [f"query.protocol={args.protocol}"] if args.protocol else []
+    flags += [f"query.negatives={args.negatives}"] if args.negatives else []
+    store, config = open_run(args, flags)  # these flags choose how to score; they change no setting of the run
+    kind = BASELINE_2D if args.field == BASELINE_2D else chosen_kind(args, config)
+    from openhype.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
 
-    if args.field == BASELINE_2D:
-        kind, results = BASELINE_2D, evaluate_baseline_2d(store, config, progress=not args.quiet)
+    views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
+    suite = suite_name(args.format, config.query) if args.labels else None
+    if kind == BASELINE_2D:
+        results = evaluate_baseline_2d(store, config, progress=not args.quiet, views=views)
     else:
-        kind = chosen_kind(args, config)
-        results = evaluate_field(store, config, kind, progress=not args.quiet)
+        results = evaluate_field(store, config, kind, progress=not args.quiet, views=views)
     results = results[config.query.aggregation]
-    path = store.save_results(kind, results)
+    if args.labels:
+        results["labels"] = {"folder": str(Path(args.labels).resolve()), "format": args.format,
+                             "frames": len(views)}
+    path = store.save_results(kind, results, suite)
     summary = results["summary"]
     psnr = "" if results["psnr"] is None else f"PSNR {results['psnr']:.2f} dB; "
     print(f"eval: {kind}, {summary['overall']['count']} prompts; "

@@ -1,0 +1,113 @@
+"""`eval --labels DIR --format ...`: the scene's own test prompts written as LERF-OVS and ScanNet++ label
+files give exactly the native numbers; LangSplat's preset follows its evaluation code; labels at another
+size are scored at theirs; bad labels exit 2 writing nothing."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from openhype.cli import main
+from openhype.config import QueryConfig
+from openhype.labels import LabelledFrame, read_lerf_ovs, write_lerf_ovs
+from openhype.protocol import Protocol, langsplat_smooth, score_steps
+
+
+def results(run, name="results.json", field="splat"):
+    return json.loads((run / "eval" / field / name).read_text())
+
+
+@pytest.mark.parametrize("label_format", ["lerf-ovs", "scannetpp"])
+def test_label_files_of_the_scene_give_the_native_numbers(run_copy, tiny_scene, label_format):
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet"]) == 0
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels",
+                 str(tiny_scene / "labels" / label_format), "--format", label_format]) == 0
+    native = results(run_copy)
+    labelled = results(run_copy, f"results-{label_format}-openhype.json")
+    key = lambda p: (p["view"], p["prompt"])  # noqa: E731
+    assert sorted(native["prompts"], key=key) == sorted(labelled["prompts"], key=key)
+    assert labelled["summary"] == native["summary"] and labelled["labels"]["format"] == label_format
+
+
+def test_the_langsplat_preset_and_the_negative_variants_are_named_in_the_card(run_copy, tiny_scene):
+    for extra, suite in ((["--protocol", "langsplat"], "lerf-ovs-langsplat"),
+                         (["--negatives", "aggregated"], "lerf-ovs-openhype-negatives-aggregated"),
+                         (["--negatives", "none"], "lerf-ovs-openhype-negatives-none")):
+        assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels",
+                     str(tiny_scene / "labels" / "lerf-ovs"), "--format", "lerf-ovs", *extra]) == 0
+        card = results(run_copy, f"results-{suite}.json")["protocol"]
+        assert card["preset"] == suite.split("-")[2] and "negatives" in card
+    langsplat = results(run_copy, "results-lerf-ovs-langsplat.json")["protocol"]
+    assert langsplat["box_filter"] == 30 and langsplat["mode_filter"] == 7 and "reflect-101" in langsplat["filter_border"]
+
+
+def test_labels_at_another_size_are_scored_at_their_size(run_copy, tiny_scene, tmp_path):
+    frames = read_lerf_ovs(tiny_scene / "labels" / "lerf-ovs")
+    doubled = [LabelledFrame(f.name, f.image_name, 2 * f.height, 2 * f.width,
+                             tuple(type(p)(p.prompt, p.kind, np.kron(p.mask, np.ones((2, 2), bool)),
+                                           tuple((2 * x0, 2 * y0, 2 * x1 + 1, 2 * y1 + 1) for x0, y0, x1, y1 in p.boxes))
+                                   for p in f.prompts)) for f in frames]
+    write_lerf_ovs(tmp_path / "big", doubled)
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "big"),
+                 "--format", "lerf-ovs"]) == 0
+    big = results(run_copy, "results-lerf-ovs-openhype.json")
+    assert big["protocol"]["image_width"] == 2 * frames[0].width
+    assert len(big["prompts"]) == sum(len(f.prompts) for f in frames)
+
+
+def test_bad_labels_exit_2_and_write_nothing(run_copy, tiny_scene, tmp_path, capsys):
+    labels = tmp_path / "labels"
+    shutil.copytree(tiny_scene / "labels" / "lerf-ovs", labels)
+    first = sorted(labels.glob("*.json"))[0]
+    document = json.loads(first.read_text())
+    document["info"]["name"] = "frame_99999.png"
+    first.write_text(json.dumps(document))
+    before = sorted(p.name for p in (run_copy / "eval").rglob("*")) if (run_copy / "eval").exists() else []
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(labels),
+                 "--format", "lerf-ovs"]) == 2
+    error = capsys.readouterr().err
+    assert first.name in error and "frame_99999" in error and error.count("\n") == 1
+    assert main(["eval", str(run_copy), "--labels", str(labels)]) == 2
+    assert "--format" in capsys.readouterr().err
+    after = sorted(p.name for p in (run_copy / "eval").rglob("*")) if (run_copy / "eval").exists() else []
+    assert after == before
+
+
+def reference_smooth(mask):
+    """LangSplat's smoothing, written out as its loops (the reference for the vectorised one)."""
+    h, w = mask.shape
+    out = mask.copy()
+    for i in range(h):
+        for j in range(w):
+            square = mask[max(0, i - 3):min(i + 4, h - 1), max(0, j - 3):min(j + 4, w - 1)]
+            out[i, j] = np.argmax(np.bincount(square.reshape(-1)))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_langsplat_smoothing_matches_its_loops(seed):
+    mask = (np.random.default_rng(seed).random((23, 31)) > 0.55).astype(np.uint8)
+    np.testing.assert_array_equal(langsplat_smooth(mask), reference_smooth(mask))
+
+
+def test_langsplat_scoring_picks_the_step_with_the_highest_smoothed_maximum():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    height, width, steps = 60, 80, 3
+    relevancy = rng.random((height, width, steps)).astype(np.float32) * 0.2
+    relevancy[10:30, 20:50, 1] += 0.8  # step 1 holds the object
+    truth = np.zeros((height, width), bool)
+    truth[10:30, 20:50] = True
+    protocol = Protocol.for_width(width, QueryConfig(protocol="langsplat"))
+    value, hit = score_steps(relevancy, truth, [(20, 10, 49, 29)], protocol)
+    # the same steps written out with cv2 and torch-free float32 as LangSplat does
+    kernel = np.ones((30, 30)) / 900
+    smoothed = [np.float32(0.5) * (cv2.filter2D(relevancy[..., t], -1, kernel) + relevancy[..., t]) for t in range(3)]
+    level = int(np.argmax([s.max() for s in smoothed]))
+    output = smoothed[level] - smoothed[level].min()
+    output = np.clip(output / (output.max() + np.float32(1e-9)) * 2 - 1, 0, 1)
+    predicted = reference_smooth((output > 0.4).astype(np.uint8))
+    expected = 100 * np.logical_and(truth, predicted).sum() / np.logical_or(truth, predicted).sum()
+    assert level == 1 and value == pytest.approx(expected, abs=1e-9) and hit
