@@ -48,6 +48,14 @@ def feature_comments(store: RunStore, name: str, kind: str) -> dict[str, str]:
     }
 
 
+def ply_path(out: str | Path) -> Path:
+    """`out` as the Path of a PLY to write, or `InputError` saying why it cannot be one."""
+    try:
+        return check_output_path(out)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+
+
 def write_exported_ply(out: Path, table, comments: dict[str, Any]) -> None:
     """Write a vertex table atomically; an unwritable place is bad input naming it."""
     try:
@@ -64,10 +72,7 @@ def export_run(store: RunStore, config: Config, out: str | Path, kind: str,
                options: ExportOptions = ExportOptions()) -> dict[str, Any]:
     """Write the trained field `kind` of the run to `out` (.ply); returns a summary
     (path, field, format, points, feature_dim)."""
-    try:
-        out = check_output_path(out)
-    except ValueError as error:
-        raise InputError(str(error)) from None
+    out = ply_path(out)
     if options.max_points < 1:
         raise InputError(f"--max-points: must be at least 1, got {options.max_points}")
     if field_kind(kind).exporter is None:
@@ -82,3 +87,37 @@ def export_run(store: RunStore, config: Config, out: str | Path, kind: str,
     write_exported_ply(out, exported.table, comments)
     return {"path": str(out), "field": kind, "format": exported.format, "points": len(exported),
             "feature_dim": exported.feature_dim}
+
+
+def write_relevancy_ply(out: str | Path, store: RunStore, gaussians, relevancy, keep, prompt: str,
+                        what: str) -> int:
+    """A 3DGS PLY of the Gaussians `keep` (N,) bool selects, coloured by their relevancy (N,) to `prompt`
+    (turbo, view-independent: f_dc from the colour, f_rest zero), with the INRIA properties, f_hyp_* and a
+    float `relevancy` property; returns the number written."""
+    import numpy as np
+    import torch
+
+    from openhype.gaussian_query import heat_colours
+    from representations.sh import rgb_to_sh0
+    from representations.splat.gaussians import Gaussians
+    from representations.splat.ply import splat_table
+
+    out = ply_path(out)
+    values = relevancy.detach().cpu().double().numpy()
+    colours = torch.from_numpy(heat_colours(values)).float()
+    index = torch.nonzero(torch.as_tensor(keep)).squeeze(-1)
+    if len(index) == 0:
+        raise InputError(f"'{prompt}': no Gaussian is above the threshold; lower --threshold")
+    chosen = Gaussians(means=gaussians.means[index], quats=gaussians.quats[index],
+                       log_scales=gaussians.log_scales[index], opacity_logits=gaussians.opacity_logits[index],
+                       sh0=rgb_to_sh0(colours[index])[:, None, :], shN=torch.zeros_like(gaussians.shN[index]),
+                       features=gaussians.features[index])
+    base = splat_table(chosen)
+    table = np.empty(len(base), dtype=base.dtype.descr + [("relevancy", "<f4")])
+    for name in base.dtype.names:
+        table[name] = base[name]
+    table["relevancy"] = values[index.numpy()].astype(np.float32)
+    comments = {**feature_comments(store, "splat", "splat"), "format": "3dgs", "query": prompt,
+                "relevancy": what, "colour": "turbo colour map of the min-max scaled relevancy (f_dc; f_rest zero)"}
+    write_exported_ply(out, table, comments)
+    return len(table)

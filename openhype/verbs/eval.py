@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="protocol preset (default: config query.protocol, openhype)")
     parser.add_argument("--negatives", choices=("stepwise", "aggregated", "none"),
                         help="where the canonical phrases enter (default: config query.negatives, stepwise)")
+    parser.add_argument("--3d", dest="three_d", action="store_true",
+                        help="also the 3D metric (splat fields on synthetic scenes): the Gaussians each prompt "
+                             "selects against the ones on its surface, under results.json's '3d' key")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -58,9 +61,17 @@ def run(args: argparse.Namespace) -> None:
     if args.labels:
         results["labels"] = {"folder": str(Path(args.labels).resolve()), "format": args.format,
                              "frames": len(views)}
+    if args.three_d:
+        from openhype.evaluation3d import evaluate_3d
+
+        results["3d"] = evaluate_3d(store, config, kind)
     path = store.save_results(kind, results, suite)
     summary = results["summary"]
     psnr = "" if results["psnr"] is None else f"PSNR {results['psnr']:.2f} dB; "
     print(f"eval: {kind}, {summary['overall']['count']} prompts; "
           f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "
           f"part mIoU {summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}; {psnr}wrote {path}")
+    if args.three_d:
+        three_d = results["3d"]["summary"]
+        print(f"eval: 3D (Gaussians): object mIoU {three_d['object']['miou']:.1f}, part mIoU "
+              f"{three_d['part']['miou']:.1f} over {results['3d']['gaussians']} Gaussians")

@@ -1,8 +1,14 @@
-"""Answer a text prompt on one test view: writes a relevancy picture.
+"""Answer a text prompt: a relevancy picture of one test view, or the relevancy of every Gaussian.
 
 Renders test view K with the trained field, walks every pixel's geodesic to the origin, decodes each
 step, scores it against the prompt and aggregates (softmax by default). The PNG shows the render, the
 relevancy heat map over it (min-max scaled) and the predicted mask of the evaluation protocol.
+
+--gaussians OUT.ply (splat fields) renders nothing: each Gaussian's own feature is walked and scored the
+same way, and OUT.ply is a 3DGS PLY that splat viewers open, coloured by the relevancy (turbo), with a
+`relevancy` property; --select keeps only the Gaussians above --threshold (the protocol's normalisation:
+min-max, x2 - 1, clipped; default query.threshold); --step K scores one geodesic step (1 = finest, at the
+boundary) instead of the aggregate.
 """
 
 from __future__ import annotations
@@ -18,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", type=int, default=0, help="index of the test view (default 0)")
     parser.add_argument("--field", help=field_help("field to query"))
     parser.add_argument("--out", default=None, help="output PNG (default RUN/pictures/query-KIND-VIEW-PROMPT.png)")
+    parser.add_argument("--gaussians", metavar="OUT.ply", help="score the Gaussians themselves; write this PLY")
+    parser.add_argument("--select", action="store_true", help="with --gaussians: keep only those above --threshold")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="with --select: normalised relevancy to keep (default: config query.threshold)")
+    parser.add_argument("--step", type=int, default=None,
+                        help="score geodesic step K (1 = finest) instead of the aggregate")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -28,19 +40,35 @@ def run(args: argparse.Namespace) -> None:
 
     if not args.prompt.strip():
         raise InputError("PROMPT is empty")
+    if (args.select or args.threshold is not None) and not args.gaussians:
+        raise InputError("--select and --threshold go with --gaussians")
+    if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
+        raise InputError(f"--threshold: {args.threshold} is not in 0..1")
+    if args.gaussians:
+        from openhype.export import ply_path
+
+        ply_path(args.gaussians)
     store, config = open_run(args)
     kind = chosen_kind(args, config)
+    if args.gaussians:
+        query_gaussians(args, store, config, kind)
+        return
+    frame = test_frame(store, args.view)
     import numpy as np
 
+    from openhype.gaussian_query import check_step
     from openhype.pictures import overlay, picture_slug, side_by_side, write_png
     from openhype.protocol import Protocol, segment
     from openhype.query import engine_for, query_view, renders_language
 
-    frame = test_frame(store, args.view)
     engine = engine_for(store, config.query)
+    check_step(args.step, engine.config.steps)
     field = store.load_field(kind, engine.device)
     view = query_view(field, engine, frame.camera, renders_language(store, kind))
-    relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
+    if args.step is None:
+        relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
+    else:
+        relevancy = engine.step_relevancy(view.decoded, args.prompt)[..., args.step - 1].cpu().numpy()
     mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
     mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * view.rgb)
     default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
@@ -48,3 +76,30 @@ def run(args: argparse.Namespace) -> None:
     write_png(out, side_by_side(view.rgb, overlay(view.rgb, relevancy), mask_picture))
     print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}); relevancy "
           f"{relevancy.min():.3f}..{relevancy.max():.3f}; wrote {out}")
+
+
+def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
+    import time
+
+    from openhype.errors import InputError
+    from openhype.export import write_relevancy_ply
+    from openhype.gaussian_query import decode_gaussians, gaussian_relevancies, selected
+    from openhype.query import engine_for
+
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    if not hasattr(field, "to_gaussians"):
+        raise InputError(f"--gaussians: the {kind} field has no Gaussians (train a splat field)")
+    gaussians = field.to_gaussians()
+    started = time.perf_counter()
+    view = decode_gaussians(engine, gaussians.features)
+    relevancy = gaussian_relevancies(engine, view, [args.prompt], args.step)[0].cpu()
+    seconds = time.perf_counter() - started
+    threshold = config.query.threshold if args.threshold is None else args.threshold
+    keep = selected(relevancy, threshold) if args.select else relevancy == relevancy  # all of them
+    what = (f"geodesic step {args.step} of {config.query.steps} (1 = finest)" if args.step
+            else f"{config.query.aggregation} aggregate over {config.query.steps} geodesic steps")
+    written = write_relevancy_ply(args.gaussians, store, gaussians, relevancy, keep, args.prompt, what)
+    print(f"query: '{args.prompt}' on {view.count} Gaussians ({what}) in {seconds:.2f} s (decoding "
+          f"{view.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
+          f"wrote {written} Gaussians to {args.gaussians}")

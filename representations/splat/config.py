@@ -50,6 +50,11 @@ class SplatConfig:
     # colours: 2.5e-3 (LangSplat's rate for unit-scale features) left the feature loss at 36 after 400
     # demo steps, 2.5e-2 at 19.7 and 6e-2 at 19.1, with a lower RGB loss too (measured on the demo scene).
     lr_features: float = setting(5e-2, minimum=0)
+    # The feature rate decays exponentially to `lr_features_final` over `lr_features_decay_steps` (None:
+    # no decay). With a constant rate Adam keeps each Gaussian's feature moving by about the rate every
+    # step, around the average of the views' targets rather than at it.
+    lr_features_final: float | None = setting(None, minimum=0)
+    lr_features_decay_steps: int = setting(1500, minimum=1)
 
     # Coarse-to-fine: render at `c2f_start_factor` of the resolution, doubling every
     # `c2f_double_every` steps until full resolution (0 disables).

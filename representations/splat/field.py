@@ -104,6 +104,16 @@ class SplatField(SceneField):
             for group in optimizer.param_groups:
                 if group.get("name") == "means":
                     group["lr"] = self.means_lr(step)
+                elif group.get("name") == "features":
+                    group["lr"] = self.features_lr(step)
+
+    def features_lr(self, step: int) -> float:
+        """Exponential decay from lr_features to lr_features_final over lr_features_decay_steps."""
+        c = self.config
+        if c.lr_features_final is None or c.lr_features == 0:
+            return c.lr_features
+        progress = min(max(step, 0) / c.lr_features_decay_steps, 1.0)
+        return c.lr_features * (c.lr_features_final / c.lr_features) ** progress
 
     def means_lr(self, step: int) -> float:
         """Exponential decay from lr_means to lr_means_final (times the scene scale)."""

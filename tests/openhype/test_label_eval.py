@@ -39,15 +39,18 @@ def test_the_langsplat_preset_and_the_negative_variants_are_named_in_the_card(ru
         card = results(run_copy, f"results-{suite}.json")["protocol"]
         assert card["preset"] == suite.split("-")[2] and "negatives" in card
     langsplat = results(run_copy, "results-lerf-ovs-langsplat.json")["protocol"]
-    assert langsplat["box_filter"] == 30 and langsplat["mode_filter"] == 7 and "reflect-101" in langsplat["filter_border"]
+    assert langsplat["box_filter"] == 30 and langsplat["mode_filter"] == 7
+    assert "reflect-101" in langsplat["filter_border"]
 
 
 def test_labels_at_another_size_are_scored_at_their_size(run_copy, tiny_scene, tmp_path):
     frames = read_lerf_ovs(tiny_scene / "labels" / "lerf-ovs")
+    def doubled_prompt(p):
+        boxes = tuple((2 * x0, 2 * y0, 2 * x1 + 1, 2 * y1 + 1) for x0, y0, x1, y1 in p.boxes)
+        return type(p)(p.prompt, p.kind, np.kron(p.mask, np.ones((2, 2), bool)), boxes)
+
     doubled = [LabelledFrame(f.name, f.image_name, 2 * f.height, 2 * f.width,
-                             tuple(type(p)(p.prompt, p.kind, np.kron(p.mask, np.ones((2, 2), bool)),
-                                           tuple((2 * x0, 2 * y0, 2 * x1 + 1, 2 * y1 + 1) for x0, y0, x1, y1 in p.boxes))
-                                   for p in f.prompts)) for f in frames]
+                             tuple(doubled_prompt(p) for p in f.prompts)) for f in frames]
     write_lerf_ovs(tmp_path / "big", doubled)
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "big"),
                  "--format", "lerf-ovs"]) == 0

@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from representations.base import SceneInit
@@ -143,3 +144,11 @@ def test_field_hooks_densify_and_decay_means_lr():
     assert field.resolution_factor(0) == 0.25 and field.resolution_factor(10**6) == 1.0
     small, pixels = field.training_view(camera, 0, torch.Generator())
     assert (small.width, small.height, pixels) == (6, 5, None)
+
+
+def test_the_feature_rate_decays_only_when_asked():
+    constant = tiny_field()
+    assert constant.features_lr(0) == constant.features_lr(10_000) == constant.config.lr_features
+    decaying = tiny_field(lr_features=5e-2, lr_features_final=5e-4, lr_features_decay_steps=100)
+    assert decaying.features_lr(0) == pytest.approx(5e-2) and decaying.features_lr(50) == pytest.approx(5e-3)
+    assert decaying.features_lr(100) == pytest.approx(5e-4) and decaying.features_lr(1000) == pytest.approx(5e-4)

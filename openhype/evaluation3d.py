@@ -1,0 +1,109 @@
+"""A 3D metric on synthetic scenes: which Gaussians a prompt selects against the ones that belong to it.
+
+Convention: the ground truth is the scene's labelled surface, back-projected from every view's depth and
+object/part id maps (`ground_truth_points`); each Gaussian takes the object and part of its nearest
+surface point, or none when that point is farther than `CUT_SHARE` of the scene scale (a floater) or is
+the room. Every object and part label of the scene is a prompt; a Gaussian is selected when its
+relevancy (`openhype.gaussian_query`, the run's aggregation) is above the protocol threshold after the
+protocol's min-max normalisation; IoU over Gaussians, in percent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from openhype.config import Config
+from openhype.errors import InputError
+from openhype.gaussian_query import decode_gaussians, gaussian_relevancies, selected
+from openhype.protocol import summarise
+from openhype.query import engine_for
+from openhype.run_store import RunStore
+
+CUT_SHARE = 0.02  # of the scene scale (half the scene box's diagonal)
+STRIDE = 2  # every STRIDE-th pixel of every view in both directions
+
+
+@dataclasses.dataclass
+class SurfacePoints:
+    """positions (P, 3) world; object_ids, part_ids (P,) int (0 = room)."""
+
+    positions: np.ndarray
+    object_ids: np.ndarray
+    part_ids: np.ndarray
+
+
+def ground_truth_points(scene, stride: int = STRIDE) -> SurfacePoints:
+    """The labelled surface seen by the scene's views: every `stride`-th pixel with a finite depth, its
+    object and part id, back-projected through its camera (OpenCV: z forward, pixel centres at +0.5)."""
+    if scene.synthetic is None:
+        raise InputError(f"{scene.root}: --3d needs a synthetic scene (its id and depth maps)")
+    positions, objects, parts = [], [], []
+    for frame in scene.frames:
+        depth = scene.synthetic.load_depth(frame)[::stride, ::stride]
+        object_ids, part_ids = (ids[::stride, ::stride] for ids in scene.synthetic.load_ids(frame))
+        rows, cols = np.nonzero(np.isfinite(depth))
+        camera = frame.camera
+        z = depth[rows, cols].astype(np.float64)
+        x = (cols * stride + 0.5 - camera.cx) / camera.fx * z
+        y = (rows * stride + 0.5 - camera.cy) / camera.fy * z
+        c2w = camera.camera_to_world.double().numpy()
+        positions.append(np.stack([x, y, z], axis=1) @ c2w[:3, :3].T + c2w[:3, 3])
+        objects.append(object_ids[rows, cols])
+        parts.append(part_ids[rows, cols])
+    return SurfacePoints(np.concatenate(positions), np.concatenate(objects), np.concatenate(parts))
+
+
+def gaussian_membership(means: np.ndarray, surface: SurfacePoints, cut: float) -> tuple[np.ndarray, np.ndarray]:
+    """(object_ids, part_ids) (N,) of Gaussians at `means` (N, 3): those of the nearest surface point,
+    -1 beyond `cut` (world units)."""
+    from scipy.spatial import cKDTree
+
+    distance, nearest = cKDTree(surface.positions).query(means, k=1)
+    far = distance > cut
+    object_ids = np.where(far, -1, surface.object_ids[nearest])
+    part_ids = np.where(far, -1, surface.part_ids[nearest])
+    return object_ids, part_ids
+
+
+def scene_prompts(scene) -> list[tuple[str, str, int]]:
+    """(label, kind, id) of every object and part of a synthetic scene."""
+    info = scene.synthetic
+    return [(o.label, "object", o.id) for o in info.objects] + [(p.label, "part", p.id) for p in info.parts]
+
+
+def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
+    """The `3d` entry of results.json for the splat field `kind`: per prompt the IoU of the selected
+    Gaussians against the ones that belong to it, and the means per kind."""
+    scene = store.scene()
+    surface = ground_truth_points(scene)
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    if not hasattr(field, "to_gaussians"):
+        raise InputError(f"--3d: the {kind} field has no Gaussians (the 3D metric scores a splat)")
+    gaussians = field.to_gaussians()
+    cut = CUT_SHARE * scene.scene_init().scene_scale
+    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
+    started = time.perf_counter()
+    view = decode_gaussians(engine, gaussians.features)
+    prompts = scene_prompts(scene)
+    relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
+    seconds = time.perf_counter() - started
+    scored = []
+    for (label, prompt_kind, region), relevancy in zip(prompts, relevancies):
+        truth = (object_ids if prompt_kind == "object" else part_ids) == region
+        chosen = selected(relevancy, config.query.threshold).numpy()
+        union = np.logical_or(truth, chosen).sum()
+        iou = 0.0 if union == 0 else 100.0 * float(np.logical_and(truth, chosen).sum()) / float(union)
+        scored.append({"prompt": label, "kind": prompt_kind, "iou": iou, "gaussians": int(truth.sum()),
+                       "selected": int(chosen.sum())})
+    summary = {group: {k: v for k, v in values.items() if k != "acc"}
+               for group, values in summarise([{**p, "hit": False} for p in scored]).items()}
+    return {"summary": summary, "prompts": scored, "gaussians": int(len(gaussians)),
+            "gaussians_on_the_surface": int((object_ids >= 0).sum()), "query_s": seconds,
+            "ground_truth": f"nearest of {len(surface.positions)} labelled surface points back-projected from "
+                            f"every view (stride {STRIDE}); none beyond {CUT_SHARE} x scene scale = {cut:.4f}",
+            "selection": f"normalised relevancy > {config.query.threshold} (min-max, x2 - 1, clip)"}
