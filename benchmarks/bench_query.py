@@ -1,16 +1,16 @@
-"""Query time per view, split into render, traversal and decoding, against the discrete alternative.
+"""Query time per view: one render, the exact path and the fast path (each distinct feature decoded once),
+on the same views in one run, with the per-prompt IoU difference between the paths; and the discrete
+alternative (rendering the field once per level, T times).
 
-Usage: .venv/bin/python benchmarks/bench_query.py RUN [--fields splat,nerf] [--views 3]
-RUN is a run directory with trained fields (e.g. openhype-demo/run after `openhype demo`, or
-`openhype train RUN --field nerf` on it). The continuous traversal renders the feature field once and
-samples T points on each pixel's geodesic; a discrete hierarchy (LERF/LangSplat style) renders the field
-once per level, T times. Both decode T features per pixel, so the ratio compares
-T renders + decoding with one render + traversal + decoding, each render measured here.
+Usage: .venv/bin/python benchmarks/bench_query.py RUN [--fields splat,nerf] [--views 3] [--baseline]
+RUN is a run directory with trained fields (e.g. openhype-demo/run after `openhype demo`). --baseline
+also times the 2D baseline's maps (the test views' own masks: piecewise constant).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -21,8 +21,58 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from openhype.config import load_config  # noqa: E402
-from openhype.query import engine_for  # noqa: E402
+from openhype.evaluation import LabelledView, baseline_2d_tangent_map, native_views, protocols_for, score_view  # noqa: E402
+from openhype.query import QueryEngine, engine_for  # noqa: E402
 from openhype.run_store import RunStore  # noqa: E402
+
+
+def timed_path(engine: QueryEngine, tangent_map: torch.Tensor, view: LabelledView, protocols) -> tuple[float, float,
+                                                                                                      list, int]:
+    """(traversal + decoding s, scoring s, scored prompts, representatives) of one path on one view."""
+    started = time.perf_counter()
+    decoded = engine.decode_view(tangent_map)
+    decode_s = time.perf_counter() - started
+    started = time.perf_counter()
+    scored = score_view(engine, view, decoded, protocols)[engine.config.aggregation]
+    return decode_s, time.perf_counter() - started, scored, decoded.representatives
+
+
+def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float | None]], fast: QueryEngine,
+                  exact: QueryEngine, discrete_s: list[float] | None = None) -> None:
+    protocols = protocols_for(fast, maps[0][0].size[1], (fast.config.aggregation,))
+    rows = {"exact": [], "fast": []}
+    differences, flips, representatives, pixels = [], 0, [], []
+    for view, tangent_map, render_s in maps:
+        for path, engine in (("exact", exact), ("fast", fast)):
+            decode_s, score_s, scored, count = timed_path(engine, tangent_map, view, protocols)
+            rows[path].append((render_s, decode_s, score_s))
+            if path == "exact":
+                reference = scored
+            else:
+                differences += [abs(a["iou"] - b["iou"]) for a, b in zip(reference, scored)]
+                flips += sum(a["hit"] != b["hit"] for a, b in zip(reference, scored))
+                representatives.append(count)
+                pixels.append(tangent_map.shape[0] * tangent_map.shape[1])
+    render = None if maps[0][2] is None else 1000 * float(np.mean([r[0] for r in rows["exact"]]))
+    for path in ("exact", "fast"):
+        decode = 1000 * float(np.mean([r[1] for r in rows[path]]))
+        score = 1000 * float(np.mean([r[2] for r in rows[path]]))
+        if render is None:
+            print(f"  {name} {path:5s}: traversal and decoding {decode:.0f} ms/view (no render); scoring every "
+                  f"prompt {score:.0f} ms")
+            continue
+        query = render + decode
+        print(f"  {name} {path:5s}: {query:7.0f} ms/view = render {render:.0f} + traversal and decoding {decode:.0f} "
+              f"({query / render:.2f}x one render); scoring every prompt {score:.0f} ms")
+    print(f"  {name} fast path: {np.mean(representatives):.0f} of {np.mean(pixels):.0f} pixels decoded; per-prompt "
+          f"|IoU difference| to exact: max {max(differences):.2f}, mean {np.mean(differences):.3f} points over "
+          f"{len(differences)} prompts ({sum(d > 0.5 for d in differences)} above 0.5); localisation hits "
+          f"changed: {flips}")
+    if discrete_s:
+        discrete = 1000 * float(np.mean(discrete_s))
+        decode = 1000 * float(np.mean([r[1] for r in rows["exact"]]))
+        print(f"  {name} rendering {fast.config.steps} levels instead (a discrete hierarchy): {discrete + decode:.0f} "
+              f"ms/view ({(discrete + decode) / (render + decode):.2f}x the exact continuous traversal)")
 
 
 def main() -> None:
@@ -30,38 +80,38 @@ def main() -> None:
     parser.add_argument("run_dir", metavar="RUN")
     parser.add_argument("--fields", default="splat,nerf")
     parser.add_argument("--views", type=int, default=3)
+    parser.add_argument("--baseline", action="store_true", help="also the 2D baseline's maps")
+    parser.add_argument("--discrete", action="store_true", help="also time rendering T levels")
     args = parser.parse_args()
     store = RunStore(Path(args.run_dir)).require()
-    engine = engine_for(store, load_config(store.config_file).query)
-    steps = engine.config.steps
-    frames = store.scene().split("test")[:args.views]
-    print(f"query benchmark on {store.root}: {len(frames)} test views at {frames[0].camera.width}x"
-          f"{frames[0].camera.height}, T = {steps} geodesic steps, torch threads {torch.get_num_threads()}")
+    config = load_config(store.config_file)
+    fast = engine_for(store, dataclasses.replace(config.query, exact=False))
+    exact = QueryEngine(fast.autoencoder, fast.encode_text, dataclasses.replace(config.query, exact=True), fast.device)
+    views = native_views(store.scene())[:args.views]
+    print(f"query benchmark on {store.root}: {len(views)} test views at {views[0].size[1]}x{views[0].size[0]}, "
+          f"T = {config.query.steps} geodesic steps, quantum {config.query.quantum:g}, torch threads "
+          f"{torch.get_num_threads()}")
     for kind in [k.strip() for k in args.fields.split(",")]:
         if store.field_stamp(kind) is None:
             print(f"  {kind}: not trained in this run (openhype train {store.root} --field {kind})")
             continue
-        field = store.load_field(kind, engine.device)
-        render_s, traversal_s, decoding_s, discrete_render_s = [], [], [], []
+        field = store.load_field(kind, fast.device)
+        maps, discrete_s = [], []
         with torch.no_grad():
-            for frame in frames:
+            for view in views:
                 started = time.perf_counter()
-                feature = field.render(frame.camera).feature
-                render_s.append(time.perf_counter() - started)
-                decoded = engine.decode_view(feature)
-                traversal_s.append(decoded.timings["traversal_s"])
-                decoding_s.append(decoded.timings["decoding_s"])
-                del decoded
-                started = time.perf_counter()
-                for _ in range(steps):  # one render per level of a discrete hierarchy
-                    field.render(frame.camera)
-                discrete_render_s.append(time.perf_counter() - started)
-        render, traversal, decoding = (1000 * float(np.mean(v)) for v in (render_s, traversal_s, decoding_s))
-        discrete = 1000 * float(np.mean(discrete_render_s)) + decoding
-        ours = render + traversal + decoding
-        print(f"  {kind}: {ours:.0f} ms/view = render {render:.0f} + traversal {traversal:.0f} + decoding "
-              f"{decoding:.0f}; rendering {steps} levels instead: {discrete:.0f} ms/view "
-              f"({discrete / ours:.2f}x the continuous traversal)")
+                feature = field.render(view.frame.camera).feature
+                maps.append((view, feature, time.perf_counter() - started))
+                if args.discrete:
+                    started = time.perf_counter()
+                    for _ in range(config.query.steps):  # one render per level of a discrete hierarchy
+                        field.render(view.frame.camera)
+                    discrete_s.append(time.perf_counter() - started)
+        compare_paths(kind, maps, fast, exact, discrete_s)
+    if args.baseline:
+        records = {r.name: r for r in store.mask_data(splits=("test",)).test}
+        maps = [(view, baseline_2d_tangent_map(store, records[view.frame.name]), None) for view in views]
+        compare_paths("2D baseline", maps, fast, exact)
 
 
 if __name__ == "__main__":

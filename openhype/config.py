@@ -174,6 +174,10 @@ class QueryConfig:
     relevancy_temperature: float = setting(10.0, above=0)
     threshold: float = setting(0.4, minimum=0, maximum=1)
     decode_batch: int = setting(65536, minimum=1)
+    # decode each distinct feature once: tangent vectors equal on a grid of this side share a decode
+    # (`openhype.query`); exact: every pixel decoded on its own
+    exact: bool = False
+    quantum: float = setting(1e-4, above=0, maximum=1)
     device: Device = "auto"  # auto: CUDA when available
 
 

@@ -108,7 +108,7 @@ def score_view(engine: QueryEngine, view: LabelledView, decoded: DecodedView,
                protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
     """IoU and localisation hit of every prompt of one view, for each protocol; the step relevancies of a
     prompt are computed once for all protocols that share its negatives."""
-    group = max(1, _RELEVANCY_BUDGET // max(1, decoded.decoded.shape[0] * decoded.decoded.shape[1]))
+    group = max(1, _RELEVANCY_BUDGET // max(1, decoded.height * decoded.width * decoded.decoded.shape[1]))
     scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
     for start in range(0, len(view.prompts), group):
         chunk = view.prompts[start:start + group]

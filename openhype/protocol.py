@@ -50,6 +50,7 @@ class Protocol:
     image_width: int
     preset: str = "openhype"
     negatives: str = "stepwise"
+    decoding: str = "exact"
 
     @classmethod
     def for_width(cls, width: int, query: QueryConfig) -> Protocol:
@@ -60,8 +61,10 @@ class Protocol:
             box, mode, aggregation = REFERENCE_BOX, REFERENCE_MODE, "level with the highest smoothed relevancy"
         else:
             box, mode, aggregation = scaled(REFERENCE_BOX), scaled(REFERENCE_MODE), query.aggregation
+        decoding = "exact: every pixel" if query.exact else \
+            f"each distinct feature once (tangent vectors equal on a grid of {query.quantum:g} share a decode)"
         return cls(query.steps, aggregation, tuple(query.canonical_phrases), query.relevancy_temperature,
-                   query.threshold, box, mode, width, query.protocol, query.negatives)
+                   query.threshold, box, mode, width, query.protocol, query.negatives, decoding)
 
     @property
     def per_step(self) -> bool:

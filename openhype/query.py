@@ -11,8 +11,13 @@ the default), once after aggregating the prompt's and each phrase's similarities
 (aggregated), or not at all (none: the aggregated similarity itself).
 
 The decoded features of a view and their canonical-phrase similarities do not depend on the prompt: a
-`DecodedView` holds them, so every prompt of a view costs one matrix-vector product. Everything runs on
-the engine's device (`query.device`); results come back on that device.
+`DecodedView` holds them, so every prompt of a view costs one matrix-vector product. Each distinct feature
+is traversed and decoded once: pixels whose tangent vectors agree to `query.quantum` (a grid in tangent
+units, so the error of a coordinate is at most half of it) share one representative, and every score is
+computed per representative and spread back to the pixels (`query.exact` decodes every pixel on its
+own). A piecewise constant map (the 2D baseline, a field whose regions agree) costs a few decodes;
+a noisy map costs as much as the exact path. Everything runs on the engine's device (`query.device`);
+results come back on that device.
 """
 
 from __future__ import annotations
@@ -57,8 +62,9 @@ def aggregate(relevancy: torch.Tensor, name: str) -> torch.Tensor:
 class DecodedView:
     """The prompt-independent part of a view's query.
 
-    decoded: (H*W, T, F) float16 unit features along each pixel's geodesic;
-    canonical: (H*W, T, J) float32 cosine similarity of each step to each canonical phrase;
+    decoded: (K, T, F) float16 unit features along the geodesic of each of K representatives;
+    canonical: (K, T, J) float32 cosine similarity of each step to each canonical phrase;
+    index: (H*W,) long, the representative of each pixel (K = H*W and the identity when decoded exactly);
     timings: seconds of traversal and decoding.
     """
 
@@ -67,11 +73,20 @@ class DecodedView:
     decoded: torch.Tensor
     canonical: torch.Tensor
     timings: dict[str, float]
+    index: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.index is None:
+            self.index = torch.arange(self.height * self.width, device=self.decoded.device)
 
     @property
     def canonical_max(self) -> torch.Tensor:
-        """(H*W, T) the largest canonical-phrase similarity of each step."""
+        """(K, T) the largest canonical-phrase similarity of each step."""
         return self.canonical.max(dim=-1).values
+
+    @property
+    def representatives(self) -> int:
+        return self.decoded.shape[0]
 
 
 class QueryEngine:
@@ -104,6 +119,12 @@ class QueryEngine:
             raise InputError("feature map contains NaN or infinite values")
         height, width, _ = tangent_map.shape
         flat = tangent_map.reshape(height * width, -1).float().to(self.device)
+        index = None
+        if not self.config.exact:
+            # one representative per grid cell of side `quantum`: its pixels' mean (exact where they agree)
+            cells, index = torch.unique(torch.round(flat / self.config.quantum).long(), dim=0, return_inverse=True)
+            counts = torch.bincount(index, minlength=len(cells)).unsqueeze(-1).float()
+            flat = torch.zeros(len(cells), flat.shape[1], device=flat.device).index_add_(0, index, flat) / counts
         curvature = self.autoencoder.curvature
         steps = self.config.steps
         batch = max(1, self.config.decode_batch // steps)
@@ -119,7 +140,7 @@ class QueryEngine:
             decoded.append(features.half())
             decoding_s += time.perf_counter() - started
         return DecodedView(height, width, torch.cat(decoded), torch.cat(canonical),
-                           {"traversal_s": traversal_s, "decoding_s": decoding_s})
+                           {"traversal_s": traversal_s, "decoding_s": decoding_s}, index)
 
     @torch.no_grad()
     def language_view(self, feature_map: torch.Tensor) -> DecodedView:
@@ -139,15 +160,16 @@ class QueryEngine:
 
     @torch.no_grad()
     def similarities(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
-        """(H*W, T, M) cosine similarity of every step to each of M prompts: one pass over the view's
-        decoded features serves every prompt (converting them from float16 dominates)."""
+        """(K, T, M) cosine similarity of every representative's steps to each of M prompts: one pass over
+        the view's decoded features serves every prompt (converting them from float16 dominates)."""
         texts = self.text_features(prompts)  # (M, F)
-        flat = view.decoded.reshape(-1, view.decoded.shape[-1])  # (H*W*T, F)
-        similarity = torch.cat([chunk.float() @ texts.T for chunk in flat.split(65536)])  # (H*W*T, M)
-        return similarity.reshape(view.height * view.width, -1, len(prompts))
+        flat = view.decoded.reshape(-1, view.decoded.shape[-1])  # (K*T, F)
+        similarity = torch.cat([chunk.float() @ texts.T for chunk in flat.split(65536)])  # (K*T, M)
+        return similarity.reshape(view.representatives, -1, len(prompts))
 
     def _as_maps(self, values: torch.Tensor, view: DecodedView) -> torch.Tensor:
-        """(H*W, ..., M) -> (M, H, W, ...)."""
+        """(K, ..., M) per representative -> (M, H, W, ...) per pixel."""
+        values = values[view.index]
         return values.movedim(-1, 0).reshape(values.shape[-1], view.height, view.width, *values.shape[1:-1])
 
     @torch.no_grad()
@@ -173,7 +195,7 @@ class QueryEngine:
         if negatives != "aggregated":
             return aggregate(self.step_relevancies(view, prompts, negatives), aggregation)
         prompt_score = aggregate(self._as_maps(self.similarities(view, prompts), view), aggregation)  # (M, H, W)
-        canonical = aggregate(view.canonical.transpose(1, 2), aggregation)  # (H*W, J)
+        canonical = aggregate(view.canonical.transpose(1, 2), aggregation)[view.index]  # (H*W, J)
         strongest = canonical.max(dim=-1).values.reshape(view.height, view.width)
         return torch.sigmoid(self.config.relevancy_temperature * (prompt_score - strongest))
 

@@ -89,7 +89,7 @@ def test_object_level_lies_nearer_the_origin_than_the_part_level(world):
 def test_decoded_view_is_reused_across_prompts(world):
     engine, feature_map, _ = world
     view = engine.decode_view(feature_map)
-    assert view.decoded.shape == (32, engine.config.steps, DIM)
+    assert view.decoded.shape == (4, engine.config.steps, DIM)  # four distinct features, decoded once each
     first = engine.relevancy(view, "chair")
     assert torch.equal(first, engine.relevancy(view, "chair"))
     assert set(engine._text_cache) >= {"chair", "object"}
@@ -110,7 +110,7 @@ def test_aggregations():
 def test_relevancy_matches_the_release_formula(world):
     engine, feature_map, _ = world
     view = engine.decode_view(feature_map[:1, :2])
-    decoded = view.decoded.float()  # (2, T, F)
+    decoded = view.decoded.float()[view.index]  # (2, T, F)
     prompt = engine.text_features(["chair"])[0]
     canonical = engine.text_features(list(engine.config.canonical_phrases))
     s_prompt = decoded @ prompt
@@ -127,8 +127,8 @@ def test_prompts_scored_together_match_one_at_a_time(world):
     assert together.shape == (len(prompts), *feature_map.shape[:2], engine.config.steps)
     for prompt, relevancy in zip(prompts, together):
         torch.testing.assert_close(relevancy, engine.step_relevancy(view, prompt))
-        alone = torch.stack([torch.sigmoid(10 * (view.decoded[p].float() @ engine.text_features([prompt])[0]
-                                                 - view.canonical_max[p])) for p in range(view.decoded.shape[0])])
+        alone = torch.stack([torch.sigmoid(10 * (view.decoded[r].float() @ engine.text_features([prompt])[0]
+                                                 - view.canonical_max[r])) for r in view.index.tolist()])
         torch.testing.assert_close(relevancy.reshape(-1, engine.config.steps), alone, rtol=1e-5, atol=1e-5)
 
 
@@ -138,3 +138,27 @@ def test_bad_feature_maps_are_input_errors(world):
         engine.decode_view(torch.full((2, 2, 32), float("nan")))
     with pytest.raises(InputError, match="H, W, D"):
         engine.decode_view(torch.zeros(4, 32))
+
+
+def test_the_fast_path_equals_the_exact_path_on_a_map_with_few_distinct_features(world):
+    import dataclasses
+
+    engine, feature_map, _ = world
+    exact = QueryEngine(engine.autoencoder, engine.encode_text, dataclasses.replace(engine.config, exact=True))
+    prompts = ["chair", "leg of the chair", "table", "drawer of the table"]
+    fast_view, exact_view = engine.decode_view(feature_map), exact.decode_view(feature_map)
+    assert fast_view.representatives == 4 and exact_view.representatives == 32
+    for negatives in ("stepwise", "aggregated", "none"):
+        torch.testing.assert_close(engine.relevancies(fast_view, prompts, negatives=negatives),
+                                   exact.relevancies(exact_view, prompts, negatives=negatives), rtol=0, atol=1e-6)
+
+
+def test_features_that_differ_by_less_than_the_quantum_share_a_decode_and_others_do_not(world):
+    engine, feature_map, _ = world
+    jitter = torch.zeros_like(feature_map)
+    jitter[0, 0, 0] = 0.2 * engine.config.quantum  # the same grid cell, most likely: at most 2 more
+    near = engine.decode_view(feature_map + jitter)
+    assert near.representatives <= 5
+    far = feature_map.clone()
+    far[0, 0] += 10 * engine.config.quantum
+    assert engine.decode_view(far).representatives == 5
