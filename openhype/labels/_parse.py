@@ -18,7 +18,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from openhype.errors import InputError
-from openhype.labels.types import Box, LabelledFrame
+from openhype.labels.types import Box, LabelledFrame, LabelledPrompt
 
 EDGE_TOLERANCE = 1.0  # pixels beyond [0, W - 1] x [0, H - 1] that a coordinate may lie
 
@@ -168,6 +168,28 @@ def read_frames(folder: str | Path, read_one: Callable[[Path], LabelledFrame]) -
                              f"also the frame of {first[frame.name].source}")
         first[frame.name] = frame
     return frames
+
+
+class PromptUnion:
+    """The prompts of one label file, repeated categories unioned: masks ORed, boxes kept in order (exact
+    repeats dropped); a category may not be a part in one entry and an object in another."""
+
+    def __init__(self, path: Path, height: int, width: int):
+        self.path, self.shape = path, (height, width)
+        self.prompts: dict[str, dict[str, Any]] = {}  # category -> mask, boxes, kind, first entry
+
+    def add(self, text: str, kind: str, mask: np.ndarray, box: Box, index: int, where: str) -> None:
+        prompt = self.prompts.setdefault(text, {"mask": np.zeros(self.shape, dtype=bool), "boxes": [],
+                                                "kind": kind, "first": index})
+        if prompt["kind"] != kind:
+            fail(self.path, f"{where}.is_part", f"category {text!r} is {kind!r} here but {prompt['kind']!r} in "
+                                                f"objects[{prompt['first']}]")
+        prompt["mask"] |= mask
+        prompt["boxes"].append(box)
+
+    def labelled(self) -> tuple[LabelledPrompt, ...]:
+        return tuple(LabelledPrompt(text, prompt["kind"], prompt["mask"], distinct(prompt["boxes"]))
+                     for text, prompt in self.prompts.items())
 
 
 def distinct(boxes: Iterable[Box]) -> tuple[Box, ...]:

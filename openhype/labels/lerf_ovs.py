@@ -40,7 +40,7 @@ import numpy as np
 from openhype import atomic
 from openhype.errors import InputError
 from openhype.labels import _parse as parse
-from openhype.labels.types import KINDS, LabelledFrame, LabelledPrompt
+from openhype.labels.types import KINDS, LabelledFrame
 
 POLYGON_MODES = ("exact", "outline")
 
@@ -145,7 +145,7 @@ def _polygon(value: Any, width: int, height: int, path: Path, where: str) -> np.
 def _read_frame(path: Path, kind: str) -> LabelledFrame:
     data = parse.load_object(path)
     _, image_name, name, height, width = parse.info(data, path)
-    prompts: dict[str, dict[str, Any]] = {}  # category -> mask, boxes, kind, first entry
+    prompts = parse.PromptUnion(path, height, width)
     for index, entry in enumerate(parse.objects(data, path)):
         where = f"objects[{index}]"
         text = parse.category(parse.get(entry, "category", path, where), path, f"{where}.category")
@@ -156,16 +156,8 @@ def _read_frame(path: Path, kind: str) -> LabelledFrame:
         if "is_part" in entry:
             is_part = parse.typed(entry["is_part"], bool, path, f"{where}.is_part")
             entry_kind = "part" if is_part else "object"
-        prompt = prompts.setdefault(text, {"mask": np.zeros((height, width), dtype=bool), "boxes": [],
-                                           "kind": entry_kind, "first": index})
-        if prompt["kind"] != entry_kind:
-            parse.fail(path, f"{where}.is_part", f"category {text!r} is {entry_kind!r} here but "
-                                                 f"{prompt['kind']!r} in objects[{prompt['first']}]")
-        prompt["mask"] |= rasterise(points, height, width)
-        prompt["boxes"].append(box)
-    labelled = tuple(LabelledPrompt(text, prompt["kind"], prompt["mask"], parse.distinct(prompt["boxes"]))
-                     for text, prompt in prompts.items())
-    return LabelledFrame(name, image_name, height, width, labelled, None, path)
+        prompts.add(text, entry_kind, rasterise(points, height, width), box, index, where)
+    return LabelledFrame(name, image_name, height, width, prompts.labelled(), None, path)
 
 
 def read_lerf_ovs(folder: str | Path, kind: str = "object") -> list[LabelledFrame]:

@@ -29,7 +29,7 @@ from PIL import Image
 from openhype import atomic
 from openhype.errors import InputError
 from openhype.labels import _parse as parse
-from openhype.labels.types import LabelledFrame, LabelledPrompt
+from openhype.labels.types import LabelledFrame
 
 MASKS_FOLDER = "masks"  # the writer's mask PNGs: masks/<frame name>/<prompt index>.png
 
@@ -63,7 +63,7 @@ def _read_frame(path: Path) -> LabelledFrame:
     data = parse.load_object(path)
     entry, image_name, name, height, width = parse.info(data, path)
     camera = parse.typed(parse.get(entry, "camera", path, "info"), dict, path, "info.camera")
-    prompts: dict[str, dict[str, Any]] = {}  # category -> mask, boxes, kind, first entry
+    prompts = parse.PromptUnion(path, height, width)
     for index, item in enumerate(parse.objects(data, path)):
         where = f"objects[{index}]"
         text = parse.category(parse.get(item, "category", path, where), path, f"{where}.category")
@@ -72,16 +72,8 @@ def _read_frame(path: Path) -> LabelledFrame:
                            f"{where}.path_to_mask")
         is_part = parse.typed(item.get("is_part", False), bool, path, f"{where}.is_part")
         kind = "part" if is_part else "object"
-        prompt = prompts.setdefault(text, {"mask": np.zeros((height, width), dtype=bool), "boxes": [],
-                                           "kind": kind, "first": index})
-        if prompt["kind"] != kind:
-            parse.fail(path, f"{where}.is_part", f"category {text!r} is {kind!r} here but "
-                                                 f"{prompt['kind']!r} in objects[{prompt['first']}]")
-        prompt["mask"] |= mask
-        prompt["boxes"].append(box)
-    labelled = tuple(LabelledPrompt(text, prompt["kind"], prompt["mask"], parse.distinct(prompt["boxes"]))
-                     for text, prompt in prompts.items())
-    return LabelledFrame(name, image_name, height, width, labelled, camera, path)
+        prompts.add(text, kind, mask, box, index, where)
+    return LabelledFrame(name, image_name, height, width, prompts.labelled(), camera, path)
 
 
 def read_scannetpp(folder: str | Path) -> list[LabelledFrame]:
