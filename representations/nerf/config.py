@@ -79,6 +79,10 @@ class NerfConfig:
     lr_encoding: float = setting(1e-2, above=0)
     lr_network: float = setting(1e-2, above=0)
     lr_feature: float = setting(1e-2, above=0)
+    # The feature branch's rate decays exponentially to `lr_feature_final` over `lr_feature_decay_steps`
+    # (None: no decay); a constant rate keeps the features moving around the views' average.
+    lr_feature_final: float | None = setting(None, above=0)
+    lr_feature_decay_steps: int = setting(1500, minimum=1)
 
     # torch.compile the hash-grid lookup (falls back to eager if compiling fails). Off by default:
     # on the 2-core CPU it took ~45 s to compile and made the lookup ~1.4x faster (a training step

@@ -151,10 +151,22 @@ class NerfField(SceneField):
                                generator=generator)
         return camera, pixels
 
-    def after_backward(self, step: int, out: RenderOutput, optimizer: torch.optim.Optimizer | None = None) -> None:
-        """Refresh the occupancy grid every `occupancy_update_every` steps (after the warm-up
-        that a grid seeded from SceneInit points keeps)."""
+    def feature_lr(self, step: int) -> float:
+        """Exponential decay from lr_feature to lr_feature_final over lr_feature_decay_steps."""
         c = self.config
+        if c.lr_feature_final is None:
+            return c.lr_feature
+        progress = min(max(step, 0) / c.lr_feature_decay_steps, 1.0)
+        return c.lr_feature * (c.lr_feature_final / c.lr_feature) ** progress
+
+    def after_backward(self, step: int, out: RenderOutput, optimizer: torch.optim.Optimizer | None = None) -> None:
+        """Set the feature branch's rate; refresh the occupancy grid every `occupancy_update_every` steps
+        (after the warm-up that a grid seeded from SceneInit points keeps)."""
+        c = self.config
+        if optimizer is not None:
+            for group in optimizer.param_groups:
+                if group.get("name") == "feature_branch":
+                    group["lr"] = self.feature_lr(step)
         if not c.use_occupancy_grid or (step + 1) % c.occupancy_update_every != 0:
             return
         if self.seeded_from_points and step < c.occupancy_warmup_steps:

@@ -199,3 +199,16 @@ def test_every_parameter_gets_a_gradient_and_state_round_trips():
     camera = look_at([0.0, 0.0, 0.0], [1.0, -0.2, 0.1])
     with torch.no_grad():
         assert torch.equal(copy.render(camera).rgb, field.render(camera).rgb)
+
+
+def test_the_feature_rate_decays_only_when_asked():
+    from representations.base import SceneInit
+    from representations.nerf.config import NerfConfig
+    from representations.nerf.field import NerfField
+
+    init = SceneInit(torch.full((3,), -1.0), torch.full((3,), 1.0))
+    small = dict(num_levels=2, log2_table_size=8, feature_num_levels=2, feature_log2_table_size=8)
+    constant = NerfField(NerfConfig(**small), init)
+    assert constant.feature_lr(0) == constant.feature_lr(5000) == constant.config.lr_feature
+    decaying = NerfField(NerfConfig(**small, lr_feature=1e-2, lr_feature_final=1e-4, lr_feature_decay_steps=100), init)
+    assert decaying.feature_lr(50) == pytest.approx(1e-3) and decaying.feature_lr(500) == pytest.approx(1e-4)
