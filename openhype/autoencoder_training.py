@@ -67,9 +67,15 @@ def collate(hierarchies: Sequence[ImageHierarchy]) -> tuple[torch.Tensor, torch.
     return torch.cat(features), torch.cat(parents), torch.cat(images)
 
 
+# `autoencoder.loss` -> the contrastive terms added to L_r
+LOSS_TERMS = {"distance_angle": ("distance", "angle"), "distance": ("distance",), "angle": ("angle",)}
+
+
 def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, parent_index: torch.Tensor,
-                     image_index: torch.Tensor, temperature: float) -> dict[str, torch.Tensor]:
-    """L_r + L_d + L_a on one batch; returns each term and their sum under "total"."""
+                     image_index: torch.Tensor, temperature: float,
+                     loss: str = "distance_angle") -> dict[str, torch.Tensor]:
+    """L_r plus the contrastive terms `loss` names (`LOSS_TERMS`: L_d + L_a by default) on one batch;
+    returns each term (all three, for the record) and the sum of the chosen ones under "total"."""
     latents, decoded = model(features)
     terms = {
         "reconstruction": losses.reconstruction_loss(decoded, features),
@@ -78,7 +84,7 @@ def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, paren
         "angle": losses.contrastive_angle_loss(latents, parent_index, image_index,
                                                temperature=temperature, c=model.curvature),
     }
-    terms["total"] = terms["reconstruction"] + terms["distance"] + terms["angle"]
+    terms["total"] = terms["reconstruction"] + sum(terms[name] for name in LOSS_TERMS[loss])
     return terms
 
 
@@ -116,7 +122,7 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
         running = 0.0
         for start in range(0, len(order), config.images_per_batch):
             batch = [hierarchies[i] for i in order[start:start + config.images_per_batch]]
-            terms = autoencoder_loss(model, *collate(batch), temperature=config.temperature)
+            terms = autoencoder_loss(model, *collate(batch), temperature=config.temperature, loss=config.loss)
             optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
             optimizer.step()
@@ -135,6 +141,15 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
     return AutoencoderTrainingResult(model, epoch_losses, best_epoch, seconds_per_epoch)
 
 
+def autoencoder_settings(config: AutoencoderConfig) -> dict[str, Any]:
+    """The settings the auto-encoder's stamp key covers: all of them, with `loss` only when it is not the
+    default (so auto-encoders trained before the key existed keep their stamps)."""
+    settings = to_dict(config)
+    if settings["loss"] == "distance_angle":
+        del settings["loss"]
+    return settings
+
+
 def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, dict[str, str]]:
     """The stamp key of the run's auto-encoder under `config`, and its inputs (the preprocess digest)."""
     preprocess = store.preprocess_stamp()
@@ -142,7 +157,7 @@ def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, di
         raise InputError(f"{store.preprocess_dir}: missing or unfinished; run `openhype preprocess SCENE "
                          f"{store.root}` first")
     inputs = {"preprocess": preprocess.digest}
-    return stamp_key(to_dict(config), inputs), inputs
+    return stamp_key(autoencoder_settings(config), inputs), inputs
 
 
 def train_run_autoencoder(store: RunStore, config: AutoencoderConfig, progress: bool = True,

@@ -86,6 +86,9 @@ class AutoencoderConfig:
     final_div_factor: float = setting(1000.0, above=0)
     pct_start: float = setting(0.05, above=0, below=1)
     seed: int = setting(0, minimum=0)
+    # which contrastive terms join the reconstruction loss: L_d + L_a (the paper), or one of them (the
+    # paper's auto-encoder loss ablation)
+    loss: Literal["distance_angle", "distance", "angle"] = "distance_angle"
 
 
 class FieldConfig:

@@ -44,3 +44,26 @@ def test_learns_the_hierarchy_of_random_trees():
     assert parent_nearer >= 0.95, parent_nearer
     assert parent_first >= 0.90, parent_first
     assert result.epoch_losses[result.best_epoch] == min(result.epoch_losses)
+
+
+@pytest.mark.parametrize("loss, terms", [("distance_angle", ("distance", "angle")), ("distance", ("distance",)),
+                                         ("angle", ("angle",))])
+def test_the_loss_setting_chooses_the_contrastive_terms(loss, terms):
+    from hyperbolic.autoencoder import AutoencoderSpec, HyperbolicAutoencoder
+    from openhype.autoencoder_training import autoencoder_loss
+
+    hierarchies = random_tree_hierarchies(2, dim=16, depth=3, seed=2)
+    torch.manual_seed(0)
+    model = HyperbolicAutoencoder(AutoencoderSpec(input_dim=16, hidden_dims=(16,), latent_dim=4, curvature=1.0))
+    values = autoencoder_loss(model, *collate(hierarchies), temperature=0.2, loss=loss)
+    expected = values["reconstruction"] + sum(values[name] for name in terms)
+    assert torch.allclose(values["total"], expected)
+
+
+def test_the_default_loss_leaves_the_autoencoder_key_as_it_was():
+    from openhype.autoencoder_training import autoencoder_settings
+    from openhype.config import to_dict
+
+    default = AutoencoderConfig()
+    assert autoencoder_settings(default) == {k: v for k, v in to_dict(default).items() if k != "loss"}
+    assert autoencoder_settings(AutoencoderConfig(loss="angle"))["loss"] == "angle"
