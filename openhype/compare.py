@@ -11,15 +11,17 @@ averaged over seeds (mean and standard deviation). Training ablations are traine
 Each finished unit of work (a field or ablation with its rows, the 2D baseline) is recorded in
 `OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the config it ran under and the
 digest of the auto-encoder it used, so a compare that is killed keeps what it finished, and running it
-again with the same settings redoes only the rest. Preprocessing and the auto-encoder are reused through
-their own stamps.
+again with the same settings redoes only the rest. Preprocessing, the auto-encoder and trained fields are
+reused through their own stamps (a unit whose record is lost re-evaluates a field that is still current).
+`prepare_run` (the shared stages of a run directory) and `run_unit` (one `Unit` of one run directory)
+are the two steps every comparative command is made of; `openhype.sweep` calls them too.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,7 @@ from openhype.errors import InputError
 from openhype.evaluation import evaluate_baseline_2d, evaluate_field
 from openhype.preprocess import preprocess
 from openhype.run_store import BASELINE_2D, RunStore
-from openhype.training import train_run_field
+from openhype.training import field_key, train_run_field
 from representations.registry import registered_fields
 
 # ablation name -> (train.target, train.feature_loss): what the field is supervised with, and how
@@ -103,9 +105,70 @@ def _check(fields: list[str], ablations: list[str]) -> None:
         raise InputError(f"--ablations: unknown {', '.join(unknown)} (choose from {', '.join(ABLATIONS)})")
 
 
-def _seed_config(config: Config, seed: int) -> Config:
+def seed_config_of(config: Config, seed: int) -> Config:
+    """The config of encoder-noise seed `seed` (the label encoder's noise draw)."""
     preprocess_config = dataclasses.replace(config.preprocess, label_noise_seed=seed)
     return dataclasses.replace(config, preprocess=preprocess_config)
+
+
+@dataclasses.dataclass(frozen=True)
+class Unit:
+    """One unit of work of a run directory: field `kind` (trained into field/KIND[-VARIANT]) or, with
+    `kind` None, the 2D baseline, evaluated under `config` with each of `aggregations`; its rows are
+    named from `label` (one per aggregation) and recorded in RUN/compare/NAME.json."""
+
+    name: str
+    config: Config
+    aggregations: tuple[str, ...] = ("softmax",)
+    kind: str | None = None
+    variant: str | None = None
+    label: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class UnitResult:
+    """The rows of a unit (row label -> metrics), whether they came from its record, and the seconds."""
+
+    rows: dict[str, dict]
+    recorded: bool
+    seconds: float
+
+
+def prepare_run(scene: Any, store: RunStore, config: Config, progress: bool = True) -> bool:
+    """The stages a run directory's units share: preprocess and the auto-encoder (each reused through its
+    stamp); writes RUN/config.yaml. The caller holds the store's lock. Returns whether both were reused."""
+    preprocessed = preprocess(scene, store, config.preprocess, progress=progress)
+    store.save_config(config)
+    autoencoder = train_run_autoencoder(store, config.autoencoder, progress=progress)
+    return preprocessed.reused and autoencoder["reused"]
+
+
+def run_unit(store: RunStore, unit: Unit, progress: bool = True) -> UnitResult:
+    """Run one unit of a prepared run directory (`prepare_run`), or take its rows from its record; the
+    caller holds the store's lock."""
+    started = time.perf_counter()
+    if unit.kind is None:
+        compute = lambda store_, config, aggregations: _baseline_rows(store_, config, aggregations, progress)
+    else:
+        compute = lambda store_, config, aggregations: _field_rows(store_, config, aggregations, unit.kind,
+                                                                   progress, unit.variant, unit.label)
+    rows, recorded = _recorded(store, unit.config, unit.name, unit.aggregations, compute)
+    return UnitResult(rows, recorded, time.perf_counter() - started)
+
+
+def compare_units(config: Config, fields: list[str], ablations: list[str], baseline: bool,
+                  encoder_dim: int) -> list[Unit]:
+    """The units of one seed's run directory, in the order of the table's rows."""
+    aggregations = ("softmax",) + tuple(AGGREGATION_ABLATIONS[a] for a in ablations if a in AGGREGATION_ABLATIONS)
+    units = []
+    for kind in fields:
+        units.append(Unit(kind, config, aggregations, kind, label=kind))
+        units += [Unit(RunStore.field_name(kind, ablation), ablation_config(config, kind, ablation, encoder_dim),
+                       ("softmax",), kind, ablation, f"{kind} ({ablation})")
+                  for ablation in ablations if ablation in SUPERVISION_ABLATIONS]
+    if baseline:
+        units.append(Unit(BASELINE_2D, config, aggregations, label="2D baseline"))
+    return units
 
 
 def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], ablations: list[str],
@@ -115,28 +178,16 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
     if seeds < 1:
         raise InputError(f"--seeds: must be at least 1, got {seeds}")
     scene = load_scene(scene_path)
-    aggregations = ("softmax",) + tuple(AGGREGATION_ABLATIONS[a] for a in ablations if a in AGGREGATION_ABLATIONS)
     per_seed: dict[str, list[dict[str, Any]]] = {}
     encoder = None
     for seed in range(seeds):
-        store, seed_config = RunStore(out / f"seed-{seed}"), _seed_config(config, seed)
+        store, seed_config = RunStore(out / f"seed-{seed}"), seed_config_of(config, seed)
         with store.lock("compare"):
-            preprocess(scene, store, seed_config.preprocess, progress=progress)
-            store.save_config(seed_config)
-            train_run_autoencoder(store, seed_config.autoencoder, progress=progress)
+            prepare_run(scene, store, seed_config, progress)
             encoder_dim = store.mask_data(splits=()).encoder_dim
             rows: dict[str, dict] = {}
-            for kind in fields:
-                rows.update(_recorded(store, seed_config, kind, aggregations,
-                                      functools.partial(_field_rows, kind=kind, progress=progress)))
-                for ablation in [a for a in ablations if a in SUPERVISION_ABLATIONS]:
-                    variant_config = ablation_config(seed_config, kind, ablation, encoder_dim)
-                    rows.update(_recorded(store, variant_config, store.field_name(kind, ablation), ("softmax",),
-                                          functools.partial(_field_rows, kind=kind, progress=progress,
-                                                            variant=ablation)))
-            if baseline:
-                rows.update(_recorded(store, seed_config, BASELINE_2D, aggregations,
-                                      functools.partial(_baseline_rows, progress=progress)))
+            for unit in compare_units(seed_config, fields, ablations, baseline, encoder_dim):
+                rows.update(run_unit(store, unit, progress).rows)
         encoder = store.mask_data(splits=()).encoder_name
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
@@ -162,29 +213,35 @@ def _baseline_rows(store: RunStore, config: Config, aggregations: tuple[str, ...
 
 
 def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], kind: str, progress: bool,
-                variant: str | None = None) -> dict[str, dict]:
-    """Train field `kind` (or its ablation `variant`) and evaluate it: one row per aggregation. The unit's
-    record is stale here, so a finished field of other settings is replaced (`force`)."""
-    train_run_field(store, config, kind, variant=variant, progress=progress, force=True)
-    base = kind if variant is None else f"{kind} ({variant})"
-    return {_row_label(base, name): {**row_metrics(results), "paper": paper_row(config, variant, name)}
-            for name, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
+                variant: str | None = None, label: str = "") -> dict[str, dict]:
+    """Train field `kind` (or its variant `variant`) and evaluate it: one row per aggregation. A field
+    finished under these very settings is reused (units that differ only in query settings share it);
+    one of other settings is replaced (`force`)."""
+    name = store.field_name(kind, variant)
+    key, _ = field_key(store, config, kind)
+    stamp = store.field_stamp(name)
+    current = stamp is not None and stamp.key == key and stamp.info.get("steps") == config.train.steps
+    train_run_field(store, config, kind, variant=variant, progress=progress, force=not current)
+    ablation = variant if variant in SUPERVISION_ABLATIONS else None
+    return {_row_label(label or name, aggregation): {**row_metrics(results),
+                                                     "paper": paper_row(config, ablation, aggregation)}
+            for aggregation, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
 
 
 def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[str, ...],
-              compute: Callable[[RunStore, Config, tuple[str, ...]], dict[str, dict]]) -> dict[str, dict]:
-    """The rows of one unit of work: recorded ones when its record was written under the same config,
-    aggregations and auto-encoder (whose stamp covers the preprocessed masks), else
-    `compute(store, config, aggregations)` now, and recorded."""
+              compute: Callable[[RunStore, Config, tuple[str, ...]], dict[str, dict]]) -> tuple[dict[str, dict], bool]:
+    """The rows of one unit of work and whether they were recorded: recorded ones when its record was
+    written under the same config, aggregations and auto-encoder (whose stamp covers the preprocessed
+    masks), else `compute(store, config, aggregations)` now, and recorded."""
     autoencoder = store.autoencoder_stamp()
     key = {"config": json.loads(json.dumps(to_dict(config), default=str)), "aggregations": list(aggregations),
            "autoencoder": autoencoder.digest if autoencoder else None}
     recorded = store.compare_record(unit)
     if recorded is not None and recorded.get("key") == key and isinstance(recorded.get("rows"), dict):
-        return dict(recorded["rows"])
+        return dict(recorded["rows"]), True
     rows = compute(store, config, aggregations)
     store.save_compare_record(unit, {"key": key, "rows": rows})
-    return dict(rows)
+    return dict(rows), False
 
 
 def _mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:

@@ -34,8 +34,9 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
     assert (out / "seed-0" / "field" / "nerf-hyperbolic" / "field.pt").exists()
 
     # a second run with the same settings reuses every recorded unit; a lost record redoes only its unit
-    fields = sorted((out / "seed-0" / "field").glob("*/field.pt"))
-    written = {path: path.stat().st_mtime_ns for path in fields}
+    # (re-evaluating its field, which its stamp says is current)
+    fields = sorted((out / "seed-0" / "field").glob("*/field.pt")) + [out / "seed-1/field/nerf-hyperbolic/field.pt"]
+    written = {path: path.stat().st_mtime_ns for path in fields}  # the lost record's field is still current
     (out / "seed-1" / "compare" / "nerf-hyperbolic.json").unlink()
     assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,hyperbolic,clip",
                  "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
