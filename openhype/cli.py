@@ -25,6 +25,7 @@ VERBS: dict[str, str] = {
     "render": "openhype.verbs.render",
     "export": "openhype.verbs.export",
     "compare": "openhype.verbs.compare",
+    "sweep": "openhype.verbs.sweep",
     "demo": "openhype.verbs.demo",
 }
 

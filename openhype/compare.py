@@ -192,7 +192,7 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
     table = {"scene": str(scene_path), "seeds": seeds, "encoder": encoder,
-             "rows": [{"name": name, "paper": values[0].get("paper", ""), **_mean_std(values)}
+             "rows": [{"name": name, "paper": values[0].get("paper", ""), **mean_std(values)}
                       for name, values in per_seed.items()],
              "per_seed": per_seed}
     atomic.write_json(out / "compare.json", table)
@@ -244,7 +244,8 @@ def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[st
     return dict(rows), False
 
 
-def _mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:
+def mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:
+    """metric -> {"mean", "std"} (population std) over rows of `row_metrics`, None where no row has it."""
     summary = {}
     for metric in METRICS:
         numbers = [v[metric] for v in values if v.get(metric) is not None]

@@ -21,5 +21,5 @@ if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[clip,sam,dev]"
+.venv/bin/python -m pip install -q -e ".[clip,sam,dev,ray]"
 echo "OpenHype is set up in .venv (try: .venv/bin/openhype --help)"

@@ -27,7 +27,7 @@ OPENHYPE_LAYERS = {
     "openhype.protocol": 2, "openhype.evaluation": 2, "openhype.evaluation3d": 2, "openhype.export": 2,
     "openhype.pictures": 2,
     # 3..5
-    "openhype.compare": 3, "openhype.verbs": 4, "openhype.cli": 5,
+    "openhype.compare": 3, "openhype.sweep": 3, "openhype.verbs": 4, "openhype.cli": 5,
 }
 LAYER_NAMES = ["storage/config", "stages", "evaluation/export/pictures", "compare", "verbs", "cli"]
 
