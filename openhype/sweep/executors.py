@@ -7,8 +7,9 @@ every chain with `tasks.run_task`, tells `progress` of each finished one, and re
 it takes step t's result as an argument, so Ray schedules it only then), so no two steps write one run
 directory at once and no unit starts before its shared stages; chains run side by side on Ray, one CPU
 per step. The local Ray this command starts has `workers` CPUs (at most that many steps at once); on a
-cluster (`--ray-address`) Ray's scheduler decides, and openhype must be importable by its workers. The
-first failing step stops the sweep; the others are cancelled, finished units stay recorded.
+cluster (`--ray-address`) Ray's scheduler decides, openhype must be importable by its workers, and a
+cluster with token authentication needs RAY_AUTH_MODE=token (and its token) here. The first failing
+step stops the sweep; the others are cancelled, finished units stay recorded.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class RayExecutor:
                 c, t = where[done[0]]
                 try:
                     results[c][t] = ray.get(done[0])
-                except ray.exceptions.RayTaskError as error:
+                except ray.exceptions.RayError as error:  # a task's exception, or a worker lost
                     cause = getattr(error, "cause", None)
                     if isinstance(cause, InputError):
                         raise InputError(str(cause)) from None
@@ -143,8 +144,11 @@ def open_executor(kind: str, ray_address: str | None = None, workers: int | None
         else:
             ray.init(address=ray_address, **options)
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as error:
+        # a cluster started with token authentication (Ray's default) refuses a client without its token
+        hint = "; a cluster with token authentication needs RAY_AUTH_MODE=token here (and its token)" \
+            if ray_address is not None and "RAY_AUTH_MODE" not in os.environ else ""
         raise InputError(f"--ray-address {ray_address or '(local)'}: Ray did not start or connect "
-                         f"({' '.join(str(error).split())[:200]})") from None
+                         f"({' '.join(str(error).split())[:200]}){hint}") from None
     try:
         yield RayExecutor(ray, workers if ray_address is None else int(ray.cluster_resources().get("CPU", 1)))
     finally:

@@ -71,6 +71,9 @@ def test_ray_gives_the_records_of_the_serial_sweep(serial, tiny_scene, tmp_path,
     assert "sweep: 4/4 units done, 0 running, 0 queued" in err and "left" in err
     mine, theirs = records(out), records(serial)
     assert mine.keys() == theirs.keys() and len(mine) == 4
+    for run in {Path(name).parents[1] for name in mine}:  # each auto-encoder trained once, before its units
+        digest = json.loads((out / run / "autoencoder" / "stamp.json").read_text())["digest"]
+        assert [r["key"]["autoencoder"] for name, r in mine.items() if Path(name).parents[1] == run] == [digest] * 2
     for name in mine:
         assert mine[name]["key"]["config"] == theirs[name]["key"]["config"]
         assert quality(mine[name]["rows"]) == quality(theirs[name]["rows"]), name
