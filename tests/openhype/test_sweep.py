@@ -208,3 +208,26 @@ def test_scenes_that_do_not_exist_are_bad_input(tiny_scene, tmp_path, capsys, sc
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and expected in err, err
     assert not out.exists()
+
+
+def test_the_table_is_the_mean_and_std_over_seeds_and_scenes(tiny_scene, tmp_path):
+    from openhype.config import Config, to_dict
+    from openhype.sweep.grid import grid_axes, grid_settings
+    from openhype.sweep.plan import plan_sweep
+    from openhype.sweep.report import sweep_markdown, sweep_table
+    from openhype.sweep.tasks import TaskResult
+
+    base, axes = Config(), grid_axes("steps", [])
+    settings = grid_settings(to_dict(base), axes)
+    scenes = [("a", tiny_scene), ("b", tiny_scene)]
+    chains = plan_sweep(scenes, settings, base, ["splat"], 2, tmp_path)
+    assert len(chains) == 4 and all(len(chain.units) == 3 for chain in chains)
+    metrics = lambda value: {"object_miou": value, "object_acc": 2 * value, "part_miou": None}
+    results = [[TaskResult({}, False, 1.0)] + [TaskResult({"splat": metrics(10.0 * (c + 1) + t)}, False, 1.0)
+                                               for t in range(3)] for c in range(len(chains))]
+    table = sweep_table(scenes, 2, ["splat"], "steps", axes, settings, chains, results, tmp_path, "enc")
+    first = table["settings"][0]  # query.steps=10 in chains 0..3: 10, 20, 30, 40
+    assert first["units"] == 4 and first["object_miou"] == {"mean": 25.0, "std": pytest.approx(11.18, abs=0.01)}
+    assert first["object_acc"]["mean"] == 50.0 and first["part_miou"] is None
+    assert {u["scene"] for u in table["units"]} == {"a", "b"} and {u["seed"] for u in table["units"]} == {0, 1}
+    assert "| 10 | 25.0 ± 11.2 | 50.0 ± 22.4 | – |" in sweep_markdown(table)
