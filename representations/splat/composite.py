@@ -317,7 +317,7 @@ class _Composite(torch.autograd.Function):
     image (H*W, C), alpha (H*W,), for a fixed pair list."""
 
     @staticmethod
-    def forward(ctx, colors, means2d, conics, opacities, pairs):
+    def forward(ctx, colors, means2d, conics, opacities, pairs, geometry_channels):
         n_gauss = colors.shape[0]
         n_pixels = pairs["n_pixels"]
         matrix = _csr(pairs["crow"], pairs["rank"], pairs["weight"].to(colors.dtype), (n_pixels, n_gauss))
@@ -325,6 +325,7 @@ class _Composite(torch.autograd.Function):
         alpha = 1.0 - pairs["final_transmittance"].to(colors.dtype)
         ctx.pairs = pairs
         ctx.matrix = matrix
+        ctx.geometry_channels = geometry_channels
         ctx.save_for_backward(colors, means2d, conics, opacities)
         return image, alpha
 
@@ -338,17 +339,21 @@ class _Composite(torch.autograd.Function):
         grad_alpha = grad_alpha if grad_alpha is not None else colors.new_zeros(n_pixels)
         if pairs["pix"].numel() == 0:
             zeros = torch.zeros_like
-            return zeros(colors), zeros(means2d), zeros(conics), zeros(opacities), None
+            return zeros(colors), zeros(means2d), zeros(conics), zeros(opacities), None, None
 
         # d image / d colour_g = sum over g's pairs of weight * grad at the pixel.
         transposed = _csr(pairs["t_crow"], pairs["t_pix"], pairs["t_weight"].to(dtype), (n_gauss, n_pixels))
         grad_colors = transposed @ grad_image
-        # q_k = <grad at pixel of pair k, colour of its Gaussian>, as one sampled product.
+        # q_k = <grad at pixel of pair k, colour of its Gaussian>, as one sampled product, over the channels
+        # that may move the geometry (all of them unless `geometry_channels` says otherwise).
+        geometry = ctx.geometry_channels
+        if geometry is not None:
+            grad_image, colors = grad_image[:, geometry].contiguous(), colors[:, geometry]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             q = torch.sparse.sampled_addmm(matrix, grad_image, colors.T, beta=0.0).values()
         grad_pair_alpha = _take(_grad_pair_alpha(pairs, q, grad_alpha, dtype), pairs["t_to_pm"])
-        return (grad_colors, *_grad_gaussians(pairs, grad_pair_alpha, means2d, conics, opacities), None)
+        return (grad_colors, *_grad_gaussians(pairs, grad_pair_alpha, means2d, conics, opacities), None, None)
 
 
 def _grad_pair_alpha(pairs: dict, q: torch.Tensor, grad_alpha: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -403,17 +408,19 @@ def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, means2d: torch.T
 
 def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, depths: torch.Tensor, radii: torch.Tensor,
-              width: int, height: int) -> tuple[torch.Tensor, torch.Tensor, dict]:
+              width: int, height: int, geometry_channels: torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Alpha-composite N projected Gaussians front to back.
 
     means2d (N, 2), conics (N, 3), opacities (N,), colors (N, C), depths (N,), radii (N, 2) ->
     image (H, W, C), alpha (H, W), pair statistics. Differentiable w.r.t. means2d, conics,
     opacities and colors (depths only order the Gaussians; give depth as a colour channel to
-    render it).
+    render it). `geometry_channels` (long indices into C): only these channels' gradients reach the
+    geometry (means2d, conics, opacities); the others move only their colours (None: all channels).
     """
     pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(),
                             radii, width, height)
     order = pairs["order"]
     image, alpha = _Composite.apply(_take(colors, order), _take(means2d, order), _take(conics, order),
-                                   _take(opacities, order), pairs)
+                                   _take(opacities, order), pairs, geometry_channels)
     return image.reshape(height, width, -1), alpha.reshape(height, width), {"n_pairs": int(pairs["pix"].numel())}

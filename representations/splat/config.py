@@ -49,6 +49,9 @@ class SplatConfig:
     # The feature targets are tangent vectors of norm ~11 (the boundary radius), ~20x the scale of
     # colours: 2.5e-3 (LangSplat's rate for unit-scale features) left the feature loss at 36 after 400
     # demo steps, 2.5e-2 at 19.7 and 6e-2 at 19.1, with a lower RGB loss too (measured on the demo scene).
+    # Whether the feature loss may move the geometry (means, scales, opacities); False composites the
+    # features with the geometry detached, as the paper's language field detaches positions.
+    features_move_geometry: bool = True
     lr_features: float = setting(5e-2, minimum=0)
     # The feature rate decays exponentially to `lr_features_final` over `lr_features_decay_steps` (None:
     # no decay). With a constant rate Adam keeps each Gaussian's feature moving by about the rate every

@@ -57,7 +57,8 @@ class SplatField(SceneField):
         image, alpha, depth, meta = rasterize(
             g["means"], g["quats"], torch.exp(g["log_scales"]), torch.sigmoid(g["opacity_logits"]),
             channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
-            camera.width, camera.height, backend=self.config.backend)
+            camera.width, camera.height, backend=self.config.backend,
+            geometry_channels=None if self.config.features_move_geometry else 3)
         background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
         rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
         expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))

@@ -54,33 +54,51 @@ def _use_gsplat(backend: str, device: torch.device) -> bool:
 
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
-              *, backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+              *, backend: str = "auto", geometry_channels: int | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
     """Render one image.
 
     means (N, 3), quats (N, 4), scales (N, 3), opacities (N,), colors (N, C), viewmat (4, 4),
     K (3, 3) -> image (H, W, C), alpha (H, W), depth (H, W) (accumulated camera z, i.e. the
     alpha-weighted sum; divide by alpha for the expected depth), meta with means2d (N, 2) (keep its
-    gradient for densification), radii (N, 2), depths (N,), width, height.
+    gradient for densification), radii (N, 2), depths (N,), width, height. With `geometry_channels`
+    = G, only the first G colour channels (and depth) move the geometry; the others (features) are
+    composited with the geometry detached, as the paper's language field detaches positions.
     """
     _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
     width, height = int(width), int(height)
+    if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
+        raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
     if _use_gsplat(backend, means.device):
-        return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height)
+        return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height,
+                                 geometry_channels)
     projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
     channels = torch.cat([colors, projected["depths"][:, None].to(colors.dtype)], dim=-1)
+    moving = None
+    if geometry_channels is not None:  # the first G colours and the depth channel (last)
+        moving = torch.cat([torch.arange(geometry_channels, device=colors.device),
+                            torch.tensor([channels.shape[1] - 1], device=colors.device)])
     image, alpha, stats = composite(projected["means2d"], projected["conics"], opacities, channels,
-                                    projected["depths"], projected["radii"], width, height)
+                                    projected["depths"], projected["radii"], width, height, moving)
     meta = {**projected, **stats, "width": width, "height": height}
     return image[..., :-1], alpha, image[..., -1], meta
 
 
-def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height):
+def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height, geometry_channels=None):
     import gsplat
 
-    image, alphas, meta = gsplat.rasterization(
-        means, quats, scales, opacities, colors, viewmats=viewmat[None], Ks=K[None],
-        width=width, height=height, near_plane=NEAR_PLANE, eps2d=EPS2D, packed=False,
-        render_mode="RGB+D", rasterize_mode="classic", radius_clip=0.0)
+    def call(means, quats, scales, opacities, colors):
+        return gsplat.rasterization(means, quats, scales, opacities, colors, viewmats=viewmat[None], Ks=K[None],
+                                    width=width, height=height, near_plane=NEAR_PLANE, eps2d=EPS2D, packed=False,
+                                    render_mode="RGB+D", rasterize_mode="classic", radius_clip=0.0)
+
+    if geometry_channels is None or geometry_channels == colors.shape[1]:
+        image, alphas, meta = call(means, quats, scales, opacities, colors)
+    else:  # the features again with the geometry detached (gsplat has no per-channel switch)
+        image, alphas, meta = call(means, quats, scales, opacities, colors[:, :geometry_channels])
+        detached, _, _ = call(means.detach(), quats.detach(), scales.detach(), opacities.detach(),
+                              colors[:, geometry_channels:])
+        image = torch.cat([image[..., :-1], detached[..., :-1], image[..., -1:]], dim=-1)
     radii = meta["radii"][0]
     if radii.ndim == 1:  # older gsplat: one radius per Gaussian
         radii = radii[:, None].expand(-1, 2)

@@ -182,3 +182,26 @@ def test_device_generic_torch_path_equals_numpy_path(monkeypatch):
     generic = render_and_grads()
     for a, b in zip(fast[0] + list(fast[1]), generic[0] + list(generic[1])):
         assert torch.equal(a, b)
+
+
+def test_feature_channels_can_leave_the_geometry_alone():
+    # with geometry_channels = 3, the geometry's gradient is that of the first three channels (and depth)
+    # alone, and every channel's colour gradient is unchanged
+    viewmat, K = camera(torch.float64)
+    params = random_scene(5, channels=6, dtype=torch.float64)
+    weights = torch.rand(HEIGHT, WIDTH, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+
+    def gradients(colors_used, geometry_channels, weight):
+        means, quats, scales, opacities, colors = (p.detach().clone().requires_grad_() for p in params)
+        image, alpha, depth, _ = rasterize(means, quats, scales, opacities, colors[:, :colors_used], viewmat, K, WIDTH,
+                                           HEIGHT, geometry_channels=geometry_channels)
+        ((image * weight[..., :colors_used]).sum() + alpha.sum() + depth.sum()).backward()
+        return means.grad, quats.grad, scales.grad, opacities.grad, colors.grad
+
+    detached = gradients(6, 3, weights)
+    rgb_only = gradients(3, None, weights)
+    full = gradients(6, None, weights)
+    for a, b in zip(detached[:4], rgb_only[:4]):
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(detached[4], full[4])
+    assert not torch.allclose(full[0], rgb_only[0])  # the features did move the means before
