@@ -57,8 +57,11 @@ def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[
     check_step(step, engine.config.steps)
     if step is None:
         return engine.relevancies(view.decoded, prompts)[:, :, 0]
-    steps = engine.step_relevancies(view.decoded, prompts)  # (M, N, 1, T), finest first
-    return steps[:, :, 0, step - 1]
+    # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
+    decoded = view.decoded
+    one_step = DecodedView(decoded.height, decoded.width, decoded.decoded[:, step - 1:step],
+                           decoded.canonical[:, step - 1:step], decoded.timings)
+    return engine.step_relevancies(one_step, prompts)[:, :, 0, 0]
 
 
 def normalised(relevancy: torch.Tensor) -> torch.Tensor:

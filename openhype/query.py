@@ -32,6 +32,9 @@ from openhype.errors import InputError
 from openhype.run_store import RunStore
 from representations.base import Camera, SceneField
 
+_CPU_SIMILARITY_ROWS = 2048  # rows of decoded features converted to float32 at a time on the CPU
+_SIMILARITY_ROWS = 65536  # ... and on a GPU, where fewer, larger products are faster
+
 
 def _softmax_weighted(relevancy: torch.Tensor) -> torch.Tensor:
     return (torch.softmax(relevancy, dim=-1) * relevancy).sum(-1)
@@ -143,7 +146,16 @@ class QueryEngine:
         decoded features serves every prompt (converting them from float16 dominates)."""
         texts = self.text_features(prompts)  # (M, F)
         flat = view.decoded.reshape(-1, view.decoded.shape[-1])  # (H*W*T, F)
-        similarity = torch.cat([chunk.float() @ texts.T for chunk in flat.split(65536)])  # (H*W*T, M)
+        similarity = torch.empty(flat.shape[0], len(prompts), dtype=torch.float32, device=flat.device)
+        # On the CPU the float32 copy of a chunk is reused and small enough to stay in cache: measured 0.4 s
+        # instead of 2.4 s for 115k Gaussians x 20 steps x 384 (1 thread); the same numbers either way.
+        rows = _CPU_SIMILARITY_ROWS if flat.device.type == "cpu" else _SIMILARITY_ROWS
+        buffer = torch.empty(min(rows, flat.shape[0]), flat.shape[1], dtype=torch.float32, device=flat.device)
+        for start in range(0, flat.shape[0], rows):
+            chunk = flat[start:start + rows]
+            converted = buffer[:len(chunk)]
+            converted.copy_(chunk)
+            torch.mm(converted, texts.T, out=similarity[start:start + len(chunk)])
         return similarity.reshape(view.height * view.width, -1, len(prompts))
 
     def _as_maps(self, values: torch.Tensor, view: DecodedView) -> torch.Tensor:
