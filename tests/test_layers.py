@@ -25,7 +25,7 @@ OPENHYPE_LAYERS = {
     "openhype.gaussian_query": 1,
     # 2: what is made from trained runs
     "openhype.protocol": 2, "openhype.evaluation": 2, "openhype.evaluation3d": 2, "openhype.export": 2,
-    "openhype.pictures": 2,
+    "openhype.pictures": 2, "openhype.hierarchy_walk": 2, "openhype.viewer": 2,
     # 3..5
     "openhype.compare": 3, "openhype.verbs": 4, "openhype.cli": 5,
 }

@@ -9,6 +9,10 @@ same way, and OUT.ply is a 3DGS PLY that splat viewers open, coloured by the rel
 `relevancy` property; --select keeps only the Gaussians above --threshold (the protocol's normalisation:
 min-max, x2 - 1, clipped; default query.threshold); --step K scores one geodesic step (1 = finest, at the
 boundary) instead of the aggregate.
+
+--pixel X,Y (column, row of test view K) lists that pixel's hierarchy instead: its geodesic is walked to
+the origin and, for each step (1 = finest, at the boundary .. T = coarsest), the radius and the phrases
+that score highest: PROMPT, the --phrases and, for a synthetic scene, every object and part label.
 """
 
 from __future__ import annotations
@@ -30,6 +34,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --select: normalised relevancy to keep (default: config query.threshold)")
     parser.add_argument("--step", type=int, default=None,
                         help="score geodesic step K (1 = finest) instead of the aggregate")
+    parser.add_argument("--pixel", metavar="X,Y", help="list the hierarchy of pixel (column X, row Y) of the view")
+    parser.add_argument("--phrases", metavar="TEXT", default="",
+                        help='with --pixel: more phrases to score, comma-separated ("seat, backrest")')
+
+
+def parse_pixel(text: str) -> tuple[int, int]:
+    """"X,Y" -> (column, row)."""
+    from openhype.errors import InputError
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except ValueError:
+        raise InputError(f"--pixel {text!r}: expected X,Y (column,row), e.g. --pixel 24,18") from None
 
 
 def run(args: argparse.Namespace) -> None:
@@ -44,6 +64,12 @@ def run(args: argparse.Namespace) -> None:
         raise InputError("--select and --threshold go with --gaussians")
     if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
         raise InputError(f"--threshold: {args.threshold} is not in 0..1")
+    if args.phrases and args.pixel is None:
+        raise InputError("--phrases goes with --pixel")
+    if args.pixel is not None:
+        pixel = parse_pixel(args.pixel)
+        if args.gaussians or args.step is not None or args.out:
+            raise InputError("--pixel lists every geodesic step of one pixel; it takes no --gaussians, --step or --out")
     if args.gaussians:
         from openhype.export import ply_path
 
@@ -52,6 +78,9 @@ def run(args: argparse.Namespace) -> None:
     kind = chosen_kind(args, config)
     if args.gaussians:
         query_gaussians(args, store, config, kind)
+        return
+    if args.pixel is not None:
+        query_pixel(args, store, config, kind, pixel)
         return
     frame = test_frame(store, args.view)
     import numpy as np
@@ -103,3 +132,37 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     print(f"query: '{args.prompt}' on {view.count} Gaussians ({what}) in {seconds:.2f} s (decoding "
           f"{view.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
           f"wrote {written} Gaussians to {args.gaussians}")
+
+
+def query_pixel(args: argparse.Namespace, store, config, kind: str, pixel: tuple[int, int]) -> None:
+    import torch
+
+    from openhype.errors import InputError
+    from openhype.hierarchy_walk import chain, lines, scene_phrases, split_phrases, walk
+    from openhype.query import engine_for, renders_language
+    from openhype.verbs.common import test_frame
+
+    frame = test_frame(store, args.view)
+    camera, (column, row) = frame.camera, pixel
+    if not (0 <= column < camera.width and 0 <= row < camera.height):
+        raise InputError(f"--pixel {column},{row}: test view {args.view} is {camera.width}x{camera.height} "
+                         f"(columns 0..{camera.width - 1}, rows 0..{camera.height - 1})")
+    if renders_language(store, kind):
+        raise InputError(f"--pixel: the {kind} field renders encoder features; it has no geodesic to walk")
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    scene = store.scene()
+    phrases = scene_phrases(scene, [args.prompt, *split_phrases(args.phrases)])
+    with torch.no_grad():
+        tangent = field.render(camera, pixels=torch.tensor([row * camera.width + column])).feature[0]
+    steps = walk(engine, tangent, phrases)
+    print(f"query: hierarchy of pixel ({column}, {row}) of test view {args.view} ({frame.name}) over "
+          f"{len(phrases)} phrases; step 1 = finest (boundary) .. {len(steps)} = coarsest (origin)")
+    for line in lines(steps):
+        print(f"  {line}")
+    print(f"  fine -> coarse: {chain(steps)}")
+    if scene.synthetic is not None:
+        objects, parts = scene.synthetic.load_ids(frame)
+        truth = [scene.synthetic.part(int(parts[row, column])).label] if parts[row, column] else []
+        truth += [scene.synthetic.object(int(objects[row, column])).label] if objects[row, column] else []
+        print(f"  ground truth: {' -> '.join(truth) if truth else 'the room (no object)'}")
