@@ -97,9 +97,9 @@ def lines(steps: list[HierarchyStep]) -> list[str]:
             for s in steps]
 
 
-def markdown(steps: list[HierarchyStep], title: str) -> str:
-    """The hierarchy as a markdown table (for a GUI panel)."""
+def markdown(steps: list[HierarchyStep], title: str, top: int | None = None) -> str:
+    """The hierarchy as a markdown table (for a GUI panel), with the `top` best phrases of each step."""
     rows = [f"**{title}**", "", f"{chain(steps)}", "", "| step | r | best phrases |", "|---:|---:|---|"]
-    rows += [f"| {s.step} | {s.radius:.2f} | " + "; ".join(f"{name} {value:.2f}" for name, value in s.top) + " |"
-             for s in steps]
+    rows += [f"| {s.step} | {s.radius:.2f} | " + "; ".join(f"{name} {value:.2f}" for name, value in s.top[:top])
+             + " |" for s in steps]
     return "\n".join(rows)
