@@ -24,6 +24,7 @@ VERBS: dict[str, str] = {
     "query": "openhype.verbs.query",
     "render": "openhype.verbs.render",
     "export": "openhype.verbs.export",
+    "view": "openhype.verbs.view",
     "compare": "openhype.verbs.compare",
     "demo": "openhype.verbs.demo",
 }

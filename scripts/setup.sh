@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# open3d's import needs libusb; libgl/libglib are needed by some wheels' shared objects.
-packages=(libusb-1.0-0 libgomp1)
+# open3d's import needs libusb; libgl/libglib are needed by some wheels' shared objects; the viewer's
+# browser tests drive Debian's chromium through Playwright (which is never allowed to download a browser).
+packages=(libusb-1.0-0 libgomp1 chromium)
 missing=()
 for package in "${packages[@]}"; do
   dpkg -s "$package" >/dev/null 2>&1 || missing+=("$package")

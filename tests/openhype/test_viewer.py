@@ -1,0 +1,181 @@
+"""`openhype view` in a real browser: Debian's chromium, headless, driven by Playwright.
+
+Each test starts the viewer on a free local port on the tiny run, opens the page, works its GUI with the
+keyboard and the mouse as a user would, and reads back both what the server holds (its GUI handles and
+the Gaussian colours it sent) and what the browser drew (screenshots).
+"""
+
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from openhype.cli import main
+from openhype.config import load_config
+from openhype.gaussian_query import gaussian_relevancies
+from openhype.run_store import RunStore
+from openhype.viewer.app import load_viewer
+from openhype.viewer.browser import chromium_page, control, set_slider, settled_screenshot, type_into, wait_until
+from openhype.viewer.splats import coloured
+
+ROOT = Path(__file__).resolve().parents[2]
+MAP_WIDTH = 40  # the current view's map: small, so the background decoding stays short in tests
+VIEWPORT = (900, 600)  # software WebGL draws every pixel on the CPU
+
+
+@pytest.fixture
+def viewer(tiny_run):
+    lines = []
+    viewer = load_viewer(RunStore(tiny_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+                         log=lines.append)
+    viewer.lines = lines
+    yield viewer
+    viewer.stop()
+
+
+def _canvas_shot(page) -> np.ndarray:
+    """(h, w, 3) int16: the drawn scene below the toast and left of the GUI panel."""
+    shot = settled_screenshot(page)
+    return shot[160:, : int(shot.shape[1] * 0.6)].astype(np.int16)
+
+
+def _sent_colours(viewer) -> np.ndarray:
+    return np.array(viewer.splats.rgbs, copy=True)
+
+
+def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
+    rgb = _sent_colours(viewer)
+    np.testing.assert_allclose(rgb / 255.0, viewer.scores.rgbs, atol=1 / 255 + 1e-6)  # no prompt yet: RGB
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        type_into(page, "Prompt", "red chair")
+        assert wait_until(lambda: viewer.prompt.value == "red chair")
+        assert viewer.wait_idle(30)
+        prompted = _sent_colours(viewer)
+        assert (np.abs(prompted.astype(int) - rgb).max(axis=1) > 2).mean() > 0.5  # most Gaussians changed
+        assert "red chair" in viewer.status.content
+
+        control(page, "Aggregate").click()
+        assert wait_until(lambda: viewer.aggregate.value is False)
+        shots, colours = {}, {}
+        for step in (2, 18):
+            set_slider(page, "Granularity", step)
+            assert wait_until(lambda step=step: viewer.granularity.value == step), viewer.granularity.value
+            assert viewer.wait_idle(30)
+            colours[step] = _sent_colours(viewer)
+            shots[step] = _canvas_shot(page)
+            expected = coloured(viewer.scores.rgbs, gaussian_relevancies(viewer.engine, viewer.scores.view,
+                                                                         ["red chair"], step)[0].numpy(), "both")
+            assert np.abs(colours[step] / 255.0 - expected).max() <= 1 / 255 + 1e-6
+        assert not np.array_equal(colours[2], colours[18])
+        changed = np.abs(shots[2] - shots[18]).max(axis=2) > 8
+        assert changed.mean() > 0.02, f"only {changed.mean():.2%} of the scene's pixels changed"
+    seconds = [s for kind, s, _ in viewer.timings if kind == "colours"]
+    assert seconds and max(seconds) < 1.0, seconds
+    assert any("recoloured" in line for line in viewer.lines)
+
+
+def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(viewer):
+    steps = load_config().query.steps
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        type_into(page, "Prompt", "table")
+        box = control(page, "Show")
+        box.click()
+        page.get_by_role("option", name="relevancy", exact=True).click()
+        assert wait_until(lambda: viewer.show.value == "relevancy")
+        assert viewer.wait_idle(30)
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["table"])[0].numpy()
+        expected = coloured(viewer.scores.rgbs, relevancy, "relevancy")
+        assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
+
+        viewport = page.viewport_size
+        page.mouse.click(viewport["width"] * 0.3, viewport["height"] * 0.55)
+        assert wait_until(lambda: viewer.last_hierarchy is not None, timeout=30)
+        hierarchy = viewer.last_hierarchy
+        assert [s.step for s in hierarchy] == list(range(1, steps + 1))
+        assert [s.radius for s in hierarchy] == sorted((s.radius for s in hierarchy), reverse=True)
+        assert "step 1 = finest" in viewer.hierarchy.content and hierarchy[0].top[0][0] in viewer.hierarchy.content
+        page.get_by_text("step 1 = finest").wait_for(timeout=30_000)  # the browser shows it too
+        assert viewer.wait_idle(60)
+        assert any(kind == "map" for kind, _, _ in viewer.timings)  # the current view's map was made
+        assert viewer.view_image.image.shape[1] == MAP_WIDTH
+
+
+def test_the_nerf_viewer_renders_the_browser_camera_on_the_server(tiny_run):
+    viewer = load_viewer(RunStore(tiny_run), load_config(), "nerf", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+                         log=lambda line: None)
+    try:
+        assert viewer.splats is None
+        with chromium_page(viewer.url, *VIEWPORT) as page:
+            type_into(page, "Prompt", "red chair")
+            assert wait_until(lambda: any(kind == "map" for kind, _, _ in viewer.timings), timeout=45)
+            assert viewer.wait_idle(45)
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+            assert shot[200:, :500].std() > 5  # the background image arrived: not a blank canvas
+    finally:
+        viewer.stop()
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_the_view_command_prints_its_url_serves_the_page_and_stops_on_ctrl_c(tiny_run):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen([sys.executable, "-m", "openhype.cli", "view", str(tiny_run), "--port", "0",
+                                "--field", "splat"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=env, cwd=ROOT)
+    try:
+        url, deadline = None, time.monotonic() + 50
+        printed = []
+        while url is None and time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line:
+                break
+            printed.append(line)
+            if line.startswith("view: ") and " at http://" in line:
+                url = line.split(" at ")[1].split()[0]
+        assert url, "".join(printed)
+        assert any("a prompt change costs" in line for line in printed)
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert response.status == 200 and b"<html" in response.read().lower()
+        process.send_signal(signal.SIGINT)
+        rest, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, rest
+        assert "view: stopped" in rest
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_bad_view_input_exits_2_with_one_line(tiny_run, run_copy, tmp_path, capsys):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(tiny_run), "--port", str(port)]) == 2
+        err = capsys.readouterr().err
+        assert "in use" in err and str(port) in err and len(err.strip().splitlines()) == 1
+    shutil.rmtree(run_copy / "field" / "nerf")
+    cases = [(["view", str(run_copy), "--field", "nerf", "--port", str(_free_port())], "no trained field"),
+             (["view", str(tmp_path / "missing"), "--port", str(_free_port())], "no such run directory"),
+             (["view", str(tiny_run), "--port", "70000"], "not a port number"),
+             (["view", str(tiny_run), "--map-width", "4"], "--map-width")]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
