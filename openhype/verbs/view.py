@@ -6,9 +6,9 @@ server for the browser's camera. The train (grey) and test (orange) cameras are 
 
 GUI: Prompt (text query), Granularity (geodesic step: 1 = finest, at the boundary .. T = coarsest, near
 the origin), Aggregate (the softmax aggregate over every step instead), Show (RGB | relevancy | both),
-Phrases (more phrases for the hierarchy). The relevancy map of the current view is computed in the
-background; clicking a point lists its hierarchy from fine to coarse (the scene's labels for a synthetic
-scene, plus the Prompt and the Phrases). Ctrl-C stops the server.
+Phrases (more phrases for the hierarchy), Cameras (the frustums on or off). The relevancy map of the
+current view is computed in the background; clicking a point lists its hierarchy from fine to coarse (the
+scene's labels for a synthetic scene, plus the Prompt and the Phrases). Ctrl-C stops the server.
 """
 
 from __future__ import annotations

@@ -321,6 +321,7 @@ class Viewer:
         if not phrases:
             self.hierarchy.content = "*Type a prompt (or phrases) to name the levels of a clicked point.*"
             return
+        self.encoder.prepare(*phrases)  # embedded here, under the lock, not inside walk
         steps = walk(self.engine, tangent, phrases)
         self.last_hierarchy = steps
         title = f"Pixel ({column}, {row}) of the view at {camera.width}x{camera.height}, step 1 = finest"

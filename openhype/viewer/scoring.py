@@ -41,9 +41,9 @@ class PromptEncoder:
         self.engine = engine
         self._lock = threading.Lock()
 
-    def prepare(self, prompt: str) -> None:
+    def prepare(self, *prompts: str) -> None:
         with self._lock:
-            self.engine.text_features([prompt])
+            self.engine.text_features(list(prompts))
 
 
 @dataclasses.dataclass
