@@ -25,6 +25,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.autoencoder_training import train_run_autoencoder
     from openhype.data import load_scene
     from openhype.evaluation import evaluate_field
+    from openhype.evaluation3d import evaluate_3d
     from openhype.pictures import write_run_pictures
     from openhype.preprocess import preprocess
     from openhype.run_store import RunStore
@@ -65,6 +66,8 @@ def run(args: argparse.Namespace) -> None:
 
         started = time.perf_counter()
         results = evaluate_field(store, config, kind, progress=progress)[config.query.aggregation]
+        if kind == "splat":  # the 3D metric scores a splat's Gaussians
+            results["3d"] = evaluate_3d(store, config, kind)
         results_path = store.save_results(kind, results)
         stage("eval", started)
 
@@ -78,6 +81,10 @@ def run(args: argparse.Namespace) -> None:
           f"{len(scene.split('test'))} test views; encoder: {results['encoder']})")
     print(f"  object prompts: mIoU {summary['object']['miou']:5.1f}  accuracy {summary['object']['acc']:5.1f}")
     print(f"  part prompts:   mIoU {summary['part']['miou']:5.1f}  accuracy {summary['part']['acc']:5.1f}")
+    if "3d" in results:
+        three_d = results["3d"]["summary"]
+        print(f"  3D, on the {results['3d']['gaussians']} Gaussians: object mIoU {three_d['object']['miou']:5.1f}, "
+              f"part mIoU {three_d['part']['miou']:5.1f}")
     print(f"  test PSNR {results['psnr']:.2f} dB; query {results['timings']['query_ms_per_view']:.0f} ms/view; "
           f"total {sum(timings.values()) / 60:.1f} min")
     print(f"  results: {results_path}")
