@@ -91,7 +91,7 @@ def on_run(run_dir: Path) -> None:
         if name.startswith(".") or store.field_stamp(name) is None:
             continue
         field = store.load_field(name)
-        to_mean, to_own, to_nearest = [], [], []
+        to_mean, to_own, to_nearest, region_of_pixel = [], [], [], []
         scene = store.scene()
         for record in mask_data.train:
             frame = scene.frame(record.name)
@@ -108,6 +108,7 @@ def on_run(run_dir: Path) -> None:
             region_means = torch.stack([means[key] for key in keys if key is not None])
             to_mean.append(angle_between(predicted, region_means))
             to_own.append(angle_between(predicted, targets[rows]))
+            region_of_pixel.extend(key for key in keys if key is not None)
             nearest = [float(angle_between(targets[groups[key]], p.expand(len(groups[key]), -1)).min())
                        for p, key in zip(predicted[::50], [k for k in keys if k is not None][::50])]
             to_nearest.append(torch.tensor(nearest))
@@ -117,6 +118,23 @@ def on_run(run_dir: Path) -> None:
               f"{np.median(to_mean):.3f}, to the view's own target {np.median(to_own):.3f}, to the nearest "
               f"single-view target {np.median(to_nearest):.3f} rad; test views: field {np.median(test_field):.3f} "
               f"vs 2D baseline {np.median(test_2d):.3f} rad to the region's mean")
+        print(f"  field {name:24s} " + fit_by_region_size(region_of_pixel, to_own, groups))
+
+
+def fit_by_region_size(region_of_pixel: list, to_own: np.ndarray, groups: dict, small_pixels: int = 200) -> str:
+    """The train-view fit (median angle to the view's own target) of the pixels of small regions (fewer than
+    `small_pixels` supervised pixels per view that masks them, e.g. the mugs) and of the rest: a loss that
+    favours pixels already fitted lets a small region's shared Gaussians follow their big neighbours."""
+    counts: dict = {}
+    for key in region_of_pixel:
+        counts[key] = counts.get(key, 0) + 1
+    small = np.array([counts[key] / len(groups[key]) < small_pixels for key in region_of_pixel])
+    parts = []
+    for label, chosen in ((f"small regions (< {small_pixels} px per view)", small), ("the others", ~small)):
+        n_regions = len({key for key, s in zip(region_of_pixel, chosen) if s})
+        fit = f"{np.median(to_own[chosen]):.3f}" if chosen.any() else "-"
+        parts.append(f"{label}: {n_regions} regions, angle to own target median {fit}")
+    return "train-view fit of " + "; ".join(parts) + " rad"
 
 
 def test_view_angles(store, field, means) -> tuple[np.ndarray, np.ndarray]:
