@@ -3,7 +3,7 @@
 Convention: `OUT/seed-S/` is one run directory per encoder noise seed S (its preprocessing and
 auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`.
 A row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary,
-geodesic loss, softmax aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation
+tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation
 fixes what the field is supervised with and by which loss (`SUPERVISION_ABLATIONS`, the rows of the
 paper's "NeRF supervision" table and this project's losses); an aggregation ablation re-scores the
 same field. Rows carry the name of the paper's row where it has one. Metrics are

@@ -147,16 +147,17 @@ class FieldConfig:
 class TrainConfig:
     """The shared field-training loop (defaults sized for the demo on a 2-core CPU)."""
 
-    steps: int = setting(1500, minimum=1)
+    steps: int = setting(1000, minimum=1)  # the splat's schedule (configs/nerf.yaml: the NeRF's 1500)
     feature_loss_weight: float = setting(0.05, minimum=0)
     # what a pixel is supervised with: its smallest mask's latent extrapolated to the boundary (the paper),
     # the latent itself (ablation), or the mask's encoder feature (the paper's CLIP row: the field then
     # renders D = the encoder's width and is queried without traversal)
     target: Literal["extrapolated", "latent", "clip"] = "extrapolated"
-    # the per-pixel loss (`openhype.supervision.pixel_loss`): geodesic (the paper), tangent_mse,
-    # angle_norm (averages views in angle, keeps the norm), geodesic_at_radius (geodesic between the
-    # directions at `reference_radius`)
-    feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "geodesic"
+    # the per-pixel loss (`openhype.supervision.pixel_loss`): tangent_mse (the default: quadratic in the
+    # error, so a Gaussian seen by many views settles at their mean), geodesic (the paper's), angle_norm
+    # (averages views in angle, keeps the norm), geodesic_at_radius (geodesic between the directions at
+    # `reference_radius`). DESIGN.md ("Measured facts") has the comparison behind the default.
+    feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "tangent_mse"
     reference_radius: float = setting(1.0, above=0)
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)

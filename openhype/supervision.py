@@ -5,8 +5,8 @@ level of its hierarchy); pixels covered by no mask are not supervised. Targets a
 the origin: by default the mask latent extrapolated along its geodesic to the boundary (the paper);
 `train.target = latent` uses the mask's own latent (ablation: no extrapolation); `train.target = clip`
 uses the mask's encoder feature itself (the paper's CLIP row; the field renders language features).
-The loss is `train.feature_loss` (`pixel_loss`): the paper's geodesic field loss of `hyperbolic.losses`,
-or the tangent MSE, the angle + norm loss, or the geodesic at a reference radius.
+The loss is `train.feature_loss` (`pixel_loss`): the tangent MSE (the default), the paper's geodesic field
+loss of `hyperbolic.losses`, the angle + norm loss, or the geodesic at a reference radius.
 """
 
 from __future__ import annotations

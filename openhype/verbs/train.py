@@ -1,11 +1,12 @@
 """Train a scene field (splat, NeRF or any registered kind) on RGB and the extrapolated hyperbolic targets.
 
-One loop for every field: RGB loss plus the field feature loss (geodesic distance between the exp-mapped
-rendered tangent and its target, plus the squared gap of their norms). Checkpoints go to
+One loop for every field: RGB loss plus the field feature loss (by default the squared distance between
+the rendered tangent vector and its target; --set train.feature_loss=geodesic is the paper's geodesic
+distance between the exp-mapped points plus the squared gap of their norms). Checkpoints go to
 RUN/field/KIND/checkpoint.pt every `train.checkpoint_every` steps; run the same command again after an
 interruption and training continues from the last checkpoint. A finished field of the same settings is
 reused; replacing one trained under other settings (or more steps) needs --force. Ablations:
---set train.target=latent (no extrapolation), --set train.feature_loss=tangent_mse.
+--set train.target=latent (no extrapolation), --set train.feature_loss=geodesic|angle_norm|geodesic_at_radius.
 """
 
 from __future__ import annotations

@@ -13,15 +13,18 @@ from representations.settings import setting
 
 @dataclasses.dataclass(frozen=True)
 class StrategyConfig:
-    """Densification and pruning (gsplat DefaultStrategy values; `strategy.DefaultStrategy` runs them)."""
+    """Densification and pruning (`strategy.DefaultStrategy` runs them): gsplat DefaultStrategy values,
+    except the schedule sized for the demo's 1000 steps (README, "Training schedule": refining from step
+    333 every 67 steps, a third of gsplat's 500 / 100 per 1500 steps, and a growth threshold of 3e-4 instead
+    of 2e-4, which keeps the PSNR at 46% of the training time)."""
 
     prune_opa: float = setting(0.005, minimum=0, below=1)
-    grow_grad2d: float = setting(0.0002, minimum=0)
+    grow_grad2d: float = setting(0.0003, minimum=0)
     grow_scale3d: float = setting(0.01, minimum=0)
     prune_scale3d: float = setting(0.1, above=0)
-    refine_start_iter: int = setting(500, minimum=0)
+    refine_start_iter: int = setting(333, minimum=0)
     refine_stop_iter: int = setting(15000, minimum=0)
-    refine_every: int = setting(100, minimum=1)
+    refine_every: int = setting(67, minimum=1)
     reset_every: int = setting(3000, minimum=1)
     reset_opacity: float = setting(0.01, above=0, below=1)
     split_scale_divisor: float = setting(1.6, above=1)
@@ -62,7 +65,7 @@ class SplatConfig:
     # Coarse-to-fine: render at `c2f_start_factor` of the resolution, doubling every
     # `c2f_double_every` steps until full resolution (0 disables).
     c2f_start_factor: float = setting(0.25, above=0, maximum=1)
-    c2f_double_every: int = setting(500, minimum=0)
+    c2f_double_every: int = setting(333, minimum=0)  # quarter, half, full resolution for a third each
 
     # Densification: the strategy's hyperparameters (gsplat DefaultStrategy values; the opacity reset
     # really fires here), set as field.splat.strategy.KEY.

@@ -20,7 +20,8 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
                      "nerf (max aggregation)", "nerf (hyperbolic)", "nerf (clip)", "2D baseline",
                      "2D baseline (max aggregation)"]
     papers = {row["name"]: row["paper"] for row in table["rows"]}
-    assert papers["splat"] == "+ Extrap., Softmax" and papers["splat (max aggregation)"] == "+ Extrap., Max"
+    # the default (extrapolated targets, tangent MSE) is none of the paper's rows; its aggregation is
+    assert papers["splat"] == "" and papers["splat (max aggregation)"] == "Max"
     assert papers["nerf (hyperbolic)"] == "Hyperbolic" and papers["splat (clip)"] == "CLIP"
     assert papers["2D baseline"].startswith("2D")
     saved = torch.load(out / "seed-0" / "field" / "splat-clip" / "field.pt", weights_only=False)
@@ -54,3 +55,17 @@ def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):
     assert "mesh" in capsys.readouterr().err
     assert main(["compare", str(tmp_path), str(out), "--ablations", "dropout"]) == 2
     assert not out.exists()
+
+
+def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
+    import dataclasses
+
+    from openhype.compare import paper_row
+    from openhype.config import Config
+
+    config = Config()
+    paper_method = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic"))
+    assert paper_row(paper_method, None) == "+ Extrap., Softmax"
+    assert paper_row(paper_method, None, "max") == "+ Extrap., Max"
+    assert paper_row(config, "extrapolated-geodesic") == "+ Extrap., Softmax"
+    assert paper_row(config, "hyp-tangent") == "Hyp. Tan." and paper_row(config, None) == ""

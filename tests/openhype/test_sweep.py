@@ -150,9 +150,9 @@ def test_the_grid_of_each_preset_and_where_its_units_go(tiny_scene, tmp_path):
     assert chains[0].tasks[0].unit is None and {t.unit.variant for t in chains[0].units} == {None}
     assert chains[1].units[0].config.preprocess.label_noise_seed == 1
     # a swept training key trains its own field where it is not the base config's value
-    losses = grid_settings(to_dict(base), grid_axes(None, ["train.feature_loss=geodesic,tangent_mse"]))
+    losses = grid_settings(to_dict(base), grid_axes(None, ["train.feature_loss=tangent_mse,geodesic"]))
     (chain,) = plan_sweep([("tiny", tiny_scene)], losses, base, ["splat"], 1, tmp_path)
-    assert [task.unit.variant for task in chain.units] == [None, "train.feature_loss=tangent_mse"]
+    assert [task.unit.variant for task in chain.units] == [None, "train.feature_loss=geodesic"]
 
 
 def test_a_clip_target_keeps_its_own_feature_width():
