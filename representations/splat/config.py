@@ -14,9 +14,9 @@ from representations.settings import setting
 @dataclasses.dataclass(frozen=True)
 class StrategyConfig:
     """Densification and pruning (`strategy.DefaultStrategy` runs them): gsplat DefaultStrategy values,
-    except the schedule sized for the demo's 1000 steps (README, "Training schedule": refining from step
-    333 every 67 steps, a third of gsplat's 500 / 100 per 1500 steps, and a growth threshold of 3e-4 instead
-    of 2e-4, which keeps the PSNR at 46% of the training time)."""
+    except the schedule sized for the demo's 1000 steps (README, "The training schedule"): refining from
+    step 333 every 67 steps (gsplat's 500 / 100 scaled by 2/3 with the steps) and a growth threshold of 3e-4
+    instead of 2e-4 (fewer Gaussians; the original schedule's test PSNR in 46% of its training time)."""
 
     prune_opa: float = setting(0.005, minimum=0, below=1)
     grow_grad2d: float = setting(0.0003, minimum=0)
