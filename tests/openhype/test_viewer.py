@@ -27,16 +27,30 @@ from openhype.run_store import RunStore
 from openhype.viewer.app import load_viewer
 from openhype.viewer.browser import chromium_page, control, set_slider, settled_screenshot, type_into, wait_until
 from openhype.viewer.splats import coloured
+from tests.conftest import smoke_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 MAP_WIDTH = 40  # the current view's map: small, so the background decoding stays short in tests
 VIEWPORT = (900, 600)  # software WebGL draws every pixel on the CPU
 
 
+@pytest.fixture(scope="module")
+def splat_run(tiny_run, tmp_path_factory) -> Path:
+    """A copy of the tiny run whose splat trained 10 steps: after the shared run's 2 steps of tangent MSE the
+    geodesic steps of a prompt barely differ (relevancy spread ~1e-3; colours at steps 2 and 18 differ by
+    more than 8/255 on 0.2% of the Gaussians), so the Granularity slider would have nothing to show; after
+    10 steps they differ on ~75%."""
+    run = tmp_path_factory.mktemp("viewer") / "run"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["train", str(run), "--field", "splat", "--steps", "10", "--force", "--quiet",
+                 *smoke_overrides("splat")]) == 0
+    return run
+
+
 @pytest.fixture
-def viewer(tiny_run):
+def viewer(splat_run):
     lines = []
-    viewer = load_viewer(RunStore(tiny_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+    viewer = load_viewer(RunStore(splat_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
                          log=lines.append)
     viewer.lines = lines
     yield viewer
