@@ -30,7 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    import os
     import signal
+    import sys
     import threading
 
     from openhype.errors import InputError
@@ -56,3 +58,7 @@ def run(args: argparse.Namespace) -> None:
         signal.signal(signal.SIGTERM, previous)
         viewer.stop()
     print("view: stopped", flush=True)
+    # The server is stopped and the viewer writes no files, but threads of viser's and torch's pools can
+    # hold interpreter shutdown for tens of seconds (seen once in CI): end the process now.
+    sys.stderr.flush()
+    os._exit(0)
