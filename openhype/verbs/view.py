@@ -47,7 +47,9 @@ def run(args: argparse.Namespace) -> None:
     viewer = load_viewer(store, config, kind, host=args.host, port=args.port, prompt=args.prompt,
                          map_width=args.map_width, log=lambda line: print(line, flush=True))
     stopped = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stopped.set())
+    # Ctrl-C and SIGTERM both set the event: a process started with SIGINT ignored (inherited from its
+    # parent, e.g. a test runner after Ray) gets no KeyboardInterrupt, so SIGINT is handled explicitly.
+    previous = {sig: signal.signal(sig, lambda *_: stopped.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"view: {kind} field of {store.root} at {viewer.url} (Ctrl-C stops)", flush=True)
     try:
         while not stopped.wait(0.5):
@@ -55,7 +57,8 @@ def run(args: argparse.Namespace) -> None:
     except KeyboardInterrupt:
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         viewer.stop()
     print("view: stopped", flush=True)
     # The server is stopped and the viewer writes no files, but threads of viser's and torch's pools can
