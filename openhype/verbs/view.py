@@ -30,9 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    import os
     import signal
-    import sys
     import threading
 
     from openhype.errors import InputError
@@ -54,14 +52,8 @@ def run(args: argparse.Namespace) -> None:
     try:
         while not stopped.wait(0.5):
             pass
-    except KeyboardInterrupt:
-        pass
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         viewer.stop()
     print("view: stopped", flush=True)
-    # The server is stopped and the viewer writes no files, but threads of viser's and torch's pools can
-    # hold interpreter shutdown for tens of seconds (seen once in CI): end the process now.
-    sys.stderr.flush()
-    os._exit(0)
