@@ -39,6 +39,10 @@ from representations.base import Camera, SceneField
 
 _CPU_SIMILARITY_ROWS = 2048  # rows of decoded features converted to float32 at a time on the CPU
 _SIMILARITY_ROWS = 65536  # ... and on a GPU, where fewer, larger products are faster
+# geodesic samples sent through the decoder at a time on the CPU, so its (rows, 512) activations stay in
+# cache. Measured on the demo run (one 192x144 view, 20 steps, 2 threads): 5.2 s in blocks of 2048 rows
+# against 8.2 s in one pass of 65k rows; the same numbers either way (the layers act row by row).
+_CPU_DECODE_ROWS = 2048
 
 
 def _softmax_weighted(relevancy: torch.Tensor) -> torch.Tensor:
@@ -131,19 +135,27 @@ class QueryEngine:
         curvature = self.autoencoder.curvature
         steps = self.config.steps
         batch = max(1, self.config.decode_batch // steps)
-        decoded, canonical = [], []
+        # whole geodesics per block, so each block is (pixels, T, F)
+        block = max(1, _CPU_DECODE_ROWS // steps) if self.device.type == "cpu" else batch
+        feature_width = self.autoencoder.spec.input_dim
+        # written in place: concatenating the blocks cost a second copy of the (K, T, F) features
+        decoded = torch.empty(len(flat), steps, feature_width, dtype=torch.float16, device=flat.device)
+        canonical = torch.empty(len(flat), steps, len(self._canonical), device=flat.device)
         traversal_s = decoding_s = 0.0
-        for chunk in flat.split(batch):
+        for start in range(0, len(flat), batch):
             started = time.perf_counter()
-            points = lorentz.geodesic_to_origin(lorentz.expmap0(chunk, c=curvature), steps, c=curvature)
+            points = lorentz.geodesic_to_origin(lorentz.expmap0(flat[start:start + batch], c=curvature), steps,
+                                                c=curvature)  # (P, T, D)
             traversal_s += time.perf_counter() - started
             started = time.perf_counter()
-            features = self.autoencoder.decode(points)  # (P, T, F)
-            canonical.append(features @ self._canonical.T)
-            decoded.append(features.half())
+            for offset in range(0, len(points), block):
+                features = self.autoencoder.decode(points[offset:offset + block])  # (B, T, F)
+                at = slice(start + offset, start + offset + len(features))
+                torch.matmul(features, self._canonical.T, out=canonical[at])
+                decoded[at].copy_(features)
             decoding_s += time.perf_counter() - started
-        return DecodedView(height, width, torch.cat(decoded), torch.cat(canonical),
-                           {"traversal_s": traversal_s, "decoding_s": decoding_s}, index)
+        return DecodedView(height, width, decoded, canonical, {"traversal_s": traversal_s, "decoding_s": decoding_s},
+                           index)
 
     @torch.no_grad()
     def language_view(self, feature_map: torch.Tensor) -> DecodedView:

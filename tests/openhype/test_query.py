@@ -162,3 +162,23 @@ def test_features_that_differ_by_less_than_the_quantum_share_a_decode_and_others
     far = feature_map.clone()
     far[0, 0] += 10 * engine.config.quantum
     assert engine.decode_view(far).representatives == 5
+
+
+def test_decoding_in_blocks_gives_every_pixel_its_own_geodesic_decoded(world, monkeypatch):
+    import dataclasses
+
+    import openhype.query as query
+
+    engine, feature_map, _ = world
+    exact = QueryEngine(engine.autoencoder, engine.encode_text, dataclasses.replace(engine.config, exact=True,
+                                                                                   decode_batch=300))
+    noisy = feature_map + 0.3 * torch.randn(feature_map.shape, generator=torch.Generator().manual_seed(1))
+    monkeypatch.setattr(query, "_CPU_DECODE_ROWS", 3 * exact.config.steps)  # 3 pixels a block; 32 = 10*3 + 2
+    view = exact.decode_view(noisy)
+    with torch.no_grad():
+        c = engine.autoencoder.curvature
+        points = lorentz.geodesic_to_origin(lorentz.expmap0(noisy.reshape(32, -1), c=c), exact.config.steps, c=c)
+        expected = engine.autoencoder.decode(points)  # (32, T, F)
+    assert view.representatives == 32
+    torch.testing.assert_close(view.decoded.float(), expected.half().float(), rtol=0, atol=0)
+    torch.testing.assert_close(view.canonical, expected @ engine.text_features(list(engine.config.canonical_phrases)).T)
