@@ -3,6 +3,7 @@ on the same views in one run, with the per-prompt IoU difference between the pat
 alternative (rendering the field once per level, T times).
 
 Usage: .venv/bin/python benchmarks/bench_query.py RUN [--fields splat,nerf] [--views 3] [--baseline]
+       [--quanta 1e-4,0.2,0.4]
 RUN is a run directory with trained fields (e.g. openhype-demo/run after `openhype demo`). --baseline
 also times the 2D baseline's maps (the test views' own masks: piecewise constant).
 """
@@ -37,41 +38,48 @@ def timed_path(engine: QueryEngine, tangent_map: torch.Tensor, view: LabelledVie
     return decode_s, time.perf_counter() - started, scored, decoded.representatives
 
 
-def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float | None]], fast: QueryEngine,
+def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float | None]], fast_paths: list[QueryEngine],
                   exact: QueryEngine, discrete_s: list[float] | None = None) -> None:
-    protocols = protocols_for(fast, maps[0][0].size[1], (fast.config.aggregation,))
-    rows = {"exact": [], "fast": []}
-    differences, flips, representatives, pixels = [], 0, [], []
+    """Print the exact path and each fast path (one per quantum) on the same maps."""
+    protocols = protocols_for(exact, maps[0][0].size[1], (exact.config.aggregation,))
+    paths = {"exact": exact, **{f"fast q={engine.config.quantum:g}": engine for engine in fast_paths}}
+    rows = {label: [] for label in paths}
+    differences = {label: [] for label in paths}
+    flips = dict.fromkeys(paths, 0)
+    representatives = {label: [] for label in paths}
+    pixels = []
     for view, tangent_map, render_s in maps:
-        for path, engine in (("exact", exact), ("fast", fast)):
+        pixels.append(tangent_map.shape[0] * tangent_map.shape[1])
+        for label, engine in paths.items():
             decode_s, score_s, scored, count = timed_path(engine, tangent_map, view, protocols)
-            rows[path].append((render_s, decode_s, score_s))
-            if path == "exact":
+            rows[label].append((render_s, decode_s, score_s))
+            representatives[label].append(count)
+            if label == "exact":
                 reference = scored
             else:
-                differences += [abs(a["iou"] - b["iou"]) for a, b in zip(reference, scored)]
-                flips += sum(a["hit"] != b["hit"] for a, b in zip(reference, scored))
-                representatives.append(count)
-                pixels.append(tangent_map.shape[0] * tangent_map.shape[1])
+                differences[label] += [abs(a["iou"] - b["iou"]) for a, b in zip(reference, scored)]
+                flips[label] += sum(a["hit"] != b["hit"] for a, b in zip(reference, scored))
     render = None if maps[0][2] is None else 1000 * float(np.mean([r[0] for r in rows["exact"]]))
-    for path in ("exact", "fast"):
-        decode = 1000 * float(np.mean([r[1] for r in rows[path]]))
-        score = 1000 * float(np.mean([r[2] for r in rows[path]]))
+    for label in paths:
+        decode = 1000 * float(np.mean([r[1] for r in rows[label]]))
+        score = 1000 * float(np.mean([r[2] for r in rows[label]]))
         if render is None:
-            print(f"  {name} {path:5s}: traversal and decoding {decode:.0f} ms/view (no render); scoring every "
+            print(f"  {name} {label}: traversal and decoding {decode:.0f} ms/view (no render); scoring every "
                   f"prompt {score:.0f} ms")
-            continue
-        query = render + decode
-        print(f"  {name} {path:5s}: {query:7.0f} ms/view = render {render:.0f} + traversal and decoding {decode:.0f} "
-              f"({query / render:.2f}x one render); scoring every prompt {score:.0f} ms")
-    print(f"  {name} fast path: {np.mean(representatives):.0f} of {np.mean(pixels):.0f} pixels decoded; per-prompt "
-          f"|IoU difference| to exact: max {max(differences):.2f}, mean {np.mean(differences):.3f} points over "
-          f"{len(differences)} prompts ({sum(d > 0.5 for d in differences)} above 0.5); localisation hits "
-          f"changed: {flips}")
+        else:
+            query = render + decode
+            print(f"  {name} {label}: {query:7.0f} ms/view = render {render:.0f} + traversal and decoding "
+                  f"{decode:.0f} ({query / render:.2f}x one render); scoring every prompt {score:.0f} ms")
+        if label != "exact":
+            gaps = differences[label]
+            print(f"    {np.mean(representatives[label]):.0f} of {np.mean(pixels):.0f} pixels decoded; per-prompt "
+                  f"|IoU difference| to exact: max {max(gaps):.2f}, mean {np.mean(gaps):.3f} points over "
+                  f"{len(gaps)} prompts ({sum(d > 0.5 for d in gaps)} above 0.5); localisation hits changed: "
+                  f"{flips[label]}")
     if discrete_s:
         discrete = 1000 * float(np.mean(discrete_s))
         decode = 1000 * float(np.mean([r[1] for r in rows["exact"]]))
-        print(f"  {name} rendering {fast.config.steps} levels instead (a discrete hierarchy): {discrete + decode:.0f} "
+        print(f"  {name} rendering {exact.config.steps} levels instead (a discrete hierarchy): {discrete + decode:.0f} "
               f"ms/view ({(discrete + decode) / (render + decode):.2f}x the exact continuous traversal)")
 
 
@@ -82,20 +90,26 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=3)
     parser.add_argument("--baseline", action="store_true", help="also the 2D baseline's maps")
     parser.add_argument("--discrete", action="store_true", help="also time rendering T levels")
+    parser.add_argument("--quanta", default=None,
+                        help="comma-separated grid sides of the fast path (default: the run's query.quantum); "
+                             "coarser grids share more decodes and move each feature further")
     args = parser.parse_args()
     store = RunStore(Path(args.run_dir)).require()
     config = load_config(store.config_file)
-    fast = engine_for(store, dataclasses.replace(config.query, exact=False))
-    exact = QueryEngine(fast.autoencoder, fast.encode_text, dataclasses.replace(config.query, exact=True), fast.device)
+    quanta = [config.query.quantum] if args.quanta is None else [float(q) for q in args.quanta.split(",")]
+    exact = engine_for(store, dataclasses.replace(config.query, exact=True))
+    fast_paths = [QueryEngine(exact.autoencoder, exact.encode_text, dataclasses.replace(config.query, exact=False,
+                                                                                       quantum=q), exact.device)
+                  for q in quanta]
     views = native_views(store.scene())[:args.views]
     print(f"query benchmark on {store.root}: {len(views)} test views at {views[0].size[1]}x{views[0].size[0]}, "
-          f"T = {config.query.steps} geodesic steps, quantum {config.query.quantum:g}, torch threads "
+          f"T = {config.query.steps} geodesic steps, torch threads "
           f"{torch.get_num_threads()}")
     for kind in [k.strip() for k in args.fields.split(",")]:
         if store.field_stamp(kind) is None:
             print(f"  {kind}: not trained in this run (openhype train {store.root} --field {kind})")
             continue
-        field = store.load_field(kind, fast.device)
+        field = store.load_field(kind, exact.device)
         maps, discrete_s = [], []
         with torch.no_grad():
             for view in views:
@@ -107,11 +121,11 @@ def main() -> None:
                     for _ in range(config.query.steps):  # one render per level of a discrete hierarchy
                         field.render(view.frame.camera)
                     discrete_s.append(time.perf_counter() - started)
-        compare_paths(kind, maps, fast, exact, discrete_s)
+        compare_paths(kind, maps, fast_paths, exact, discrete_s)
     if args.baseline:
         records = {r.name: r for r in store.mask_data(splits=("test",)).test}
         maps = [(view, baseline_2d_tangent_map(store, records[view.frame.name]), None) for view in views]
-        compare_paths("2D baseline", maps, fast, exact)
+        compare_paths("2D baseline", maps, fast_paths, exact)
 
 
 if __name__ == "__main__":

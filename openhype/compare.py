@@ -30,7 +30,7 @@ import numpy as np
 
 from openhype import atomic
 from openhype.autoencoder_training import train_run_autoencoder
-from openhype.config import Config, to_dict
+from openhype.config import Config, changed_settings, to_dict
 from openhype.data import load_scene
 from openhype.errors import InputError
 from openhype.evaluation import evaluate_baseline_2d, evaluate_field
@@ -191,7 +191,7 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
         encoder = store.mask_data(splits=()).encoder_name
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
-    table = {"scene": str(scene_path), "seeds": seeds, "encoder": encoder,
+    table = {"scene": str(scene_path), "seeds": seeds, "encoder": encoder, "settings": changed_settings(config),
              "rows": [{"name": name, "paper": values[0].get("paper", ""), **mean_std(values)}
                       for name, values in per_seed.items()],
              "per_seed": per_seed}
@@ -254,6 +254,12 @@ def mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def _settings_line(settings: dict[str, Any]) -> str:
+    if not settings:
+        return "Settings: the defaults."
+    return "Settings other than the defaults: " + ", ".join(f"`{key}={value}`" for key, value in settings.items()) + "."
+
+
 def compare_markdown(table: dict[str, Any]) -> str:
     """The comparison table as Markdown (mean ± std over seeds where there are several)."""
     headers = ["row", "paper's row", "object mIoU", "object acc", "part mIoU", "part acc", "overall mIoU",
@@ -261,6 +267,7 @@ def compare_markdown(table: dict[str, Any]) -> str:
     lines = [f"# Comparison on `{table['scene']}`", "",
              f"Encoder: {table['encoder']}. Seeds of the encoder noise: {table['seeds']}. IoU and accuracy in "
              "percent; 'field (MB)' is the size of the trained field's parameters and buffers.", "",
+             _settings_line(table.get("settings") or {}), "",
              "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for row in table["rows"]:
         cells = [row["name"], row.get("paper", "")]

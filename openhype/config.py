@@ -320,6 +320,23 @@ def to_dict(config: Any) -> dict:
     return plain(config)
 
 
+def changed_settings(config: Config) -> dict[str, Any]:
+    """The dotted keys of `config` whose values differ from the defaults, with their values (what a
+    table of results must name to be read right, e.g. {"preprocess.masks": "classical"})."""
+
+    def flat(mapping: dict, prefix: str = "") -> dict[str, Any]:
+        items: dict[str, Any] = {}
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                items.update(flat(value, f"{prefix}{key}."))
+            else:
+                items[f"{prefix}{key}"] = value
+        return items
+
+    defaults = flat(to_dict(Config()))
+    return {key: value for key, value in flat(to_dict(config)).items() if key not in defaults or defaults[key] != value}
+
+
 # ---------------------------------------------------------------------------------------- YAML
 class _UniqueKeyLoader(yaml.SafeLoader):
     """PyYAML's safe loader, but a key given twice in one mapping is an error (not the last one wins)."""

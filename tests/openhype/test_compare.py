@@ -32,6 +32,9 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
     assert table["rows"][-2]["psnr"] is None  # the 2D baseline renders nothing
     markdown = (out / "compare.md").read_text()
     assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
+    # the table names the settings it was made under
+    assert table["settings"]["train.steps"] == 2 and table["settings"]["field.nerf.rays_per_batch"] == 128
+    assert "`train.steps=2`" in markdown and "`autoencoder.epochs=2`" in markdown
     assert (out / "seed-0" / "field" / "nerf-hyperbolic" / "field.pt").exists()
 
     # a second run with the same settings reuses every recorded unit; a lost record redoes only its unit

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from openhype.cli import main
-from openhype.config import Config, dump_config, load_config
+from openhype.config import Config, changed_settings, dump_config, load_config
 from openhype.errors import InputError
 
 
@@ -137,3 +137,10 @@ def test_a_bad_setting_on_train_exits_2_and_writes_nothing(run_copy, capsys):
     error = capsys.readouterr().err
     assert "query.aggregation" in error and "Traceback" not in error and error.count("\n") == 1
     assert (run_copy / "config.yaml").read_bytes() == before
+
+
+def test_changed_settings_names_exactly_the_keys_that_differ_from_the_defaults():
+    assert changed_settings(Config()) == {}
+    config = load_config(None, ["preprocess.masks=classical", "field.splat.lr_features=0.0123", "train.steps=1000"])
+    # train.steps=1000 is the default: not a change
+    assert changed_settings(config) == {"preprocess.masks": "classical", "field.splat.lr_features": 0.0123}
