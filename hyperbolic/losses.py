@@ -10,6 +10,8 @@ never candidates. Softmax cross-entropy is computed with logsumexp.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch.nn import functional as F
 
@@ -36,51 +38,94 @@ def lineage_matrix(parent_index: torch.Tensor) -> torch.Tensor:
     return related
 
 
-def contrast_candidates(parent_index: torch.Tensor, image_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rows of the contrast: the masks that have a parent, and which masks each row may score.
+@dataclasses.dataclass
+class ContrastBlocks:
+    """The contrast of a batch laid out per image: B images, L = the largest image's mask count.
 
-    Returns `children (M,)` batch indices and `candidates (M, N)` bool: True at the immediate parent and
-    at every negative (same image, not self, not an ancestor, not a descendant).
+    index (B, L): the batch index of each slot (an image's slots past its own masks repeat its first
+    mask, so every computed value stays finite); valid (B, L): the slot holds a mask of its own;
+    is_child (B, L): ... one that has a parent (a row of the contrast); parent_slot (B, L): the slot of
+    that parent in the same image (0 where none); candidates (B, L, L): row i may score column j (its
+    parent and its negatives; rows that are not children score nothing).
     """
+
+    index: torch.Tensor
+    valid: torch.Tensor
+    is_child: torch.Tensor
+    parent_slot: torch.Tensor
+    candidates: torch.Tensor
+
+
+def contrast_blocks(parent_index: torch.Tensor, image_index: torch.Tensor) -> ContrastBlocks:
+    """The contrast rule (module docstring) per image. Scoring only same-image pairs is what the rule
+    allows anyway; on a batch of 10 images it computes a tenth of the pairs of the flat (N, N) layout."""
     parent_index = _as_batch_index(parent_index)
     image_index = _as_batch_index(image_index)
-    count = parent_index.shape[0]
+    device, count = parent_index.device, parent_index.shape[0]
+    has_parent = parent_index >= 0
+    if bool((image_index[parent_index[has_parent]] != image_index[has_parent]).any()):
+        raise ValueError("contrast: a mask's parent lies in another image")
+    _, image_of = torch.unique(image_index, return_inverse=True)
+    sizes = torch.bincount(image_of)
+    order = torch.argsort(image_of, stable=True)
+    slot = torch.empty(count, dtype=torch.long, device=device)
+    slot[order] = torch.arange(count, device=device) - (sizes.cumsum(0) - sizes)[image_of[order]]
+    index = torch.full((len(sizes), int(sizes.max()) if count else 0), -1, dtype=torch.long, device=device)
+    index[image_of, slot] = torch.arange(count, device=device)
+    valid = index >= 0
+    index = torch.where(valid, index, index[:, :1])
     related = lineage_matrix(parent_index)
-    same_image = image_index[:, None] == image_index[None, :]
-    excluded = related | related.T | torch.eye(count, dtype=torch.bool, device=parent_index.device)
-    candidates = same_image & ~excluded  # (N, N): row = child
-    children = torch.nonzero(parent_index >= 0).squeeze(-1)
-    candidates = candidates[children]
-    candidates[torch.arange(children.shape[0], device=children.device), parent_index[children]] = True
-    return children, candidates
+    excluded = related | related.T | torch.eye(count, dtype=torch.bool, device=device)
+    is_child = valid & has_parent[index]
+    candidates = (is_child[:, :, None] & valid[:, None, :]) & ~excluded[index[:, :, None], index[:, None, :]]
+    parent_slot = torch.where(is_child, slot[parent_index[index].clamp_min(0)], 0)
+    rows = torch.nonzero(is_child, as_tuple=True)
+    candidates[rows[0], rows[1], parent_slot[rows]] = True
+    return ContrastBlocks(index, valid, is_child, parent_slot, candidates)
 
 
-def _contrastive(logits: torch.Tensor, children: torch.Tensor, candidates: torch.Tensor,
-                 parent_index: torch.Tensor) -> torch.Tensor:
-    """Mean over rows of -log softmax(logits)[parent] over the candidates.  logits (M, N)."""
-    if children.numel() == 0:
+def contrast_candidates(parent_index: torch.Tensor, image_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The contrast in the flat layout: `children (M,)` batch indices of the masks that have a parent, in
+    batch order, and `candidates (M, N)` bool: True at the immediate parent and at every negative (same
+    image, not self, not an ancestor, not a descendant)."""
+    blocks = contrast_blocks(parent_index, image_index)
+    rows = torch.nonzero(blocks.is_child, as_tuple=True)
+    children = blocks.index[rows]
+    order = torch.argsort(children)
+    count = _as_batch_index(parent_index).shape[0]
+    # padded slots repeat a mask with False: summed, not assigned, so the repeats cannot overwrite it
+    candidates = torch.zeros(len(children), count, dtype=torch.long, device=children.device).scatter_add_(
+        1, blocks.index[rows[0]], blocks.candidates[rows].long()) > 0
+    return children[order], candidates[order]
+
+
+def _contrastive(logits: torch.Tensor, blocks: ContrastBlocks) -> torch.Tensor:
+    """Mean over rows of -log softmax(logits)[parent] over the candidates.  logits (B, L, L)."""
+    rows = torch.nonzero(blocks.is_child, as_tuple=True)
+    if rows[0].numel() == 0:
         return logits.sum() * 0.0
-    masked = logits.masked_fill(~candidates, float("-inf"))
-    positive = logits[torch.arange(children.shape[0], device=children.device), parent_index[children]]
+    masked = logits.masked_fill(~blocks.candidates, float("-inf"))[rows]  # (M, L)
+    positive = logits[rows[0], rows[1], blocks.parent_slot[rows]]
     return (torch.logsumexp(masked, dim=-1) - positive).mean()
 
 
 def contrastive_distance_loss(latents: torch.Tensor, parent_index: torch.Tensor, image_index: torch.Tensor,
                               *, temperature: float = 0.2, c: float = 1.0) -> torch.Tensor:
     """L_d: logits -d(candidate, child)/tau.  latents (N, D) -> scalar."""
-    parent_index = _as_batch_index(parent_index)
-    children, candidates = contrast_candidates(parent_index, image_index)
-    distances = lorentz.pairwise_dist(latents[children], latents, c=c)  # (M, N)
-    return _contrastive(-distances / temperature, children, candidates, parent_index)
+    blocks = contrast_blocks(parent_index, image_index)
+    per_image = latents[blocks.index]  # (B, L, D)
+    distances = lorentz.pairwise_dist(per_image, per_image, c=c)  # (B, L children, L candidates)
+    return _contrastive(-distances / temperature, blocks)
 
 
 def contrastive_angle_loss(latents: torch.Tensor, parent_index: torch.Tensor, image_index: torch.Tensor,
                            *, temperature: float = 0.2, c: float = 1.0) -> torch.Tensor:
     """L_a: logits -theta(candidate, child)/tau, theta the exterior angle at the candidate.  -> scalar."""
-    parent_index = _as_batch_index(parent_index)
-    children, candidates = contrast_candidates(parent_index, image_index)
-    angles = lorentz.pairwise_exterior_angle(latents, latents[children], c=c).T  # (M, N)
-    return _contrastive(-angles / temperature, children, candidates, parent_index)
+    blocks = contrast_blocks(parent_index, image_index)
+    per_image = latents[blocks.index]  # (B, L, D)
+    # angles at every candidate toward every child, (B, L candidates, L children), turned to rows = children
+    angles = lorentz.pairwise_exterior_angle(per_image, per_image, c=c).transpose(-1, -2)
+    return _contrastive(-angles / temperature, blocks)
 
 
 def reconstruction_loss(decoded: torch.Tensor, features: torch.Tensor) -> torch.Tensor:

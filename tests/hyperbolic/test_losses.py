@@ -140,3 +140,28 @@ def test_the_angle_norm_loss_keeps_the_norm_where_tangent_mse_shrinks_it():
     radius = lorentz.BOUNDARY_RADIUS
     assert float(consensus(losses.angle_norm_loss, targets).norm()) == pytest.approx(radius, rel=1e-2)
     assert float(consensus(losses.tangent_mse_loss, targets).norm()) < 0.9 * radius
+
+
+@pytest.mark.parametrize("loss", [losses.contrastive_distance_loss, losses.contrastive_angle_loss])
+def test_contrastive_losses_match_a_hand_computation_with_images_interleaved(loss):
+    # images of different sizes, their masks interleaved in the batch: 0 -> {2, 4}, 2 -> {5}; 1 -> {3}; 6 alone
+    parents = torch.tensor([-1, -1, 0, 1, 0, 2, -1])
+    images = torch.tensor([7, 3, 7, 3, 7, 7, 5])
+    latents = lorentz.expmap0(torch.randn(7, 4, generator=torch.Generator().manual_seed(3)))
+    rule = {2: [0, 4], 4: [0, 2, 5], 5: [2, 4], 3: [1]}  # child -> parent + negatives (same image, off the chain)
+    expected = []
+    for child, columns in rule.items():
+        if loss is losses.contrastive_distance_loss:
+            logits = torch.stack([-lorentz.dist(latents[j], latents[child]) for j in columns]) / 0.2
+        else:
+            logits = torch.stack([-lorentz.exterior_angle(latents[j], latents[child]) for j in columns]) / 0.2
+        expected.append(-torch.log_softmax(logits, 0)[columns.index(int(parents[child]))])
+    torch.testing.assert_close(loss(latents, parents, images), torch.stack(expected).mean())
+    children, candidates = losses.contrast_candidates(parents, images)
+    assert children.tolist() == [2, 3, 4, 5]
+    assert [sorted(torch.nonzero(row).squeeze(-1).tolist()) for row in candidates] == [[0, 4], [1], [0, 2, 5], [2, 4]]
+
+
+def test_a_parent_in_another_image_is_refused():
+    with pytest.raises(ValueError, match="another image"):
+        losses.contrast_blocks(torch.tensor([-1, 0]), torch.tensor([0, 1]))
