@@ -110,18 +110,22 @@ def _contrastive(logits: torch.Tensor, blocks: ContrastBlocks) -> torch.Tensor:
 
 
 def contrastive_distance_loss(latents: torch.Tensor, parent_index: torch.Tensor, image_index: torch.Tensor,
-                              *, temperature: float = 0.2, c: float = 1.0) -> torch.Tensor:
-    """L_d: logits -d(candidate, child)/tau.  latents (N, D) -> scalar."""
-    blocks = contrast_blocks(parent_index, image_index)
+                              *, temperature: float = 0.2, c: float = 1.0,
+                              blocks: ContrastBlocks | None = None) -> torch.Tensor:
+    """L_d: logits -d(candidate, child)/tau.  latents (N, D) -> scalar. `blocks`: the batch's
+    `contrast_blocks`, when the caller has them (they depend on the indices only)."""
+    blocks = contrast_blocks(parent_index, image_index) if blocks is None else blocks
     per_image = latents[blocks.index]  # (B, L, D)
     distances = lorentz.pairwise_dist(per_image, per_image, c=c)  # (B, L children, L candidates)
     return _contrastive(-distances / temperature, blocks)
 
 
 def contrastive_angle_loss(latents: torch.Tensor, parent_index: torch.Tensor, image_index: torch.Tensor,
-                           *, temperature: float = 0.2, c: float = 1.0) -> torch.Tensor:
-    """L_a: logits -theta(candidate, child)/tau, theta the exterior angle at the candidate.  -> scalar."""
-    blocks = contrast_blocks(parent_index, image_index)
+                           *, temperature: float = 0.2, c: float = 1.0,
+                           blocks: ContrastBlocks | None = None) -> torch.Tensor:
+    """L_a: logits -theta(candidate, child)/tau, theta the exterior angle at the candidate.  -> scalar.
+    `blocks` as for `contrastive_distance_loss`."""
+    blocks = contrast_blocks(parent_index, image_index) if blocks is None else blocks
     per_image = latents[blocks.index]  # (B, L, D)
     # angles at every candidate toward every child, (B, L candidates, L children), turned to rows = children
     angles = lorentz.pairwise_exterior_angle(per_image, per_image, c=c).transpose(-1, -2)

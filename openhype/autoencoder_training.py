@@ -77,12 +77,13 @@ def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, paren
     """L_r plus the contrastive terms `loss` names (`LOSS_TERMS`: L_d + L_a by default) on one batch;
     returns each term (all three, for the record) and the sum of the chosen ones under "total"."""
     latents, decoded = model(features)
+    blocks = losses.contrast_blocks(parent_index, image_index)  # shared by both terms
     terms = {
         "reconstruction": losses.reconstruction_loss(decoded, features),
         "distance": losses.contrastive_distance_loss(latents, parent_index, image_index,
-                                                     temperature=temperature, c=model.curvature),
+                                                     temperature=temperature, c=model.curvature, blocks=blocks),
         "angle": losses.contrastive_angle_loss(latents, parent_index, image_index,
-                                               temperature=temperature, c=model.curvature),
+                                               temperature=temperature, c=model.curvature, blocks=blocks),
     }
     terms["total"] = terms["reconstruction"] + sum(terms[name] for name in LOSS_TERMS[loss])
     return terms
