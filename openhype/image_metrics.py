@@ -9,10 +9,10 @@ from torch.nn import functional as F
 
 
 def _gaussian_window(size: int, sigma: float, dtype: torch.dtype) -> torch.Tensor:
+    """(size,) normalised 1-D Gaussian taps (the 2-D window is their outer product)."""
     coordinates = torch.arange(size, dtype=dtype) - (size - 1) / 2
     kernel = torch.exp(-coordinates.pow(2) / (2 * sigma**2))
-    kernel = kernel / kernel.sum()
-    return (kernel[:, None] * kernel[None, :]).expand(3, 1, size, size).contiguous()
+    return kernel / kernel.sum()
 
 
 def ssim(prediction: torch.Tensor, target: torch.Tensor, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
@@ -20,11 +20,15 @@ def ssim(prediction: torch.Tensor, target: torch.Tensor, window: int = 11, sigma
     x = prediction.permute(2, 0, 1)[None]
     y = target.permute(2, 0, 1)[None]
     size = min(window, x.shape[-1], x.shape[-2])
-    kernel = _gaussian_window(size, sigma, x.dtype)
+    taps = _gaussian_window(size, sigma, x.dtype)
+    rows, cols = taps.reshape(1, 1, size, 1).expand(3, 1, size, 1), taps.reshape(1, 1, 1, size).expand(3, 1, 1, size)
     padding = size // 2
 
     def blur(image: torch.Tensor) -> torch.Tensor:
-        return F.conv2d(image, kernel, padding=padding, groups=3)
+        # the Gaussian window is separable: two 1-D passes (2 x 11 taps instead of 121), zero padding as one
+        # 2-D pass with the same window
+        vertical = F.conv2d(image, rows, padding=(padding, 0), groups=3)
+        return F.conv2d(vertical, cols, padding=(0, padding), groups=3)
 
     mean_x, mean_y = blur(x), blur(y)
     var_x = blur(x * x) - mean_x.pow(2)

@@ -77,6 +77,12 @@ def load_images(scene: Scene, frames: list[Frame], device: torch.device | str = 
             for frame in frames}
 
 
+def _adam(field: SceneField) -> torch.optim.Adam:
+    """The optimiser of every field: Adam over its parameter groups, fused (one kernel per step for all
+    parameters; 2.6 vs 10 ms per step at 61k Gaussians on the CPU)."""
+    return torch.optim.Adam(field.param_groups(), eps=1e-15, fused=True)
+
+
 # Called with the checkpoint mapping; it holds the live tensors of the field and the optimiser, so it must
 # serialise them at once (as `RunStore.save_checkpoint` does).
 Checkpointer = Callable[[dict[str, Any]], None]
@@ -97,13 +103,13 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
     if supervision is not None:
         supervision = supervision.to(device)
     generator = torch.Generator().manual_seed(seed)
-    optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)
+    optimizer = _adam(field)
     history: dict = {"rgb_loss": [], "feature_loss": [], "seconds": 0.0}
     start_step = 0
     saved = resume
     if saved is not None:
         field.load_state_dict(saved["field"])
-        optimizer = torch.optim.Adam(field.param_groups(), eps=1e-15)  # the field may have resized
+        optimizer = _adam(field)  # the field may have resized
         optimizer.load_state_dict(saved["optimizer"])
         generator.set_state(saved["generator"])
         history, start_step = copy.deepcopy(saved["history"]), saved["step"]

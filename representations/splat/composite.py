@@ -43,6 +43,10 @@ LOG_TRANSMITTANCE_MIN = math.log(TRANSMITTANCE_MIN)
 # numpy's sort / nonzero / repeat for CPU tensors; the torch calls are the device-generic path
 # (tests switch this off to check that both give the same pair list).
 NUMPY_ON_CPU = True
+# Candidate pairs per chunk: 4 per pixel, at least this many. Every chunk costs a few dozen small calls,
+# which dominated small images: at 48x36 (the first coarse-to-fine stage of the demo, 61k Gaussians) 56
+# chunks took 149 ms forward + backward, 9 chunks of >= 2^17 pairs 115 ms; no change at 192x144.
+MIN_CHUNK_PAIRS = 1 << 17
 
 
 def _numpy_ok(tensor: torch.Tensor) -> bool:
@@ -248,8 +252,8 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     """The composited (pixel, Gaussian) pairs of one image, no gradients.
 
     Gaussians are processed front to back in chunks of about `chunk_pairs` candidate pairs
-    (default 4 per pixel); rows and pairs at pixels whose compositing already stopped are skipped,
-    which saves most of the work in dense scenes without changing the result.
+    (default 4 per pixel, at least `MIN_CHUNK_PAIRS`); rows and pairs at pixels whose compositing
+    already stopped are skipped, which saves most of the work in dense scenes without changing the result.
     Returns `order (M,)` (visible Gaussians front to back; "rank" indexes it), `crow (H*W + 1,)`
     and, for the P pairs that contribute, pixel-major (front to back inside a pixel): pix, rank,
     alpha, transmittance before the pair, weight; Gaussian-major (by rank, then pixel): t_rank,
@@ -258,7 +262,7 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     """
     dtype, device = means2d.dtype, means2d.device
     n_pixels = width * height
-    chunk_pairs = chunk_pairs or 4 * n_pixels
+    chunk_pairs = chunk_pairs or max(4 * n_pixels, MIN_CHUNK_PAIRS)
     with torch.no_grad():
         visible = _nonzero((radii > 0).all(-1))
         order = _take(visible, torch.argsort(_take(depths, visible), stable=True))

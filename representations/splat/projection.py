@@ -31,12 +31,6 @@ def quaternion_to_rotation(quats: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, dim=-1).reshape(*quats.shape[:-1], 3, 3)
 
 
-def covariance_3d(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """(N, 4) quats, (N, 3) scales -> (N, 3, 3) world covariances R S Sᵀ Rᵀ."""
-    m = quaternion_to_rotation(quats) * scales[..., None, :]
-    return m @ m.transpose(-1, -2)
-
-
 def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor,
                       viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
                       ) -> dict[str, torch.Tensor]:
@@ -48,7 +42,6 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     """
     rotation, translation = viewmat[:3, :3], viewmat[:3, 3]
     means_cam = means @ rotation.T + translation
-    cov_cam = rotation @ covariance_3d(quats, scales) @ rotation.T
     x, y, z = means_cam.unbind(-1)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
 
@@ -63,15 +56,18 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     # The clamp keeps the linearisation sane for Gaussians far outside the view (as gsplat).
     tx = z_safe * torch.minimum(lim_x_pos, torch.maximum(-lim_x_neg, x / z_safe))
     ty = z_safe * torch.minimum(lim_y_pos, torch.maximum(-lim_y_neg, y / z_safe))
-    zeros = torch.zeros_like(z_safe)
-    jacobian = torch.stack([
-        fx / z_safe, zeros, -fx * tx / z_safe**2,
-        zeros, fy / z_safe, -fy * ty / z_safe**2,
-    ], dim=-1).reshape(-1, 2, 3)
-    cov2d = jacobian @ cov_cam @ jacobian.transpose(-1, -2)
-    cov_a = cov2d[:, 0, 0] + EPS2D
-    cov_b = cov2d[:, 0, 1]
-    cov_c = cov2d[:, 1, 1] + EPS2D
+    # cov2d = J W R S (J W R S)ᵀ with J the (2, 3) Jacobian of the projection, W the view rotation, R S
+    # the Gaussian's rotation times scales: the (N, 2, 3) factor row by row, so no batched 3x3 products
+    # (slow on a CPU for N tiny matrices).
+    factor = torch.einsum("ij,njk->nik", rotation, quaternion_to_rotation(quats)) * scales[:, None, :]  # W R S
+    rows = factor.unbind(1)  # three (N, 3)
+    inv_z = 1.0 / z_safe
+    j0 = (fx * inv_z)[:, None] * rows[0] - (fx * tx * inv_z**2)[:, None] * rows[2]
+    j1 = (fy * inv_z)[:, None] * rows[1] - (fy * ty * inv_z**2)[:, None] * rows[2]
+    cov2d_a, cov2d_b, cov2d_c = (j0 * j0).sum(-1), (j0 * j1).sum(-1), (j1 * j1).sum(-1)
+    cov_a = cov2d_a + EPS2D
+    cov_b = cov2d_b
+    cov_c = cov2d_c + EPS2D
     det = cov_a * cov_c - cov_b * cov_b
     valid = in_front & (det > 0)
     det_safe = torch.where(valid, det, torch.ones_like(det))
