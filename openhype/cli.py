@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from openhype.errors import EXIT_BAD_INPUT, InputError
+from openhype.memory import keep_freed_memory
 
 # verb name -> module; the order is the order of `openhype --help`.
 VERBS: dict[str, str] = {
@@ -54,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    keep_freed_memory()
     try:
         args.run(args)
     except InputError as error:

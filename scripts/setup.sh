@@ -5,8 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # open3d's import needs libusb; libgl/libglib are needed by some wheels' shared objects; the viewer's
-# browser tests drive Debian's chromium through Playwright (which is never allowed to download a browser).
-packages=(libusb-1.0-0 libgomp1 chromium)
+# browser tests drive Debian's chromium through Playwright (which is never allowed to download a browser);
+# gcc builds the CPU rasteriser's pair-list kernel on first use (without it the slower torch path runs).
+packages=(libusb-1.0-0 libgomp1 chromium gcc)
 missing=()
 for package in "${packages[@]}"; do
   dpkg -s "$package" >/dev/null 2>&1 || missing+=("$package")

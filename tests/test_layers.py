@@ -17,7 +17,8 @@ PACKAGES = ("hyperbolic", "representations", "openhype")
 OPENHYPE_LAYERS = {
     # 0: storage and config (what every stage reads and writes)
     "openhype": 0, "openhype.errors": 0, "openhype.atomic": 0, "openhype.config": 0, "openhype.device": 0,
-    "openhype.run_store": 0, "openhype.mask_data": 0, "openhype.latents": 0, "openhype.hierarchy": 0,
+    "openhype.memory": 0, "openhype.run_store": 0, "openhype.mask_data": 0, "openhype.latents": 0,
+    "openhype.hierarchy": 0,
     "openhype.image_metrics": 0, "openhype.data": 0, "openhype.labels": 0,
     # 1: the stages
     "openhype.masks": 1, "openhype.encoders": 1, "openhype.synth": 1, "openhype.preprocess": 1,

@@ -16,6 +16,7 @@ from typing import Any
 from openhype.compare import Unit, prepare_run, run_unit
 from openhype.config import Config
 from openhype.data import load_scene
+from openhype.memory import keep_freed_memory
 from openhype.run_store import RunStore
 
 
@@ -55,6 +56,7 @@ def run_task(task: Task, after: Any = None) -> TaskResult:
     wait for that one; it is not used."""
     import torch
 
+    keep_freed_memory()  # a Ray worker is a process of its own
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same thread count for every unit, whichever executor runs it
     started = time.perf_counter()

@@ -25,7 +25,9 @@ compositing (as gsplat's kernel) instead of autograd over the pair list, so no (
 is ever stored; a Gaussian's mean, conic and opacity gradients come from six moments of its
 pairs' alpha gradients, one more sparse product. Per-pair data stay 1-D columns (2-D index_select
 / index_add_ over all pairs are several times slower per element on a CPU), and on CPU tensors
-numpy's nonzero, repeat and 16-bit sort replace torch's (3-4x faster there).
+numpy's nonzero, repeat and 16-bit sort replace torch's (3-4x faster there). On a CPU the pair list
+itself comes from a compiled C kernel when it builds (`compiled.py`, `pairs_kernel.c`: the same pairs
+from one front-to-back pass); the chunked torch code is the device-generic path and the fallback.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ import warnings
 import numpy as np
 import torch
 
+from representations.splat import compiled
+
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255.0
 TRANSMITTANCE_MIN = 1e-4
@@ -43,10 +47,20 @@ LOG_TRANSMITTANCE_MIN = math.log(TRANSMITTANCE_MIN)
 # numpy's sort / nonzero / repeat for CPU tensors; the torch calls are the device-generic path
 # (tests switch this off to check that both give the same pair list).
 NUMPY_ON_CPU = True
+# The pair list of a CPU image from the compiled kernel (`compiled.py`, the same pairs in one pass of C),
+# when it builds; the chunked torch code below is the device-generic path and the fallback.
+COMPILED_ON_CPU = True
 # Candidate pairs per chunk: 4 per pixel, at least this many. Every chunk costs a few dozen small calls,
 # which dominated small images: at 48x36 (the first coarse-to-fine stage of the demo, 61k Gaussians) 56
 # chunks took 149 ms forward + backward, 9 chunks of >= 2^17 pairs 115 ms; no change at 192x144.
 MIN_CHUNK_PAIRS = 1 << 17
+
+
+def _kernel_for(coefficients: torch.Tensor):
+    """The compiled kernel when it may build this pair list (a CPU tensor of a dtype it has), else None."""
+    if not (COMPILED_ON_CPU and coefficients.device.type == "cpu" and compiled.supports(coefficients.dtype)):
+        return None
+    return compiled.kernel()
 
 
 def _numpy_ok(tensor: torch.Tensor) -> bool:
@@ -272,6 +286,11 @@ def build_pair_list(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
         # Per-row tables: the sigma coefficients and opacity in the pair dtype, rank and first pixel.
         rows["floats"] = torch.stack([rows["qa"], rows["qb"], rows["qc"],
                                       _take(opacities_o.double(), rows["gauss"])], dim=-1).to(dtype)
+        functions = _kernel_for(rows["floats"])
+        if functions is not None:
+            pairs = compiled.pair_list(rows["gauss"], rows["pix0"], rows["count"], rows["floats"], n_pixels,
+                                       order.numel(), functions)
+            return {**pairs, "order": order, "n_pixels": n_pixels, "width": width}
         rows["ints"] = torch.stack([rows["gauss"], rows["pix0"]], dim=-1).to(torch.int32)
         # Chunk boundaries fall between rows (rows are Gaussian-major, so between Gaussians' rows
         # too is not required: a Gaussian split over two chunks keeps its depth rank).

@@ -1,14 +1,29 @@
-"""The CPU rasteriser against an independent dense reference (`representations.splat.dense_reference`)."""
+"""The CPU rasteriser against an independent dense reference (`representations.splat.dense_reference`), on
+both of its pair-list paths: the compiled kernel (`compiled.py`) and the pure-torch code."""
 
 import pytest
 import torch
 
+from representations.splat import composite as composite_module
 from representations.splat.composite import build_pair_list
 from representations.splat.dense_reference import dense_rasterize
 from representations.splat.projection import project_gaussians
 from representations.splat.rasterize import rasterize
 
 WIDTH, HEIGHT = 20, 16
+
+
+@pytest.fixture(params=["compiled", "torch"])
+def compositor(request, monkeypatch):
+    """Runs a test on each pair-list path of the CPU compositor."""
+    monkeypatch.setattr(composite_module, "COMPILED_ON_CPU", request.param == "compiled")
+    return request.param
+
+
+@pytest.fixture
+def torch_path(monkeypatch):
+    """The pure-torch pair list (for tests of its chunking and of its device-generic calls)."""
+    monkeypatch.setattr(composite_module, "COMPILED_ON_CPU", False)
 
 
 def camera(dtype=torch.float32):
@@ -37,6 +52,7 @@ def both(params, dtype=torch.float32):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.usefixtures("compositor")
 def test_images_features_depth_alpha_match_dense_reference(seed):
     params = random_scene(seed, channels=3 + 8)  # RGB + an 8-dim feature
     ours, reference = both(params)
@@ -45,6 +61,7 @@ def test_images_features_depth_alpha_match_dense_reference(seed):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=0, msg=name)
 
 
+@pytest.mark.usefixtures("compositor")
 def test_early_termination_matches_dense_reference():
     # Many nearly opaque layers: most pixels stop well before the last Gaussian.
     params = random_scene(3, n=120, opacity_max=0.99)
@@ -61,6 +78,7 @@ def test_early_termination_matches_dense_reference():
 
 
 @pytest.mark.parametrize("seed", [0, 4])
+@pytest.mark.usefixtures("compositor")
 def test_gradients_of_every_parameter_match_dense_reference(seed):
     params = random_scene(seed, dtype=torch.float64)
     ours, reference = both(params, torch.float64)
@@ -73,6 +91,7 @@ def test_gradients_of_every_parameter_match_dense_reference(seed):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=0, msg=name)
 
 
+@pytest.mark.usefixtures("compositor")
 def test_float32_gradients_close_to_dense_reference():
     params = random_scene(5)
     ours, reference = both(params)
@@ -82,6 +101,7 @@ def test_float32_gradients_close_to_dense_reference():
         torch.testing.assert_close(a, b, atol=1e-4 * max(1.0, float(b.abs().max())), rtol=0)
 
 
+@pytest.mark.usefixtures("compositor")
 def test_gradcheck_float64_tiny():
     params = random_scene(7, n=3, channels=2, dtype=torch.float64, opacity_max=0.8)
     view, K = camera(torch.float64)
@@ -95,6 +115,7 @@ def test_gradcheck_float64_tiny():
     assert torch.autograd.gradcheck(render, tuple(params), eps=1e-6, atol=1e-5)
 
 
+@pytest.mark.usefixtures("torch_path")
 def test_chunked_pair_list_equals_single_chunk():
     params = [t.detach() for t in random_scene(8, n=80)]
     view, K = camera()
@@ -107,6 +128,7 @@ def test_chunked_pair_list_equals_single_chunk():
         torch.testing.assert_close(single[key], chunked[key], atol=1e-6, rtol=0)
 
 
+@pytest.mark.usefixtures("compositor")
 def test_degenerate_gaussians_stay_finite():
     _, K = camera()
     view = torch.eye(4)  # world = camera coordinates
@@ -152,6 +174,7 @@ def test_bad_input_is_rejected():
         rasterize(*params, view, K, WIDTH, HEIGHT, backend="gsplat")
 
 
+@pytest.mark.usefixtures("compositor")
 def test_image_over_65536_pixels_matches_dense_reference():
     # Pixel keys no longer fit 16 bits here, so the pair list takes the general stable sort.
     width, height = 272, 256
@@ -165,10 +188,9 @@ def test_image_over_65536_pixels_matches_dense_reference():
         torch.testing.assert_close(a, b, atol=1e-5, rtol=0, msg=name)
 
 
+@pytest.mark.usefixtures("torch_path")
 def test_device_generic_torch_path_equals_numpy_path(monkeypatch):
     # On CUDA the compositor uses torch's sort/nonzero/repeat_interleave; on a CPU numpy's.
-    from representations.splat import composite as composite_module
-
     params = random_scene(10, n=80, dtype=torch.float64)
     view, K = camera(torch.float64)
 
@@ -184,6 +206,7 @@ def test_device_generic_torch_path_equals_numpy_path(monkeypatch):
         assert torch.equal(a, b)
 
 
+@pytest.mark.usefixtures("compositor")
 def test_feature_channels_can_leave_the_geometry_alone():
     # with geometry_channels = 3, the geometry's gradient is that of the first three channels (and depth)
     # alone, and every channel's colour gradient is unchanged
