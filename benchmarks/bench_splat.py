@@ -9,11 +9,12 @@
    Then thread scaling at 128²: the same timing at 1, 2, 4, ... torch threads (up to
    os.cpu_count()). `--baseline REV` also times the compositor of git revision REV
    (`representations/splat/composite.py` there) alternately with today's in the same process,
-   so a before/after comparison sees the same machine load.
+   so a before/after comparison sees the same machine load. Like the console script, the benchmark
+   has glibc keep freed blocks (`openhype.memory`) unless `--default-malloc` is given.
 2. RGB-only training of the splat field on a synthetic scene (`openhype synth`), test PSNR and time.
 
 Usage: python benchmarks/bench_splat.py [--part timing|psnr|all] [--threads N] [--baseline REV]
-       [--scene DIR] [--steps N] [--dense-iters N]
+       [--scene DIR] [--steps N] [--dense-iters N] [--default-malloc]
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import representations.splat.rasterize as rasterize_module  # noqa: E402
+from openhype.memory import keep_freed_memory  # noqa: E402
+from representations.splat import compiled  # noqa: E402
 from representations.splat.dense_reference import dense_rasterize  # noqa: E402
 from representations.splat.gaussians import gaussians_from_points  # noqa: E402
 from representations.splat.rasterize import rasterize  # noqa: E402
@@ -209,8 +212,13 @@ def main() -> None:
     parser.add_argument("--baseline", default=None, metavar="REV",
                         help="also time the compositor of this git revision, alternately in the same process")
     parser.add_argument("--no-scaling", action="store_true", help="skip the thread-scaling timings")
+    parser.add_argument("--default-malloc", action="store_true",
+                        help="leave glibc's malloc as it is (the console script keeps freed blocks: openhype.memory)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    kept = False if args.default_malloc else keep_freed_memory()
+    print(f"malloc: {'freed blocks kept for reuse (openhype.memory)' if kept else 'glibc defaults'}; pair list: "
+          f"{'compiled kernel' if compiled.kernel() is not None else 'torch path'} (today's compositor)", flush=True)
     if args.part in ("timing", "all"):
         variants = {CURRENT: rasterize_module.composite}
         if args.baseline:

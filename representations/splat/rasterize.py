@@ -30,7 +30,9 @@ def _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, he
         raise ValueError(f"rasterize: image size must be positive, got {width}x{height}")
     for name, tensor in (("means", means), ("quats", quats), ("scales", scales),
                          ("opacities", opacities), ("colors", colors), ("viewmat", viewmat), ("K", K)):
-        if not torch.isfinite(tensor).all():
+        # A finite sum means every entry is finite (NaN and inf propagate; inf - inf is NaN); only a sum
+        # that is not finite (or overflowed) needs the element test. One pass, no (N, C) mask per step.
+        if not torch.isfinite(tensor.detach().sum()) and not torch.isfinite(tensor).all():
             raise ValueError(f"rasterize: {name} contains NaN or infinite values")
     if (scales < 0).any() or (opacities < 0).any() or (opacities > 1).any():
         raise ValueError("rasterize: scales must be >= 0 and opacities in [0, 1] (activated values)")

@@ -228,3 +228,16 @@ def test_feature_channels_can_leave_the_geometry_alone():
         torch.testing.assert_close(a, b)
     torch.testing.assert_close(detached[4], full[4])
     assert not torch.allclose(full[0], rgb_only[0])  # the features did move the means before
+
+
+def test_finite_values_whose_sum_overflows_are_accepted():
+    # the finiteness check sums first; an overflowing sum of finite entries must not read as NaN
+    from representations.splat.rasterize import _check_inputs
+
+    params = [t.detach() for t in random_scene(0, n=4)]
+    view, K = camera()
+    colors = torch.full_like(params[4], 3e38)
+    _check_inputs(*params[:4], colors, view, K, WIDTH, HEIGHT)
+    colors[0, 0] = float("inf")
+    with pytest.raises(ValueError, match="colors contains NaN or infinite"):
+        _check_inputs(*params[:4], colors, view, K, WIDTH, HEIGHT)
