@@ -4,6 +4,7 @@ module (the Ray test); every other run is serial."""
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import shutil
@@ -35,7 +36,18 @@ def records(out: Path) -> dict[str, dict]:
 
 
 def mtimes(folder: Path, pattern: str = "*") -> dict[str, int]:
-    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob(pattern)) if p.is_file()}
+    """Modification times of the files matching `pattern` under `folder`, relative paths as keys. The tree may
+    be changing under a running sweep (its temporary folders come and go), so what vanishes while it is being
+    walked is skipped: os.walk ignores folders that are gone, and a file gone before its stat is left out."""
+    found = {}
+    for root, _, names in os.walk(folder):
+        for name in fnmatch.filter(names, pattern):
+            path = Path(root) / name
+            try:
+                found[str(path.relative_to(folder))] = path.stat().st_mtime_ns
+            except FileNotFoundError:
+                continue
+    return dict(sorted(found.items()))
 
 
 @pytest.fixture(scope="module")
