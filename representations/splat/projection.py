@@ -64,10 +64,7 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     inv_z = 1.0 / z_safe
     j0 = (fx * inv_z)[:, None] * rows[0] - (fx * tx * inv_z**2)[:, None] * rows[2]
     j1 = (fy * inv_z)[:, None] * rows[1] - (fy * ty * inv_z**2)[:, None] * rows[2]
-    cov2d_a, cov2d_b, cov2d_c = (j0 * j0).sum(-1), (j0 * j1).sum(-1), (j1 * j1).sum(-1)
-    cov_a = cov2d_a + EPS2D
-    cov_b = cov2d_b
-    cov_c = cov2d_c + EPS2D
+    cov_a, cov_b, cov_c = (j0 * j0).sum(-1) + EPS2D, (j0 * j1).sum(-1), (j1 * j1).sum(-1) + EPS2D
     det = cov_a * cov_c - cov_b * cov_b
     valid = in_front & (det > 0)
     det_safe = torch.where(valid, det, torch.ones_like(det))
