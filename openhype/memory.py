@@ -15,27 +15,20 @@ cost: the process keeps its peak heap until it exits.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import functools
 
 _M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 _M_MMAP_THRESHOLD = -3
 _MMAP_THRESHOLD_MAX = 32 * 1024 * 1024  # glibc's largest allowed value on 64-bit systems
 _TRIM_NEVER = 2**31 - 1  # an int: mallopt takes one; 2 GiB of free heap top before any is returned
-_applied: list[bool] = []
 
 
+@functools.cache
 def keep_freed_memory() -> bool:
     """Tune glibc's malloc to reuse freed blocks; True when it took effect (glibc), False elsewhere."""
-    if _applied:
-        return _applied[0]
-    ok = False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt  # the C library the interpreter itself runs on
     except (OSError, AttributeError):  # not glibc (macOS, musl without mallopt): leave the allocator alone
-        mallopt = None
-    if mallopt is not None:
-        mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-        ok = bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
-    _applied.append(ok)
-    return ok
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))

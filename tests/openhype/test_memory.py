@@ -23,6 +23,9 @@ def test_without_mallopt_it_leaves_the_allocator_alone(monkeypatch):
         def __getattr__(self, name):
             raise AttributeError(name)
 
-    monkeypatch.setattr(memory, "_applied", [])
     monkeypatch.setattr(memory.ctypes, "CDLL", lambda *_: NoMallopt())
-    assert memory.keep_freed_memory() is False
+    memory.keep_freed_memory.cache_clear()
+    try:
+        assert memory.keep_freed_memory() is False
+    finally:
+        memory.keep_freed_memory.cache_clear()  # the next caller in this process asks glibc again
