@@ -4,10 +4,10 @@ Convention: `OUT/seed-S/` is one run directory per encoder noise seed S (its pre
 auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`.
 A row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary,
 tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation
-fixes what the field is supervised with and by which loss (`SUPERVISION_ABLATIONS`, the rows of the
-paper's "NeRF supervision" table and this project's losses); an aggregation ablation re-scores the
-same field. Rows carry the name of the paper's row where it has one. Metrics are
-averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
+fixes what the field is supervised with, by which loss and whether the views' targets are merged first
+(`SUPERVISION_ABLATIONS`, the rows of the paper's "NeRF supervision" table and this project's choices);
+an aggregation ablation re-scores the same field. Rows carry the name of the paper's row where it has
+one. Metrics are averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
 Each finished unit of work (a field or ablation with its rows, the 2D baseline) is recorded in
 `OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the config it ran under and the
 digest of the auto-encoder it used, so a compare that is killed keeps what it finished, and running it
@@ -39,15 +39,17 @@ from openhype.run_store import BASELINE_2D, RunStore
 from openhype.training import field_key, train_run_field
 from representations.registry import registered_fields
 
-# ablation name -> (train.target, train.feature_loss): what the field is supervised with, and how
+# ablation name -> the train settings it fixes: what the field is supervised with (train.target), by which
+# loss (train.feature_loss), and whether the views' targets are merged first (train.consensus)
 SUPERVISION_ABLATIONS = {
-    "clip": ("clip", "tangent_mse"),  # renders the mask's encoder feature; queried without traversal
-    "hyp-tangent": ("latent", "tangent_mse"),
-    "hyperbolic": ("latent", "geodesic"),
-    "extrapolated-geodesic": ("extrapolated", "geodesic"),  # the paper's full method
-    "extrapolated-tangent-mse": ("extrapolated", "tangent_mse"),
-    "angle-norm": ("extrapolated", "angle_norm"),
-    "geodesic-at-radius": ("extrapolated", "geodesic_at_radius"),
+    "clip": {"target": "clip", "feature_loss": "tangent_mse", "consensus": "none"},  # queried without traversal
+    "hyp-tangent": {"target": "latent", "feature_loss": "tangent_mse", "consensus": "none"},
+    "hyperbolic": {"target": "latent", "feature_loss": "geodesic", "consensus": "none"},
+    "extrapolated-geodesic": {"target": "extrapolated", "feature_loss": "geodesic", "consensus": "none"},  # the paper
+    "extrapolated-tangent-mse": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "none"},
+    "matched-consensus": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "matched"},
+    "angle-norm": {"target": "extrapolated", "feature_loss": "angle_norm", "consensus": "none"},
+    "geodesic-at-radius": {"target": "extrapolated", "feature_loss": "geodesic_at_radius", "consensus": "none"},
 }
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
 ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
@@ -74,9 +76,9 @@ def row_metrics(results: dict[str, Any]) -> dict[str, float | None]:
 
 def ablation_config(config: Config, kind: str, ablation: str, encoder_dim: int) -> Config:
     """The config of a supervision ablation of field `kind` (a clip field renders the encoder's width)."""
-    target, feature_loss = SUPERVISION_ABLATIONS[ablation]
-    train = dataclasses.replace(config.train, target=target, feature_loss=feature_loss)
-    field = config.field.replace(kind, feature_dim=encoder_dim) if target == "clip" else config.field
+    settings = SUPERVISION_ABLATIONS[ablation]
+    train = dataclasses.replace(config.train, **settings)
+    field = config.field.replace(kind, feature_dim=encoder_dim) if settings["target"] == "clip" else config.field
     return dataclasses.replace(config, train=train, field=field)
 
 
@@ -84,7 +86,7 @@ def paper_row(config: Config, ablation: str | None, aggregation: str = "softmax"
     """The paper's name of a row ('' where it has none): the supervision first, then the aggregation."""
     if ablation is None:  # the configured method: named by what it is
         supervision = next((name for name, settings in SUPERVISION_ABLATIONS.items()
-                            if settings == (config.train.target, config.train.feature_loss)), None)
+                            if all(getattr(config.train, key) == value for key, value in settings.items())), None)
     else:
         supervision = ablation
     names = [PAPER_ROWS.get(supervision, "")] if supervision else [""]

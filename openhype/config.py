@@ -159,6 +159,17 @@ class TrainConfig:
     # `reference_radius`). DESIGN.md ("Measured facts") has the comparison behind the default.
     feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "tangent_mse"
     reference_radius: float = setting(1.0, above=0)
+    # Multi-view consensus of the targets (`openhype.supervision.matched_targets`): at step `consensus_step`
+    # the field's depth matches every train mask to the masks of the other views that show the same region
+    # (`openhype.mask_matching`: a symmetric overlap of at least `consensus_overlap`, depths within
+    # `consensus_depth_tolerance`), and each target takes the average direction of its matches' targets
+    # (`consensus_average`: mean, or the geometric median, robust to a minority of noisy views);
+    # none: every view keeps its own target (the paper).
+    consensus: Literal["none", "matched"] = "none"
+    consensus_average: Literal["mean", "median"] = "mean"
+    consensus_step: int = setting(333, minimum=0)
+    consensus_overlap: float = setting(0.5, above=0, maximum=1)
+    consensus_depth_tolerance: float = setting(0.05, above=0)
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)
     device: Device = "auto"  # auto: CUDA when available

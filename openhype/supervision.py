@@ -6,13 +6,17 @@ the origin: by default the mask latent extrapolated along its geodesic to the bo
 `train.target = latent` uses the mask's own latent (ablation: no extrapolation); `train.target = clip`
 uses the mask's encoder feature itself (the paper's CLIP row; the field renders language features).
 The loss is `train.feature_loss` (`pixel_loss`): the tangent MSE (the default), the paper's geodesic field
-loss of `hyperbolic.losses`, the angle + norm loss, or the geodesic at a reference radius.
+loss of `hyperbolic.losses`, the angle + norm loss, or the geodesic at a reference radius. With
+`train.consensus = matched`, `matched_targets` replaces every target, part way through training, by the
+mean direction of the targets of the masks that show the same region in other views (matched through the
+field's depth), so each region has one target instead of one per view.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -23,6 +27,8 @@ from openhype.config import TrainConfig
 from openhype.errors import InputError
 from openhype.latents import MaskLatents
 from openhype.mask_data import MaskData
+from openhype.mask_matching import ViewGeometry, consensus_targets, match_masks
+from representations.base import Camera, SceneField
 
 PixelLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (P, D), (P, D) -> (P,)
 
@@ -82,3 +88,56 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
         index_maps[record.name] = torch.where(smallest >= 0, smallest + rows.start, smallest)
     return FeatureSupervision(torch.from_numpy(table).float(), index_maps, pixel_loss(config, latents.curvature),
                               config.feature_loss_weight)
+
+
+def nearest_resized(values: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """(..., H, W) values sampled at the pixel centres of the camera's resolution (nearest): index maps
+    and masks at a training view's size."""
+    height, width = values.shape[-2:]
+    if (height, width) == (camera.height, camera.width):
+        return values
+    device = values.device
+    rows = ((torch.arange(camera.height, device=device) + 0.5) * height / camera.height).long().clamp_max(height - 1)
+    cols = ((torch.arange(camera.width, device=device) + 0.5) * width / camera.width).long().clamp_max(width - 1)
+    return values[..., rows[:, None], cols[None, :]]
+
+
+MATCH_SCALE = 0.5  # views are matched at half resolution: a quarter of the samples, the same matches
+MATCH_OPACITY = 0.5  # pixels the field renders less opaque than this have no depth to match by
+
+
+@torch.no_grad()
+def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData) -> list[ViewGeometry]:
+    """What matching needs of each train record (in order, with its camera in `cameras`): the depth `field`
+    renders at `MATCH_SCALE` of the resolution (0 below `MATCH_OPACITY`) and the masks sampled there."""
+    was_training = field.training
+    field.eval()
+    views = []
+    for record, camera in zip(mask_data.train, cameras):
+        small = camera.scaled(MATCH_SCALE)
+        out = field.render(small)
+        depth = torch.where(out.opacity > MATCH_OPACITY, out.depth, torch.zeros_like(out.depth)).cpu()
+        masks = nearest_resized(torch.from_numpy(record.masks), small) if len(record) else \
+            torch.zeros(0, small.height, small.width, dtype=torch.bool)
+        views.append(ViewGeometry(small, depth, masks))
+    field.train(was_training)
+    return views
+
+
+def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskData, latents: MaskLatents,
+                    targets: torch.Tensor, config: TrainConfig,
+                    progress: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+    """(K, D) targets -> their multi-view consensus (`mask_matching.consensus_targets`) and what matching
+    found: the train masks matched through the field's depth (`match_geometry`)."""
+    started = time.perf_counter()
+    for image in range(len(mask_data.train)):
+        if latents.rows(image).start != sum(len(r) for r in mask_data.train[:image]):
+            raise InputError("RUN/autoencoder/latents.npz does not match RUN/preprocess "
+                             "(run `openhype train-ae` again)")
+    views = match_geometry(field, cameras, mask_data)
+    edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, progress=progress)
+    matched = np.zeros(len(targets), dtype=bool)
+    matched[edges.reshape(-1)] = True
+    info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0,
+            "seconds": time.perf_counter() - started}
+    return consensus_targets(targets.cpu(), edges, config.consensus_average).to(targets.device), info

@@ -18,6 +18,7 @@ of more steps, needs `force`.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import sys
 import time
 from collections.abc import Callable
@@ -34,7 +35,7 @@ from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.image_metrics import psnr, ssim
 from openhype.run_store import RunStore, stamp_key
-from openhype.supervision import FeatureSupervision, build_supervision
+from openhype.supervision import FeatureSupervision, build_supervision, matched_targets, nearest_resized
 from representations.base import Camera, SceneField
 from representations.registry import build_field
 
@@ -45,17 +46,6 @@ def _resized(image: torch.Tensor, camera: Camera) -> torch.Tensor:
         return image
     return F.interpolate(image.permute(2, 0, 1)[None], size=(camera.height, camera.width),
                          mode="area")[0].permute(1, 2, 0)
-
-
-def _resized_index(index_map: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """(H, W) index map sampled at the pixel centres of the camera's resolution (nearest)."""
-    height, width = index_map.shape
-    if (height, width) == (camera.height, camera.width):
-        return index_map
-    device = index_map.device
-    rows = ((torch.arange(camera.height, device=device) + 0.5) * height / camera.height).long().clamp_max(height - 1)
-    cols = ((torch.arange(camera.width, device=device) + 0.5) * width / camera.width).long().clamp_max(width - 1)
-    return index_map[rows[:, None], cols[None, :]]
 
 
 def _select(values: torch.Tensor, pixels: torch.Tensor | None) -> torch.Tensor:
@@ -88,13 +78,20 @@ def _adam(field: SceneField) -> torch.optim.Adam:
 Checkpointer = Callable[[dict[str, Any]], None]
 
 
+# Called once with the field part way through training; returns the new (K, D) target table and what it
+# found (`openhype.supervision.matched_targets` behind `train.consensus`).
+Retargeter = Callable[[SceneField], tuple[torch.Tensor, dict[str, Any]]]
+
+
 def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
                 supervision: FeatureSupervision | None = None, progress: bool = True,
                 resume: dict[str, Any] | None = None, save_checkpoint: Checkpointer | None = None,
-                checkpoint_every: int = 500) -> dict:
+                checkpoint_every: int = 500, retarget: Retargeter | None = None, retarget_step: int = 0) -> dict:
     """Optimise `field` (on its device) on the train frames of `scene` for `steps` steps, resuming from
     the checkpoint mapping `resume` when given; `save_checkpoint` receives a checkpoint every
-    `checkpoint_every` steps and at the end. Returns the history: losses every step, seconds, final step."""
+    `checkpoint_every` steps and at the end. With `retarget`, the supervision's targets are replaced by
+    what it returns before step `retarget_step` (the checkpoint keeps them). Returns the history: losses
+    every step, seconds, final step (and `retarget`: what the retargeter reported)."""
     frames = scene.split("train")
     if not frames:
         raise ValueError("the scene has no train frames")
@@ -113,12 +110,18 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
         optimizer.load_state_dict(saved["optimizer"])
         generator.set_state(saved["generator"])
         history, start_step = copy.deepcopy(saved["history"]), saved["step"]
+        if supervision is not None and "targets" in saved:
+            supervision = dataclasses.replace(supervision, targets=saved["targets"].to(device))
 
     field.train()
     started = time.perf_counter() - history["seconds"]
     bar = tqdm(range(start_step, steps), desc=f"train {type(field).__name__}", unit="step",
                disable=not progress, initial=start_step, total=steps)
     for step in bar:
+        if retarget is not None and supervision is not None and step == retarget_step and "retarget" not in history:
+            targets, found = retarget(field)
+            supervision = dataclasses.replace(supervision, targets=targets.to(device))
+            history["retarget"] = {"step": step, **found}
         frame = frames[int(torch.randint(len(frames), (1,), generator=generator))]
         camera, pixels = field.training_view(frame.camera, step, generator)
         out = field.render(camera, pixels)
@@ -127,7 +130,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
         history["rgb_loss"].append(float(loss.detach()))
         index_map = None if supervision is None else supervision.index_maps.get(frame.name)
         if index_map is not None:
-            index = _select(_resized_index(index_map, camera), pixels)
+            index = _select(nearest_resized(index_map, camera), pixels)
             supervised = index >= 0
             if supervised.any():
                 predicted = out.feature[supervised]
@@ -147,8 +150,11 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             bar.set_postfix(postfix)
         done = step + 1
         if save_checkpoint is not None and (done % checkpoint_every == 0 or done == steps):
-            save_checkpoint({"step": done, "field": field.state_dict(), "optimizer": optimizer.state_dict(),
-                             "generator": generator.get_state(), "history": history})
+            checkpoint = {"step": done, "field": field.state_dict(), "optimizer": optimizer.state_dict(),
+                          "generator": generator.get_state(), "history": history}
+            if "retarget" in history:
+                checkpoint["targets"] = supervision.targets
+            save_checkpoint(checkpoint)
     field.eval()
     history["final_step"] = steps
     return history
@@ -201,7 +207,8 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         raise InputError(f"{store.field_dir(name)}: holds a field trained under {what}; add --force to replace it "
                          "(or train with the settings it was made with)")
     device = resolve_device(config.train.device, "train.device")
-    supervision = build_supervision(store.mask_data(), store.latents(), config.train)
+    mask_data, latents = store.mask_data(), store.latents()
+    supervision = build_supervision(mask_data, latents, config.train)
     field = new_field(store, config, kind).to(device)
     if field.feature_dim != supervision.targets.shape[1]:
         raise InputError(f"field.{kind}.feature_dim is {field.feature_dim}, but train.target={config.train.target} "
@@ -212,13 +219,23 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "
               "training from scratch", file=sys.stderr)
         resume = None
+    retarget = None
+    if config.train.consensus == "matched":
+        scene = store.scene()
+        cameras = [scene.frame(record.name).camera for record in mask_data.train]
+
+        def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
+            return matched_targets(trained, cameras, mask_data, latents, supervision.targets, config.train, progress)
+
     history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
+                          retarget=retarget, retarget_step=config.train.consensus_step,
                           save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
                                                                                           "fingerprint": key}))
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
-               "target": config.train.target, "feature_loss": config.train.feature_loss}
+               "target": config.train.target, "feature_loss": config.train.feature_loss,
+               "consensus": config.train.consensus, "consensus_found": history.get("retarget")}
     store.save_field(name, kind, to_dict(config.field.of(kind)), field, summary, key, inputs)
     return {**summary, "reused": False}

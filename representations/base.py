@@ -5,7 +5,8 @@ Conventions (stated once for the whole package):
   camera-to-world 4x4 matrix in the OpenCV convention: x right, y down, z forward.
 - Pixels are addressed by flat index `row * width + col`.
 - A field renders `rgb (..., 3)`, a D-dimensional `feature (..., D)` (a plain vector: this package
-  knows nothing of hyperbolic geometry), `depth (...)` and `opacity (...)`. Without `pixels` the
+  knows nothing of hyperbolic geometry), `depth (...)` (the expected camera z, 0 where nothing is hit;
+  `Camera.points_at_depth` back-projects it) and `opacity (...)`. Without `pixels` the
   leading shape is `(H, W)`; with `pixels (P,)` it is `(P,)`.
 - Fields are float32. Tensors a field makes follow the device of its parameters (and a camera's
   rays the device asked for), so one code path serves the CPU and CUDA.
@@ -71,6 +72,17 @@ class Camera:
         sx, sy = width / self.width, height / self.height
         return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height,
                       self.camera_to_world)
+
+    def points_at_depth(self, depth: torch.Tensor, pixels: torch.Tensor | None = None) -> torch.Tensor:
+        """(P, 3) world positions of `pixels` (P,) (default: every pixel, P = H*W) at camera z `depth` (P,)."""
+        if pixels is None:
+            pixels = torch.arange(self.width * self.height, device=depth.device)
+        camera_to_world = self.camera_to_world.to(depth.device, depth.dtype)
+        rows = torch.div(pixels, self.width, rounding_mode="floor").to(depth.dtype)
+        cols = (pixels % self.width).to(depth.dtype)
+        in_camera = torch.stack([(cols + 0.5 - self.cx) / self.fx * depth, (rows + 0.5 - self.cy) / self.fy * depth,
+                                 depth], dim=-1)
+        return in_camera @ camera_to_world[:3, :3].T + camera_to_world[:3, 3]
 
     def rays(self, pixels: torch.Tensor | None = None,
              device: torch.device | str | None = None) -> tuple[torch.Tensor, torch.Tensor]:

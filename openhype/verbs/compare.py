@@ -4,7 +4,8 @@ The preprocessing and the auto-encoder are computed once per encoder-noise seed 
 row. Rows: each field with the configured method; --ablations adds supervision ablations, retrained per
 field (the paper's NeRF-supervision rows: clip = the field renders the mask's encoder feature, MSE, no
 traversal; hyp-tangent = the mask's own latent, tangent MSE; hyperbolic = own latent, geodesic loss;
-extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse, angle-norm,
+extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse (every view's own targets),
+matched-consensus (the views' targets merged through the field's depth first), angle-norm,
 geodesic-at-radius) and max / mean / sum aggregation (same fields, other aggregation); the 2D baseline
 applies the same masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names
 the paper's row it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder
@@ -22,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fields", default="splat,nerf", help="comma-separated field kinds (default splat,nerf)")
     parser.add_argument("--ablations", default="",
                         help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
-                             "extrapolated-tangent-mse, angle-norm, geodesic-at-radius, max, mean, sum "
+                             "extrapolated-tangent-mse, matched-consensus, angle-norm, geodesic-at-radius, max, "
+                             "mean, sum "
                              "(default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")

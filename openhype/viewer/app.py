@@ -35,7 +35,6 @@ from openhype.viewer.scoring import (
     Selection,
     render_view,
     view_relevancy,
-    world_point,
 )
 from openhype.viewer.splats import SHOW_MODES, SplatArrays, coloured, splat_arrays
 from openhype.viewer.worker import LatestWorker
@@ -328,7 +327,8 @@ class Viewer:
         self.hierarchy.content = markdown(steps, title, top=2)
         if depth > 0:
             self.server.scene.add_icosphere("/picked", radius=self._marker_radius, color=(255, 0, 200),
-                                            position=tuple(float(v) for v in world_point(camera, column, row, depth)))
+                                            position=tuple(float(v) for v in camera.points_at_depth(
+                                                torch.tensor([depth]), torch.tensor([row * camera.width + column]))[0]))
         self.log(f"view: hierarchy of pixel ({column}, {row}) in {time.perf_counter() - job.submitted:.2f} s: "
                  f"{steps[0].top[0][0]} .. {steps[-1].top[0][0]}")
 

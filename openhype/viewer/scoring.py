@@ -109,11 +109,3 @@ def view_relevancy(encoder: PromptEncoder, view: RenderedView, selection: Select
     if selection.step is None:
         return engine.relevancies(view.decoded, [selection.prompt])[0].cpu().numpy()
     return engine.step_relevancies(view.decoded, [selection.prompt])[0, ..., selection.step - 1].cpu().numpy()
-
-
-def world_point(camera: Camera, column: int, row: int, depth: float) -> np.ndarray:
-    """(3,) world position of pixel (column, row) at z-depth `depth` (OpenCV camera z)."""
-    x = (column + 0.5 - camera.cx) / camera.fx
-    y = (row + 0.5 - camera.cy) / camera.fy
-    c2w = camera.camera_to_world.double().numpy()
-    return c2w[:3, :3] @ (np.array([x, y, 1.0]) * depth) + c2w[:3, 3]

@@ -40,9 +40,7 @@ def surface_points(field: NerfField, cameras: list[Camera], max_points: int,
         for chunk in pixels.split(RAY_CHUNK):
             out = field.render(camera, chunk)
             hit = (out.opacity > OPACITY_THRESHOLD).cpu()
-            origins, directions = camera.rays(chunk[hit])
-            # the field's depth is the distance along the unit ray direction
-            positions.append(origins + directions * out.depth.cpu()[hit].unsqueeze(-1))
+            positions.append(camera.points_at_depth(out.depth.cpu()[hit], chunk[hit]))
             colours.append((out.rgb.cpu()[hit] / out.opacity.cpu()[hit].unsqueeze(-1)).clamp(0, 1))
     positions_all, colours_all = torch.cat(positions), torch.cat(colours)
     if len(positions_all) > max_points:

@@ -3,8 +3,8 @@
 Convention: world positions are normalised to the unit cube of the scene box (SceneInit's box
 grown by `bounds_margin`); rays are sampled on a fixed step (`occupancy.march_rays`) and volume
 rendered (`rendering`). Outputs follow `representations.base`: rgb (..., 3) in [0, 1] on a black
-background, feature (..., D), depth (...) (expected termination distance along the unit ray
-direction, 0 where nothing is hit), opacity (...).
+background, feature (..., D), depth (...) (camera z of the expected termination: `render_rays` gives the
+distance along the unit ray, `render` converts it; 0 where nothing is hit), opacity (...).
 
 The feature is Σ w_i f_i over the top-K samples by weight, weights detached and not renormalised,
 and the feature branch has its own encoding: the paper's language field, which cannot move the
@@ -126,13 +126,15 @@ class NerfField(SceneField):
         of `render_chunk` rays -> (H, W, ...)."""
         origins, directions = camera.rays(pixels)
         origins, directions = origins.to(self.aabb_min), directions.to(self.aabb_min)
+        # distance along the unit ray -> camera z: times the cosine to the optical axis
+        z_per_distance = directions @ camera.camera_to_world[:3, 2].to(directions)
         if pixels is not None:
-            return _to_output(self.render_rays(origins, directions), None)
+            return _to_output(self.render_rays(origins, directions), None, z_per_distance)
         chunk = self.config.render_chunk
         parts = [self.render_rays(origins[i:i + chunk], directions[i:i + chunk])
                  for i in range(0, origins.shape[0], chunk)]
         merged = {key: torch.cat([part[key] for part in parts]) for key in parts[0]}
-        return _to_output(merged, (camera.height, camera.width))
+        return _to_output(merged, (camera.height, camera.width), z_per_distance)
 
     # -- training hooks ---------------------------------------------------------------------
     def param_groups(self) -> list[dict[str, Any]]:
@@ -181,7 +183,9 @@ class NerfField(SceneField):
                               points_per_cell=self.config.occupancy_points_per_cell)
 
 
-def _to_output(values: dict[str, torch.Tensor], image_shape: tuple[int, int] | None) -> RenderOutput:
+def _to_output(values: dict[str, torch.Tensor], image_shape: tuple[int, int] | None,
+               z_per_distance: torch.Tensor) -> RenderOutput:
+    values = {**values, "depth": values["depth"] * z_per_distance}
     if image_shape is not None:
         values = {key: value.reshape(*image_shape, *value.shape[1:]) for key, value in values.items()}
     return RenderOutput(rgb=values["rgb"], feature=values["feature"], depth=values["depth"],

@@ -15,6 +15,7 @@ import torch
 from openhype.cli import main
 from openhype.config import load_config
 from openhype.run_store import RunStore
+from openhype.supervision import build_supervision
 from openhype.training import new_field, train_field
 from representations.registry import registered_fields
 from tests.conftest import smoke_overrides
@@ -118,6 +119,43 @@ def test_resume_continues_from_the_checkpoint(tiny_run):
     straight = train_field(new_field(store, config, "splat"), store.scene(), 4, progress=False)
     assert straight["rgb_loss"][:2] == first["rgb_loss"]
     assert resumed["rgb_loss"][2:] == pytest.approx(straight["rgb_loss"][2:], rel=1e-4)
+
+
+def test_consensus_targets_replace_the_targets_once_and_a_resumed_run_keeps_them(tiny_run):
+    store = RunStore(tiny_run)
+    config = load_config(None)
+    original = build_supervision(store.mask_data(), store.latents(), config.train)
+    calls = []
+
+    def retarget(field):
+        calls.append(field)
+        return original.targets.flip(0), {"matches": 1}  # any other table: the loss must follow it
+
+    saved = []
+
+    def keep(checkpoint):
+        buffer = io.BytesIO()
+        torch.save(checkpoint, buffer)
+        saved.append(torch.load(io.BytesIO(buffer.getvalue()), weights_only=False))
+
+    first = train_field(new_field(store, config, "splat"), store.scene(), 2, supervision=original, progress=False,
+                        retarget=retarget, retarget_step=1, checkpoint_every=1, save_checkpoint=keep)
+    assert len(calls) == 1 and first["retarget"] == {"step": 1, "matches": 1}
+    assert "targets" not in saved[0] and torch.equal(saved[1]["targets"], original.targets.flip(0))
+    straight = train_field(new_field(store, config, "splat"), store.scene(), 2, supervision=original,
+                           progress=False)
+    assert first["feature_loss"][0] == straight["feature_loss"][0]
+    assert first["feature_loss"][1] != straight["feature_loss"][1]
+    resumed = train_field(new_field(store, config, "splat"), store.scene(), 3, supervision=original, progress=False,
+                          resume=saved[1], retarget=retarget, retarget_step=1)
+    assert len(calls) == 1 and len(resumed["rgb_loss"]) == 3  # the checkpoint's targets, not a second matching
+
+
+def test_training_with_matched_consensus_reports_what_matching_found(run_copy):
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet", "--force",
+                 "--set", "train.consensus=matched", "--set", "train.consensus_step=1"]) == 0
+    found = RunStore(run_copy).train_info("splat")["consensus_found"]
+    assert found["step"] == 1 and found["matches"] > 0 and 0 < found["matched_share"] <= 1
 
 
 def test_a_checkpoint_of_other_settings_is_not_resumed(run_copy, capsys):

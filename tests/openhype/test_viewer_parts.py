@@ -19,7 +19,6 @@ from openhype.viewer.cameras import (
     up_direction,
     vertical_fov,
 )
-from openhype.viewer.scoring import world_point
 from openhype.viewer.splats import SH_C0, coloured, rotation_matrices, splat_arrays
 from openhype.viewer.worker import LatestWorker
 from representations.base import Camera
@@ -48,7 +47,7 @@ def test_a_browser_view_becomes_a_pinhole_camera_with_its_field_of_view():
     assert pixel_at(camera, (0.0, 0.0)) == (0, 0) and pixel_at(camera, (1.0, 1.0)) == (127, 95)
     assert pixel_at(camera, (0.5, 0.25)) == (64, 24)
     # the centre pixel at depth 2 lies 2 m along the optical axis
-    point = world_point(camera, 64, 48, 2.0)
+    point = camera.points_at_depth(torch.tensor([2.0]), torch.tensor([48 * 128 + 64]))[0].double().numpy()
     axis = source.camera_to_world[:3, 2].double().numpy()
     np.testing.assert_allclose(point, position + 2.0 * axis, atol=0.02)
 

@@ -94,7 +94,8 @@ def test_density_slab_gives_expected_opacity_and_depth(sigma):
     expected_depth = near + 1 / sigma - thickness * math.exp(-sigma * thickness) / (1 - math.exp(-sigma * thickness))
     step = field.step_size
     assert torch.allclose(out.opacity, torch.full_like(out.opacity, expected_opacity), atol=2 * sigma * step + 1e-4)
-    assert torch.allclose(out.depth, torch.full_like(out.depth, expected_depth), atol=2 * step)
+    # depth is camera z: the distance along the ray times its cosine to the optical axis
+    assert torch.allclose(out.depth, torch.full_like(out.depth, expected_depth * cos), atol=2 * step)
 
 
 def sphere_color(origins: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,77 @@
+"""How well the train masks are matched across views (`train.consensus = matched`), on a synthetic run.
+
+Renders every train view's depth with a trained field of RUN (as training does at `consensus_step`: half
+resolution, pixels above the opacity cut), matches the masks (`openhype.mask_matching`) and prints, against
+the scene's region ids (a synthetic part / object / group / room): the share of matches that join masks of
+one region (precision), the share of same-region mask pairs of different views that are matched (recall,
+an upper bound: two views need not both see a region), matches per mask, the time, and how far the targets
+lie from their region's mean direction before and after the consensus.
+
+Usage: python benchmarks/bench_matching.py RUN [--field splat] [--overlap 0.5] [--tolerance 0.05]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hyperbolic.consensus import angle_between  # noqa: E402
+from openhype.config import TrainConfig  # noqa: E402
+from openhype.mask_matching import consensus_targets, match_masks  # noqa: E402
+from openhype.run_store import RunStore  # noqa: E402
+from openhype.supervision import match_geometry  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", metavar="RUN")
+    parser.add_argument("--field", default="splat", help="the trained field whose depth matches (default splat)")
+    parser.add_argument("--overlap", type=float, default=TrainConfig.consensus_overlap)
+    parser.add_argument("--tolerance", type=float, default=TrainConfig.consensus_depth_tolerance)
+    args = parser.parse_args()
+    store = RunStore(Path(args.run_dir)).require()
+    mask_data, latents, scene = store.mask_data(splits=("train",)), store.latents(), store.scene()
+    field = store.load_field(args.field)
+    cameras = [scene.frame(record.name).camera for record in mask_data.train]
+    targets = torch.from_numpy(latents.targets).double()
+    started = time.perf_counter()
+    views = match_geometry(field, cameras, mask_data)
+    rendered = time.perf_counter() - started
+    edges = match_masks(views, args.overlap, args.tolerance)
+    seconds = time.perf_counter() - started
+    merged = consensus_targets(targets, edges)
+    regions = [(level, int(region)) for record in mask_data.train
+               for level, region in zip(record.levels, record.region_ids)]
+    same = np.array([regions[a] == regions[b] and regions[a][0] != "unknown" for a, b in edges], dtype=bool)
+    counts = Counter(key for key in regions if key[0] != "unknown")
+    pairs = sum(n * (n - 1) // 2 for n in counts.values())
+    per_mask = np.bincount(edges.reshape(-1), minlength=len(regions))
+    print(f"{store.root}, field {args.field}: {len(mask_data.train)} train views, {len(regions)} masks, "
+          f"{len(edges)} matches in {seconds:.1f} s ({rendered:.1f} s rendering depth; overlap {args.overlap}, "
+          f"depth tolerance {args.tolerance})")
+    print(f"  precision {same.mean() if len(same) else float('nan'):.3f} (matches within one region), "
+          f"recall {same.sum() / max(pairs, 1):.3f} (of the {pairs} same-region pairs)")
+    print(f"  matches per mask: median {np.median(per_mask):.0f}, unmatched masks {np.mean(per_mask == 0):.1%}")
+    groups: dict = {}
+    for row, key in enumerate(regions):
+        groups.setdefault(key, []).append(row)
+    mean_of = torch.zeros_like(targets)
+    for rows in groups.values():
+        mean_of[rows] = torch.nn.functional.normalize(targets[rows], dim=-1).mean(0)
+    known = torch.tensor([key[0] != "unknown" for key in regions])
+    before = angle_between(targets[known], mean_of[known]).median()
+    after = angle_between(merged[known], mean_of[known]).median()
+    print(f"  targets to their region's mean direction: median {before:.3f} rad per view, {after:.3f} after the "
+          f"consensus")
+
+
+if __name__ == "__main__":
+    main()
