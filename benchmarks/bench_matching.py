@@ -1,11 +1,11 @@
 """How well the train masks are matched across views (`train.consensus = matched`), on a synthetic run.
 
-Renders every train view's depth with a trained field of RUN (as training does at `consensus_step`: half
-resolution, pixels above the opacity cut), matches the masks (`openhype.mask_matching`) and prints, against
-the scene's region ids (a synthetic part / object / group / room): the share of matches that join masks of
-one region (precision), the share of same-region mask pairs of different views that are matched (recall,
-an upper bound: two views need not both see a region), matches per mask, the time, and how far the targets
-lie from their region's mean direction before and after the consensus.
+Renders every train view's depth with a trained field of RUN (as training does after `train.consensus_at`
+of the steps: half resolution, pixels above the opacity cut), matches the masks (`openhype.mask_matching`)
+and prints, against the scene's region ids (a synthetic part / object / group / room): the share of
+matches that join masks of one region (precision), the share of same-region mask pairs of different views
+that are matched (recall, an upper bound: two views need not both see a region), matches per mask, the
+time, and how far the targets lie from their region's mean direction before and after the consensus.
 
 Usage: python benchmarks/bench_matching.py RUN [--field splat] [--overlap 0.5] [--tolerance 0.05]
 """

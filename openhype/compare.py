@@ -1,20 +1,21 @@
 """Comparative runs: every field (and selected ablations) on one scene, with shared preprocessing.
 
 Convention: `OUT/seed-S/` is one run directory per encoder noise seed S (its preprocessing and
-auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`.
-A row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary,
-tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation
-fixes what the field is supervised with, by which loss and whether the views' targets are merged first
-(`SUPERVISION_ABLATIONS`, the rows of the paper's "NeRF supervision" table and this project's choices);
-an aggregation ablation re-scores the same field. Rows carry the name of the paper's row where it has
-one. Metrics are averaged over seeds (mean and standard deviation). Training ablations are trained for every field.
-Each finished unit of work (a field or ablation with its rows, the 2D baseline) is recorded in
-`OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the config it ran under and the
-digest of the auto-encoder it used, so a compare that is killed keeps what it finished, and running it
-again with the same settings redoes only the rest. Preprocessing, the auto-encoder and trained fields are
-reused through their own stamps (a unit whose record is lost re-evaluates a field that is still current).
-`prepare_run` (the shared stages of a run directory) and `run_unit` (one `Unit` of one run directory)
-are the two steps every comparative command is made of; `openhype.sweep` calls them too.
+auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`. A
+row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary and
+merged across views, tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D
+field). A training ablation fixes what the field is supervised with, by which loss and whether the views'
+targets are merged first (`SUPERVISION_ABLATIONS`, the rows of the paper's "NeRF supervision" table and
+this project's choices); an aggregation ablation re-scores the same field. Rows carry the name of the
+paper's row where it has one. Metrics are averaged over seeds (mean and standard deviation). Training
+ablations are trained for every field. Each finished unit of work (a field or ablation with its rows, the
+2D baseline) is recorded in `OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the
+config it ran under and the digest of the auto-encoder it used, so a compare that is killed keeps what it
+finished, and running it again with the same settings redoes only the rest. Preprocessing, the
+auto-encoder and trained fields are reused through their own stamps (a unit whose record is lost
+re-evaluates a field that is still current). `prepare_run` (the shared stages of a run directory) and
+`run_unit` (one `Unit` of one run directory) are the two steps every comparative command is made of;
+`openhype.sweep` calls them too.
 """
 
 from __future__ import annotations

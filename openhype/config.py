@@ -159,15 +159,16 @@ class TrainConfig:
     # `reference_radius`). DESIGN.md ("Measured facts") has the comparison behind the default.
     feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "tangent_mse"
     reference_radius: float = setting(1.0, above=0)
-    # Multi-view consensus of the targets (`openhype.supervision.matched_targets`): at step `consensus_step`
-    # the field's depth matches every train mask to the masks of the other views that show the same region
-    # (`openhype.mask_matching`: a symmetric overlap of at least `consensus_overlap`, depths within
-    # `consensus_depth_tolerance`), and each target takes the average direction of its matches' targets
-    # (`consensus_average`: mean, or the geometric median, robust to a minority of noisy views);
-    # none: every view keeps its own target (the paper).
-    consensus: Literal["none", "matched"] = "none"
+    # Multi-view consensus of the targets (`openhype.supervision.matched_targets`; the default, README "3D
+    # field vs 2D baseline"): after `consensus_at` of the steps (a third: the splat's first resolution
+    # doubling, when its depth is good enough to match by) the field's depth matches every train mask to
+    # the masks of the other views that show the same region (`openhype.mask_matching`: a symmetric overlap
+    # of at least `consensus_overlap`, depths within `consensus_depth_tolerance`), and each target takes the
+    # average direction of its matches' targets (`consensus_average`: mean, or the geometric median, robust
+    # to a minority of noisy views); none: every view keeps its own target (the paper).
+    consensus: Literal["none", "matched"] = "matched"
     consensus_average: Literal["mean", "median"] = "mean"
-    consensus_step: int = setting(333, minimum=0)
+    consensus_at: float = setting(1 / 3, minimum=0, below=1)
     consensus_overlap: float = setting(0.5, above=0, maximum=1)
     consensus_depth_tolerance: float = setting(0.05, above=0)
     checkpoint_every: int = setting(500, minimum=1)

@@ -229,7 +229,7 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
 
     history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
-                          retarget=retarget, retarget_step=config.train.consensus_step,
+                          retarget=retarget, retarget_step=int(config.train.consensus_at * steps),
                           save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
                                                                                           "fingerprint": key}))
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),

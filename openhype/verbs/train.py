@@ -5,8 +5,11 @@ the rendered tangent vector and its target; --set train.feature_loss=geodesic is
 distance between the exp-mapped points plus the squared gap of their norms). Checkpoints go to
 RUN/field/KIND/checkpoint.pt every `train.checkpoint_every` steps; run the same command again after an
 interruption and training continues from the last checkpoint. A finished field of the same settings is
-reused; replacing one trained under other settings (or more steps) needs --force. Ablations:
---set train.target=latent (no extrapolation), --set train.feature_loss=geodesic|angle_norm|geodesic_at_radius.
+reused; replacing one trained under other settings (or more steps) needs --force. After a third of the
+steps (train.consensus_at) the field's depth matches every train mask to the masks of the other views that
+show the same region, and each target becomes the mean direction of its matches' targets (--set
+train.consensus=none keeps every view's own target, as the paper). Ablations: --set train.target=latent
+(no extrapolation), --set train.feature_loss=geodesic|angle_norm|geodesic_at_radius.
 """
 
 from __future__ import annotations

@@ -74,20 +74,21 @@ def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
     assert paper_row(config, "hyp-tangent") == "Hyp. Tan." and paper_row(config, None) == ""
 
 
-def test_the_matched_consensus_row_trains_and_evaluates_both_fields(tmp_path):
+def test_the_default_merges_the_views_targets_and_the_per_view_row_does_not(tmp_path):
     scene, out = tmp_path / "scene", tmp_path / "out"
     assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
                  "--height", "30", "--set", "synth.surface_points=800", "--quiet"]) == 0
-    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "matched-consensus",
-                 "--no-baseline", "--quiet", "--set", "train.steps=3", "--set", "train.consensus_step=1",
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "extrapolated-tangent-mse",
+                 "--no-baseline", "--quiet", "--set", "train.steps=3", "--set", "train.consensus_at=0.4",
                  "--set", "autoencoder.epochs=2", "--set", "field.nerf.rays_per_batch=128",
                  "--set", "field.nerf.compile=false"]) == 0
     table = json.loads((out / "compare.json").read_text())
-    assert [row["name"] for row in table["rows"]] == ["splat", "splat (matched-consensus)", "nerf",
-                                                      "nerf (matched-consensus)"]
+    assert [row["name"] for row in table["rows"]] == ["splat", "splat (extrapolated-tangent-mse)", "nerf",
+                                                      "nerf (extrapolated-tangent-mse)"]
     assert all(0 <= row["overall_miou"]["mean"] <= 100 for row in table["rows"])
     for kind in ("splat", "nerf"):
-        found = json.loads((out / "seed-0" / "field" / f"{kind}-matched-consensus" / "train.json").read_text())
-        assert found["consensus"] == "matched" and found["consensus_found"]["step"] == 1
-        plain = json.loads((out / "seed-0" / "field" / kind / "train.json").read_text())
-        assert plain["consensus"] == "none" and plain["consensus_found"] is None
+        fields = out / "seed-0" / "field"
+        merged = json.loads((fields / kind / "train.json").read_text())
+        assert merged["consensus"] == "matched" and merged["consensus_found"]["step"] == 1
+        per_view = json.loads((fields / f"{kind}-extrapolated-tangent-mse" / "train.json").read_text())
+        assert per_view["consensus"] == "none" and per_view["consensus_found"] is None

@@ -153,7 +153,7 @@ def test_consensus_targets_replace_the_targets_once_and_a_resumed_run_keeps_them
 
 def test_training_with_matched_consensus_reports_what_matching_found(run_copy):
     assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet", "--force",
-                 "--set", "train.consensus=matched", "--set", "train.consensus_step=1"]) == 0
+                 "--set", "train.consensus_at=0.4"]) == 0
     found = RunStore(run_copy).train_info("splat")["consensus_found"]
     assert found["step"] == 1 and found["matches"] > 0 and 0 < found["matched_share"] <= 1
 
