@@ -67,8 +67,11 @@ def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
     from openhype.config import Config
 
     config = Config()
-    paper_method = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic"))
+    paper_method = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic",
+                                                                         consensus="none"))
     assert paper_row(paper_method, None) == "+ Extrap., Softmax"
+    merged = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic"))
+    assert paper_row(merged, None) == ""  # the paper's loss on merged targets is not the paper's method
     assert paper_row(paper_method, None, "max") == "+ Extrap., Max"
     assert paper_row(config, "extrapolated-geodesic") == "+ Extrap., Softmax"
     assert paper_row(config, "hyp-tangent") == "Hyp. Tan." and paper_row(config, None) == ""

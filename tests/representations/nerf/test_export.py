@@ -15,8 +15,8 @@ class PlaneField:
     device = torch.device("cpu")
 
     def render(self, camera, pixels):
-        origins, directions = camera.rays(pixels)
-        depth = (2.0 - origins[:, 2]) / directions[:, 2]
+        origins, _ = camera.rays(pixels)
+        depth = 2.0 - origins[:, 2]  # camera z of the plane (the camera looks along +z)
         columns = pixels % camera.width
         opacity = torch.where(columns < camera.width // 2, 0.8, 0.1)
         return RenderOutput(rgb=opacity[:, None] * torch.tensor([0.5, 0.25, 1.0]), feature=torch.zeros(len(pixels), 3),
