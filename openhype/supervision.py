@@ -124,16 +124,12 @@ def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData
     return views
 
 
-def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskData, latents: MaskLatents,
-                    targets: torch.Tensor, config: TrainConfig,
-                    progress: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
-    """(K, D) targets -> their multi-view consensus (`mask_matching.consensus_targets`) and what matching
-    found: the train masks matched through the field's depth (`match_geometry`)."""
+def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskData, targets: torch.Tensor,
+                    config: TrainConfig, progress: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+    """(K, D) targets (rows in the train records' mask order, as `build_supervision`'s table) -> their
+    multi-view consensus (`mask_matching.consensus_targets`) and what matching found: the train masks
+    matched through the field's depth (`match_geometry`)."""
     started = time.perf_counter()
-    for image in range(len(mask_data.train)):
-        if latents.rows(image).start != sum(len(r) for r in mask_data.train[:image]):
-            raise InputError("RUN/autoencoder/latents.npz does not match RUN/preprocess "
-                             "(run `openhype train-ae` again)")
     views = match_geometry(field, cameras, mask_data)
     edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, progress=progress)
     matched = np.zeros(len(targets), dtype=bool)

@@ -225,7 +225,7 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         cameras = [scene.frame(record.name).camera for record in mask_data.train]
 
         def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
-            return matched_targets(trained, cameras, mask_data, latents, supervision.targets, config.train, progress)
+            return matched_targets(trained, cameras, mask_data, supervision.targets, config.train, progress)
 
     history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
