@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 import numpy as np
+import torch
 
 from openhype.config import Config
 from openhype.errors import InputError
@@ -47,11 +48,9 @@ def ground_truth_points(scene, stride: int = STRIDE) -> SurfacePoints:
         object_ids, part_ids = (ids[::stride, ::stride] for ids in scene.synthetic.load_ids(frame))
         rows, cols = np.nonzero(np.isfinite(depth))
         camera = frame.camera
-        z = depth[rows, cols].astype(np.float64)
-        x = (cols * stride + 0.5 - camera.cx) / camera.fx * z
-        y = (rows * stride + 0.5 - camera.cy) / camera.fy * z
-        c2w = camera.camera_to_world.double().numpy()
-        positions.append(np.stack([x, y, z], axis=1) @ c2w[:3, :3].T + c2w[:3, 3])
+        pixels = torch.from_numpy((rows * stride) * camera.width + cols * stride)
+        z = torch.from_numpy(depth[rows, cols].astype(np.float64))
+        positions.append(camera.points_at_depth(z, pixels).numpy())
         objects.append(object_ids[rows, cols])
         parts.append(part_ids[rows, cols])
     return SurfacePoints(np.concatenate(positions), np.concatenate(objects), np.concatenate(parts))
