@@ -41,14 +41,18 @@ from openhype.training import field_key, train_run_field
 from representations.registry import registered_fields
 
 # ablation name -> the train settings it fixes: what the field is supervised with (train.target), by which
-# loss (train.feature_loss), and whether the views' targets are merged first (train.consensus)
+# loss (train.feature_loss), and whether the views' targets are merged first (train.consensus, and in
+# which space)
 SUPERVISION_ABLATIONS = {
     "clip": {"target": "clip", "feature_loss": "tangent_mse", "consensus": "none"},  # queried without traversal
     "hyp-tangent": {"target": "latent", "feature_loss": "tangent_mse", "consensus": "none"},
     "hyperbolic": {"target": "latent", "feature_loss": "geodesic", "consensus": "none"},
     "extrapolated-geodesic": {"target": "extrapolated", "feature_loss": "geodesic", "consensus": "none"},  # the paper
     "extrapolated-tangent-mse": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "none"},
-    "matched-consensus": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "matched"},
+    "matched-consensus": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "matched",
+                          "consensus_space": "features"},
+    "target-consensus": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "matched",
+                         "consensus_space": "targets"},
     "angle-norm": {"target": "extrapolated", "feature_loss": "angle_norm", "consensus": "none"},
     "geodesic-at-radius": {"target": "extrapolated", "feature_loss": "geodesic_at_radius", "consensus": "none"},
 }

@@ -164,9 +164,12 @@ class TrainConfig:
     # doubling, when its depth is good enough to match by) the field's depth matches every train mask to
     # the masks of the other views that show the same region (`openhype.mask_matching`: a symmetric overlap
     # of at least `consensus_overlap`, depths within `consensus_depth_tolerance`), and each target takes the
-    # average direction of its matches' targets (`consensus_average`: mean, or the geometric median, robust
-    # to a minority of noisy views); none: every view keeps its own target (the paper).
+    # average direction of its matches' (`consensus_average`: mean, or the geometric median, robust to a
+    # minority of noisy views); none: every view keeps its own target (the paper). `consensus_space`: what
+    # is averaged: the masks' encoder features, then encoded again (the default: the encoder's noise is
+    # independent per view in that space), or the targets themselves.
     consensus: Literal["none", "matched"] = "matched"
+    consensus_space: Literal["features", "targets"] = "features"
     consensus_average: Literal["mean", "median"] = "mean"
     consensus_at: float = setting(1 / 3, minimum=0, below=1)
     consensus_overlap: float = setting(0.5, above=0, maximum=1)

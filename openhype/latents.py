@@ -35,14 +35,21 @@ class MaskLatents:
 
 
 @torch.no_grad()
+def encode_masks(model: HyperbolicAutoencoder,
+                 features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mask features (M, F) -> latents, tangents and extrapolated targets, each (M, D), on the features'
+    device."""
+    latents = model.encode(features)
+    tangents = lorentz.logmap0(latents, c=model.curvature)
+    return latents, tangents, lorentz.to_boundary(tangents, c=model.curvature)
+
+
 def compute_mask_latents(model: HyperbolicAutoencoder, image_names: list[str],
                          features: list[np.ndarray]) -> MaskLatents:
     """Encode each image's mask features (N_k, F) and extrapolate them to the boundary."""
     offsets = np.cumsum([0] + [len(f) for f in features]).astype(np.int64)
     stacked = torch.from_numpy(np.concatenate(features).astype(np.float32))
-    latents = model.encode(stacked)
-    tangents = lorentz.logmap0(latents, c=model.curvature)
-    targets = lorentz.to_boundary(tangents, c=model.curvature)
+    latents, tangents, targets = encode_masks(model, stacked)
     return MaskLatents(list(image_names), offsets, latents.numpy(), tangents.numpy(), targets.numpy(),
                        model.curvature)
 

@@ -8,8 +8,9 @@ uses the mask's encoder feature itself (the paper's CLIP row; the field renders 
 The loss is `train.feature_loss` (`pixel_loss`): the tangent MSE (the default), the paper's geodesic field
 loss of `hyperbolic.losses`, the angle + norm loss, or the geodesic at a reference radius. With
 `train.consensus = matched`, `matched_targets` replaces every target, part way through training, by the
-mean direction of the targets of the masks that show the same region in other views (matched through the
-field's depth), so each region has one target instead of one per view.
+target of the mean encoder feature of the masks that show the same region in other views (matched through
+the field's depth; `train.consensus_space = targets` averages the targets' directions instead), so each
+region has one target instead of one per view.
 """
 
 from __future__ import annotations
@@ -124,16 +125,32 @@ def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData
     return views
 
 
+# The train masks' encoder features (K, F) -> their (K, D) supervision targets (`train.target`), for the
+# consensus of features: the run's auto-encoder (`openhype.latents.encode_masks`).
+FeatureTargets = Callable[[torch.Tensor], torch.Tensor]
+
+
 def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskData, targets: torch.Tensor,
-                    config: TrainConfig, progress: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+                    config: TrainConfig, progress: bool = False, encode: FeatureTargets | None = None
+                    ) -> tuple[torch.Tensor, dict[str, float]]:
     """(K, D) targets (rows in the train records' mask order, as `build_supervision`'s table) -> their
     multi-view consensus (`mask_matching.consensus_targets`) and what matching found: the train masks
-    matched through the field's depth (`match_geometry`)."""
+    matched through the field's depth (`match_geometry`). With `train.consensus_space = features` the
+    masks' encoder features are merged and `encode` turns them into targets (not needed for
+    `train.target = clip`, whose targets are the features)."""
     started = time.perf_counter()
     views = match_geometry(field, cameras, mask_data)
     edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, progress=progress)
     matched = np.zeros(len(targets), dtype=bool)
     matched[edges.reshape(-1)] = True
-    info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0,
-            "seconds": time.perf_counter() - started}
-    return consensus_targets(targets.cpu(), edges, config.consensus_average).to(targets.device), info
+    info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0}
+    if config.consensus_space == "features" and config.target != "clip":
+        if encode is None:
+            raise ValueError("matched_targets: train.consensus_space=features needs `encode`")
+        features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).float()
+        merged = consensus_targets(features, edges, config.consensus_average)  # unit rows (mask_data) stay unit
+        new_targets = encode(merged.to(targets.device)).to(targets.dtype)
+    else:
+        new_targets = consensus_targets(targets.cpu(), edges, config.consensus_average).to(targets.device)
+    info["seconds"] = time.perf_counter() - started
+    return new_targets, info

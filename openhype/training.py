@@ -34,6 +34,7 @@ from openhype.data import Frame, Scene
 from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.image_metrics import psnr, ssim
+from openhype.latents import encode_masks
 from openhype.run_store import RunStore, stamp_key
 from openhype.supervision import FeatureSupervision, build_supervision, matched_targets, nearest_resized
 from representations.base import Camera, SceneField
@@ -224,8 +225,12 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         scene = store.scene()
         cameras = [scene.frame(record.name).camera for record in mask_data.train]
 
+        def encode(features: torch.Tensor) -> torch.Tensor:  # the table build_supervision makes of latents
+            _, tangents, targets = encode_masks(store.autoencoder().to(features.device), features)
+            return tangents if config.train.target == "latent" else targets
+
         def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
-            return matched_targets(trained, cameras, mask_data, supervision.targets, config.train, progress)
+            return matched_targets(trained, cameras, mask_data, supervision.targets, config.train, progress, encode)
 
     history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
@@ -236,6 +241,7 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
                "target": config.train.target, "feature_loss": config.train.feature_loss,
-               "consensus": config.train.consensus, "consensus_found": history.get("retarget")}
+               "consensus": config.train.consensus, "consensus_space": config.train.consensus_space,
+               "consensus_found": history.get("retarget")}
     store.save_field(name, kind, to_dict(config.field.of(kind)), field, summary, key, inputs)
     return {**summary, "reused": False}

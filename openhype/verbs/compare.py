@@ -5,10 +5,11 @@ row. Rows: each field with the configured method; --ablations adds supervision a
 field (the paper's NeRF-supervision rows: clip = the field renders the mask's encoder feature, MSE, no
 traversal; hyp-tangent = the mask's own latent, tangent MSE; hyperbolic = own latent, geodesic loss;
 extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse (every view's own targets),
-matched-consensus (the views' targets merged through the field's depth first), angle-norm,
-geodesic-at-radius) and max / mean / sum aggregation (same fields, other aggregation); the 2D baseline
-applies the same masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names
-the paper's row it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder
+matched-consensus (the masks' features merged across the views through the field's depth, then
+encoded: the default), target-consensus (the targets merged instead), angle-norm, geodesic-at-radius)
+and max / mean / sum aggregation (same fields, other aggregation); the 2D baseline applies the same
+masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names the paper's row
+it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder
 and reports mean ± std.
 """
 
@@ -23,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fields", default="splat,nerf", help="comma-separated field kinds (default splat,nerf)")
     parser.add_argument("--ablations", default="",
                         help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
-                             "extrapolated-tangent-mse, matched-consensus, angle-norm, geodesic-at-radius, max, "
+                             "extrapolated-tangent-mse, matched-consensus, target-consensus, angle-norm, "
+                             "geodesic-at-radius, max, "
                              "mean, sum "
                              "(default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")

@@ -7,7 +7,8 @@ RUN/field/KIND/checkpoint.pt every `train.checkpoint_every` steps; run the same 
 interruption and training continues from the last checkpoint. A finished field of the same settings is
 reused; replacing one trained under other settings (or more steps) needs --force. After a third of the
 steps (train.consensus_at) the field's depth matches every train mask to the masks of the other views that
-show the same region, and each target becomes the mean direction of its matches' targets (--set
+show the same region, and each target becomes the target of the mean encoder feature of the mask and its
+matches (--set train.consensus_space=targets averages the targets' directions instead; --set
 train.consensus=none keeps every view's own target, as the paper). Ablations: --set train.target=latent
 (no extrapolation), --set train.feature_loss=geodesic|angle_norm|geodesic_at_radius.
 """

@@ -1,6 +1,7 @@
 """The stages over a run on the tiny scene: every registered field through the CLI, reuse by stamps,
 staleness, resuming training, and the device setting."""
 
+import dataclasses
 import io
 import json
 import os
@@ -9,13 +10,16 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
 from openhype.cli import main
 from openhype.config import load_config
+from openhype.latents import encode_masks
+from openhype.mask_matching import consensus_targets, match_masks
 from openhype.run_store import RunStore
-from openhype.supervision import build_supervision
+from openhype.supervision import build_supervision, match_geometry, matched_targets
 from openhype.training import new_field, train_field
 from representations.registry import registered_fields
 from tests.conftest import smoke_overrides
@@ -156,6 +160,38 @@ def test_training_with_matched_consensus_reports_what_matching_found(run_copy):
                  "--set", "train.consensus_at=0.4"]) == 0
     found = RunStore(run_copy).train_info("splat")["consensus_found"]
     assert found["step"] == 1 and found["matches"] > 0 and 0 < found["matched_share"] <= 1
+
+
+def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatched_targets(tiny_run):
+    store = RunStore(tiny_run)
+    config = load_config(None)
+    mask_data = store.mask_data()
+    targets = build_supervision(mask_data, store.latents(), config.train).targets
+    field = store.load_field("splat")
+    cameras = [store.scene().frame(record.name).camera for record in mask_data.train]
+    edges = match_masks(match_geometry(field, cameras, mask_data), config.train.consensus_overlap,
+                        config.train.consensus_depth_tolerance)
+    assert len(edges) > 0
+
+    def encode(features):
+        return encode_masks(store.autoencoder(), features)[2]
+
+    merged, found = matched_targets(field, cameras, mask_data, targets, config.train, encode=encode)
+    assert found["matches"] == len(edges) and merged.shape == targets.shape and torch.isfinite(merged).all()
+    features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).float()
+    matched = np.zeros(len(targets), dtype=bool)
+    matched[edges.reshape(-1)] = True
+    # an unmatched mask's feature is encoded again unchanged: its target is the auto-encoder's
+    torch.testing.assert_close(merged[~matched], targets[~matched], rtol=1e-4, atol=1e-4)
+    first = int(edges[0, 0])
+    group = [first] + [int(b) for a, b in edges if a == first] + [int(a) for a, b in edges if b == first]
+    mean_feature = torch.nn.functional.normalize(features[group].mean(0), dim=0)
+    torch.testing.assert_close(merged[first], encode(mean_feature[None])[0], rtol=1e-4, atol=1e-4)
+    averaged_targets, _ = matched_targets(field, cameras, mask_data, targets,
+                                          dataclasses.replace(config.train, consensus_space="targets"))
+    torch.testing.assert_close(averaged_targets, consensus_targets(targets, edges))
+    with pytest.raises(ValueError, match="consensus_space=features needs `encode`"):
+        matched_targets(field, cameras, mask_data, targets, config.train)
 
 
 def test_a_checkpoint_of_other_settings_is_not_resumed(run_copy, capsys):
