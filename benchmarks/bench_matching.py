@@ -5,7 +5,8 @@ of the steps: half resolution, pixels above the opacity cut), matches the masks 
 and prints, against the scene's region ids (a synthetic part / object / group / room): the share of
 matches that join masks of one region (precision), the share of same-region mask pairs of different views
 that are matched (recall, an upper bound: two views need not both see a region), matches per mask, the
-time, and how far the targets lie from their region's mean direction before and after the consensus.
+time, and how far the targets lie from their region's mean direction before and after the consensus of
+targets, and from the target of the region's mean encoder feature before and after the consensus of features.
 
 Usage: python benchmarks/bench_matching.py RUN [--field splat] [--overlap 0.5] [--tolerance 0.05]
 """
@@ -25,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hyperbolic.consensus import angle_between  # noqa: E402
 from openhype.config import TrainConfig  # noqa: E402
+from openhype.latents import encode_masks  # noqa: E402
 from openhype.mask_matching import consensus_targets, match_masks  # noqa: E402
 from openhype.run_store import RunStore  # noqa: E402
 from openhype.supervision import match_geometry  # noqa: E402
@@ -70,7 +72,21 @@ def main() -> None:
     before = angle_between(targets[known], mean_of[known]).median()
     after = angle_between(merged[known], mean_of[known]).median()
     print(f"  targets to their region's mean direction: median {before:.3f} rad per view, {after:.3f} after the "
-          f"consensus")
+          f"consensus of targets (train.consensus_space=targets)")
+    # the default consensus averages the masks' encoder features and encodes the mean again: its yardstick is
+    # the target of the region's mean feature
+    features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).double()
+    mean_feature = torch.zeros_like(features)
+    for rows in groups.values():
+        mean_feature[rows] = torch.nn.functional.normalize(features[rows].mean(0), dim=0)
+    model = store.autoencoder()
+    region_targets = encode_masks(model, mean_feature.float())[2].double()
+    merged_features = encode_masks(model, consensus_targets(features, edges).float())[2].double()
+    own = encode_masks(model, features.float())[2].double()
+    print(f"  targets to their region's mean feature's target: median "
+          f"{angle_between(own[known], region_targets[known]).median():.3f} rad per view, "
+          f"{angle_between(merged_features[known], region_targets[known]).median():.3f} after the consensus of "
+          f"features (the default)")
 
 
 if __name__ == "__main__":
