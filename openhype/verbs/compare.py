@@ -9,8 +9,8 @@ matched-consensus (the masks' features merged across the views through the field
 encoded: the default), target-consensus (the targets merged instead), angle-norm, geodesic-at-radius)
 and max / mean / sum aggregation (same fields, other aggregation); the 2D baseline applies the same
 masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names the paper's row
-it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder
-and reports mean ± std.
+it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder and reports
+mean ± std.
 """
 
 from __future__ import annotations
@@ -25,9 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ablations", default="",
                         help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
                              "extrapolated-tangent-mse, matched-consensus, target-consensus, angle-norm, "
-                             "geodesic-at-radius, max, "
-                             "mean, sum "
-                             "(default none)")
+                             "geodesic-at-radius, max, mean, sum (default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

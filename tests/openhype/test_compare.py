@@ -77,21 +77,26 @@ def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
     assert paper_row(config, "hyp-tangent") == "Hyp. Tan." and paper_row(config, None) == ""
 
 
-def test_the_default_merges_the_views_targets_and_the_per_view_row_does_not(tmp_path):
+def test_the_default_merges_the_views_features_the_ablations_their_targets_or_nothing(tmp_path):
     scene, out = tmp_path / "scene", tmp_path / "out"
     assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
                  "--height", "30", "--set", "synth.surface_points=800", "--quiet"]) == 0
-    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "extrapolated-tangent-mse",
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations",
+                 "extrapolated-tangent-mse,target-consensus",
                  "--no-baseline", "--quiet", "--set", "train.steps=3", "--set", "train.consensus_at=0.4",
                  "--set", "autoencoder.epochs=2", "--set", "field.nerf.rays_per_batch=128",
                  "--set", "field.nerf.compile=false"]) == 0
     table = json.loads((out / "compare.json").read_text())
-    assert [row["name"] for row in table["rows"]] == ["splat", "splat (extrapolated-tangent-mse)", "nerf",
-                                                      "nerf (extrapolated-tangent-mse)"]
+    assert [row["name"] for row in table["rows"]] == ["splat", "splat (extrapolated-tangent-mse)",
+                                                      "splat (target-consensus)", "nerf",
+                                                      "nerf (extrapolated-tangent-mse)", "nerf (target-consensus)"]
     assert all(0 <= row["overall_miou"]["mean"] <= 100 for row in table["rows"])
     for kind in ("splat", "nerf"):
         fields = out / "seed-0" / "field"
         merged = json.loads((fields / kind / "train.json").read_text())
         assert merged["consensus"] == "matched" and merged["consensus_found"]["step"] == 1
+        assert merged["consensus_space"] == "features"
+        targets = json.loads((fields / f"{kind}-target-consensus" / "train.json").read_text())
+        assert targets["consensus_space"] == "targets" and targets["consensus_found"]["step"] == 1
         per_view = json.loads((fields / f"{kind}-extrapolated-tangent-mse" / "train.json").read_text())
         assert per_view["consensus"] == "none" and per_view["consensus_found"] is None
