@@ -75,7 +75,7 @@ def main() -> None:
           f"consensus of targets (train.consensus_space=targets)")
     # the default consensus averages the masks' encoder features and encodes the mean again: its yardstick is
     # the target of the region's mean feature
-    features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).double()
+    features = torch.from_numpy(mask_data.train_features()).double()
     mean_feature = torch.zeros_like(features)
     for rows in groups.values():
         mean_feature[rows] = torch.nn.functional.normalize(features[rows].mean(0), dim=0)

@@ -82,6 +82,12 @@ class MaskData:
     scene_path: str
     cache_key: str
 
+    def train_features(self) -> np.ndarray:
+        """(K, F) float32: every train mask's feature, image by image (the rows of the run's latents)."""
+        if not self.train:
+            return np.zeros((0, self.encoder_dim), dtype=np.float32)
+        return np.concatenate([record.features for record in self.train]).astype(np.float32)
+
 
 # ----------------------------------------------------------------------------------- one image
 def _csr(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:

@@ -77,7 +77,7 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
         raise InputError(f"train.feature_loss: {config.feature_loss} is a loss on hyperbolic features; with "
                          f"train.target=clip use {' or '.join(LANGUAGE_LOSSES)}")
     if config.target == "clip":
-        table = np.concatenate([record.features for record in mask_data.train]).astype(np.float32)
+        table = mask_data.train_features()
     else:
         table = latents.targets if config.target == "extrapolated" else latents.tangents
     index_maps = {}
@@ -147,7 +147,7 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
     if config.consensus_space == "features" and config.target != "clip":
         if encode is None:
             raise ValueError("matched_targets: train.consensus_space=features needs `encode`")
-        features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).float()
+        features = torch.from_numpy(mask_data.train_features())
         merged = consensus_targets(features, edges, config.consensus_average)  # unit rows (mask_data) stay unit
         new_targets = encode(merged.to(targets.device)).to(targets.dtype)
     else:

@@ -162,6 +162,17 @@ def test_training_with_matched_consensus_reports_what_matching_found(run_copy):
     assert found["step"] == 1 and found["matches"] > 0 and 0 < found["matched_share"] <= 1
 
 
+def test_the_train_features_are_the_rows_the_latents_were_encoded_from(tiny_run):
+    store = RunStore(tiny_run)
+    features = store.mask_data().train_features()
+    latents = store.latents()
+    assert features.dtype == np.float32 and features.shape[0] == len(latents.targets)
+    _, tangents, targets = encode_masks(store.autoencoder(), torch.from_numpy(features))
+    np.testing.assert_allclose(targets.numpy(), latents.targets, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(tangents.numpy(), latents.tangents, rtol=1e-5, atol=1e-5)
+    assert store.mask_data(splits=()).train_features().shape == (0, store.mask_data().encoder_dim)
+
+
 def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatched_targets(tiny_run):
     store = RunStore(tiny_run)
     config = load_config(None)
@@ -178,7 +189,7 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
 
     merged, found = matched_targets(field, cameras, mask_data, targets, config.train, encode=encode)
     assert found["matches"] == len(edges) and merged.shape == targets.shape and torch.isfinite(merged).all()
-    features = torch.from_numpy(np.concatenate([record.features for record in mask_data.train])).float()
+    features = torch.from_numpy(mask_data.train_features())
     matched = np.zeros(len(targets), dtype=bool)
     matched[edges.reshape(-1)] = True
     # an unmatched mask's feature is encoded again unchanged: its target is the auto-encoder's
