@@ -39,11 +39,13 @@ def splat_run(tiny_run, tmp_path_factory) -> Path:
     """A copy of the tiny run whose splat trained 10 steps: after the shared run's 2 steps of tangent MSE the
     geodesic steps of a prompt barely differ (relevancy spread ~1e-3; colours at steps 2 and 18 differ by
     more than 8/255 on 0.2% of the Gaussians), so the Granularity slider would have nothing to show; after
-    10 steps they differ on ~75%."""
+    10 steps they differ on ~75%. With the consensus of features (the default) on this run's 5-epoch
+    auto-encoder the steps drew nearly alike again (0.24% of the scene's pixels changed between steps 2 and
+    18), so the fixture keeps the consensus of targets it was measured with."""
     run = tmp_path_factory.mktemp("viewer") / "run"
     shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock"))
     assert main(["train", str(run), "--field", "splat", "--steps", "10", "--force", "--quiet",
-                 *smoke_overrides("splat")]) == 0
+                 "--set", "train.consensus_space=targets", *smoke_overrides("splat")]) == 0
     return run
 
 
