@@ -82,9 +82,8 @@ def main() -> None:
     model = store.autoencoder()
     region_targets = encode_masks(model, mean_feature.float())[2].double()
     merged_features = encode_masks(model, consensus_targets(features, edges).float())[2].double()
-    own = encode_masks(model, features.float())[2].double()
     print(f"  targets to their region's mean feature's target: median "
-          f"{angle_between(own[known], region_targets[known]).median():.3f} rad per view, "
+          f"{angle_between(targets[known], region_targets[known]).median():.3f} rad per view, "
           f"{angle_between(merged_features[known], region_targets[known]).median():.3f} after the consensus of "
           f"features (the default)")
 
