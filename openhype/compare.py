@@ -35,10 +35,11 @@ from openhype.config import Config, changed_settings, to_dict
 from openhype.data import load_scene
 from openhype.errors import InputError
 from openhype.evaluation import evaluate_baseline_2d, evaluate_field
+from openhype.evaluation3d import evaluate_3d
 from openhype.preprocess import preprocess
 from openhype.run_store import BASELINE_2D, RunStore
 from openhype.training import field_key, train_run_field
-from representations.registry import registered_fields
+from representations.registry import kind_has_gaussians, registered_fields
 
 # ablation name -> the train settings it fixes: what the field is supervised with (train.target), by which
 # loss (train.feature_loss), and whether the views' targets are merged first (train.consensus, and in
@@ -54,8 +55,11 @@ SUPERVISION_ABLATIONS = {
     "target-consensus": {"target": "extrapolated", "feature_loss": "tangent_mse", "consensus": "matched",
                          "consensus_space": "targets"},
     "angle-norm": {"target": "extrapolated", "feature_loss": "angle_norm", "consensus": "none"},
+    # fields with Gaussians only: each Gaussian's own feature anchored to the targets it covers in training
+    "gaussian-anchor": {"gaussian_anchor": 1.0},
     "geodesic-at-radius": {"target": "extrapolated", "feature_loss": "geodesic_at_radius", "consensus": "none"},
 }
+GAUSSIAN_ABLATIONS = ("gaussian-anchor",)  # rows only fields with Gaussians have
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
 ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
 # the rows of the paper's tables (NeRF supervision, path aggregation, 2D vs 3D)
@@ -65,6 +69,26 @@ PAPER_ROWS = {"clip": "CLIP", "hyp-tangent": "Hyp. Tan.", "hyperbolic": "Hyperbo
 
 METRICS = ("object_miou", "object_acc", "part_miou", "part_acc", "overall_miou", "overall_acc", "psnr",
            "train_s", "query_ms_per_view", "field_megabytes")
+# the 3D metric on a field's Gaussians (synthetic scenes): lifted and learned features, every Gaussian and
+# those of opacity > 0.1 (`openhype.evaluation3d`), and the seconds of the lift
+METRICS_3D = ("object_miou_3d", "part_miou_3d", "object_miou_3d_opaque", "part_miou_3d_opaque",
+              "object_miou_3d_learned", "part_miou_3d_learned", "lift_s")
+ALL_METRICS = METRICS + METRICS_3D
+
+
+def metrics_3d(store: RunStore, config: Config, name: str) -> dict[str, float | None]:
+    """The `METRICS_3D` of field NAME (one with Gaussians, on a synthetic scene): the 3D metric with the lifted
+    and with the learned per-Gaussian features."""
+    values: dict[str, float | None] = {}
+    for source, suffix in (("lifted", ""), ("learned", "_learned")):
+        query = dataclasses.replace(config.query, gaussian_features=source)
+        results = evaluate_3d(store, dataclasses.replace(config, query=query), name)
+        for group in ("object", "part"):
+            values[f"{group}_miou_3d{suffix}"] = results["summary"][group]["miou"]
+            if not suffix:
+                values[f"{group}_miou_3d_opaque"] = results["opaque"]["summary"][group]["miou"]
+    values["lift_s"] = (store.train_info(name).get("lift") or {}).get("seconds")
+    return values
 
 
 def row_metrics(results: dict[str, Any]) -> dict[str, float | None]:
@@ -83,7 +107,7 @@ def ablation_config(config: Config, kind: str, ablation: str, encoder_dim: int) 
     """The config of a supervision ablation of field `kind` (a clip field renders the encoder's width)."""
     settings = SUPERVISION_ABLATIONS[ablation]
     train = dataclasses.replace(config.train, **settings)
-    field = config.field.replace(kind, feature_dim=encoder_dim) if settings["target"] == "clip" else config.field
+    field = config.field.replace(kind, feature_dim=encoder_dim) if settings.get("target") == "clip" else config.field
     return dataclasses.replace(config, train=train, field=field)
 
 
@@ -172,7 +196,8 @@ def compare_units(config: Config, fields: list[str], ablations: list[str], basel
         units.append(Unit(kind, config, aggregations, kind, label=kind))
         units += [Unit(RunStore.field_name(kind, ablation), ablation_config(config, kind, ablation, encoder_dim),
                        ("softmax",), kind, ablation, f"{kind} ({ablation})")
-                  for ablation in ablations if ablation in SUPERVISION_ABLATIONS]
+                  for ablation in ablations if ablation in SUPERVISION_ABLATIONS
+                  and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
     if baseline:
         units.append(Unit(BASELINE_2D, config, aggregations, label="2D baseline"))
     return units
@@ -230,9 +255,12 @@ def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], 
     current = stamp is not None and stamp.key == key and stamp.info.get("steps") == config.train.steps
     train_run_field(store, config, kind, variant=variant, progress=progress, force=not current)
     ablation = variant if variant in SUPERVISION_ABLATIONS else None
-    return {_row_label(label or name, aggregation): {**row_metrics(results),
+    rows = {_row_label(label or name, aggregation): {**row_metrics(results),
                                                      "paper": paper_row(config, ablation, aggregation)}
             for aggregation, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
+    if kind_has_gaussians(kind) and store.scene().synthetic is not None:  # the configured aggregation's row
+        rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))
+    return rows
 
 
 def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[str, ...],
@@ -254,7 +282,7 @@ def _recorded(store: RunStore, config: Config, unit: str, aggregations: tuple[st
 def mean_std(values: list[dict[str, Any]]) -> dict[str, Any]:
     """metric -> {"mean", "std"} (population std) over rows of `row_metrics`, None where no row has it."""
     summary = {}
-    for metric in METRICS:
+    for metric in ALL_METRICS:
         numbers = [v[metric] for v in values if v.get(metric) is not None]
         summary[metric] = ({"mean": float(np.mean(numbers)), "std": float(np.std(numbers))}
                            if numbers else None)
@@ -267,19 +295,30 @@ def _settings_line(settings: dict[str, Any]) -> str:
     return "Settings other than the defaults: " + ", ".join(f"`{key}={value}`" for key, value in settings.items()) + "."
 
 
+HEADERS_3D = {"object_miou_3d": "3D object mIoU", "part_miou_3d": "3D part mIoU",
+              "object_miou_3d_opaque": "3D object, opacity > 0.1", "part_miou_3d_opaque": "3D part, opacity > 0.1",
+              "object_miou_3d_learned": "3D object, learned features",
+              "part_miou_3d_learned": "3D part, learned features",
+              "lift_s": "lift (s)"}
+
+
 def compare_markdown(table: dict[str, Any]) -> str:
     """The comparison table as Markdown (mean ± std over seeds where there are several)."""
     headers = ["row", "paper's row", "object mIoU", "object acc", "part mIoU", "part acc", "overall mIoU",
                "overall acc", "test PSNR (dB)", "train (s)", "query (ms/view)", "field (MB)"]
+    shown = [metric for metric in METRICS_3D if any(row.get(metric) for row in table["rows"])]
+    headers += [HEADERS_3D[metric] for metric in shown]
     lines = [f"# Comparison on `{table['scene']}`", "",
              f"Encoder: {table['encoder']}. Seeds of the encoder noise: {table['seeds']}. IoU and accuracy in "
-             "percent; 'field (MB)' is the size of the trained field's parameters and buffers.", "",
+             "percent; 'field (MB)' is the size of the trained field's parameters and buffers. The 3D columns "
+             "(fields with Gaussians, synthetic scenes) score the Gaussians' lifted features (every Gaussian, and "
+             "those of opacity > 0.1) and their learned ones (`openhype.evaluation3d`).", "",
              _settings_line(table.get("settings") or {}), "",
              "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for row in table["rows"]:
         cells = [row["name"], row.get("paper", "")]
-        for metric in METRICS:
-            value = row[metric]
+        for metric in METRICS + tuple(shown):
+            value = row.get(metric)
             if value is None:
                 cells.append("–")
             elif table["seeds"] > 1:

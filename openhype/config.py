@@ -174,6 +174,10 @@ class TrainConfig:
     consensus_at: float = setting(1 / 3, minimum=0, below=1)
     consensus_overlap: float = setting(0.5, above=0, maximum=1)
     consensus_depth_tolerance: float = setting(0.05, above=0)
+    # Fields with Gaussians only (`representations.base.GaussianField`): the weight, relative to the feature
+    # loss, of a per-Gaussian anchor sum_i w_i |f_i - t|² / D over the supervised pixels, whose minimiser is
+    # the lift (each Gaussian's weighted mean of the targets it covers); 0: off (the blend alone is fitted).
+    gaussian_anchor: float = setting(0.0, minimum=0)
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)
     device: Device = "auto"  # auto: CUDA when available
@@ -197,6 +201,10 @@ class QueryConfig:
     # (`openhype.query`); exact: every pixel decoded on its own
     exact: bool = False
     quantum: float = setting(1e-4, above=0, maximum=1)
+    # what a field with Gaussians answers per Gaussian (export, `query --gaussians`, the viewer, the 3D
+    # metric): lifted (each Gaussian's weighted mean of the merged train targets it contributes to, made
+    # after training; `openhype.lifting`) or learned (its feature parameters, fitted only through the blend)
+    gaussian_features: Literal["lifted", "learned"] = "lifted"
     device: Device = "auto"  # auto: CUDA when available
 
 

@@ -204,7 +204,8 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     train_info = store.train_info(name)
     language = renders_language(store, name)
     extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss"),
-                       "steps": train_info.get("steps")}, "field_megabytes": field_megabytes(field),
+                       "steps": train_info.get("steps"), "gaussian_anchor": train_info.get("gaussian_anchor")},
+             "lift": train_info.get("lift"), "field_megabytes": field_megabytes(field),
              "query": "language features scored directly (no traversal)" if language else "geodesic traversal"}
     aggregations = tuple(aggregations or (config.query.aggregation,))
     return evaluate_views(store, config, name, rendered_views(field, language), aggregations,

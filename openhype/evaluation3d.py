@@ -5,7 +5,10 @@ object/part id maps (`ground_truth_points`); each Gaussian takes the object and 
 surface point, or none when that point is farther than `CUT_SHARE` of the scene scale (a floater) or is
 the room. Every object and part label of the scene is a prompt; a Gaussian is selected when its
 relevancy (`openhype.gaussian_query`, the run's aggregation) is above the protocol threshold after the
-protocol's min-max normalisation; IoU over Gaussians, in percent.
+protocol's min-max normalisation; IoU over Gaussians, in percent. The features scored are the ones the
+export writes (`query.gaussian_features`, `openhype.lifting.gaussian_features`). Which Gaussians count is
+part of the protocol: every Gaussian (`all`), and those of opacity above `OPAQUE` (`opaque`: OpenGaussian's
+3D protocol); the normalisation runs over the Gaussians that count.
 """
 
 from __future__ import annotations
@@ -20,11 +23,14 @@ import torch
 from openhype.config import Config
 from openhype.errors import InputError
 from openhype.gaussian_query import decode_gaussians, gaussian_relevancies, selected
+from openhype.lifting import gaussian_features
 from openhype.protocol import summarise
 from openhype.query import engine_for
 from openhype.run_store import RunStore
+from representations.base import has_gaussians
 
 CUT_SHARE = 0.02  # of the scene scale (half the scene box's diagonal)
+OPAQUE = 0.1  # OpenGaussian scores only Gaussians of opacity above 0.1 in its 3D protocol
 STRIDE = 2  # every STRIDE-th pixel of every view in both directions
 
 
@@ -74,35 +80,50 @@ def scene_prompts(scene) -> list[tuple[str, str, int]]:
     return [(o.label, "object", o.id) for o in info.objects] + [(p.label, "part", p.id) for p in info.parts]
 
 
-def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
-    """The `3d` entry of results.json for the splat field `kind`: per prompt the IoU of the selected
-    Gaussians against the ones that belong to it, and the means per kind."""
-    scene = store.scene()
-    surface = ground_truth_points(scene)
-    engine = engine_for(store, config.query)
-    field = store.load_field(kind, engine.device)
-    if not hasattr(field, "to_gaussians"):
-        raise InputError(f"--3d: the {kind} field has no Gaussians (the 3D metric scores a splat)")
-    gaussians = field.to_gaussians()
-    cut = CUT_SHARE * scene.scene_init().scene_scale
-    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
-    started = time.perf_counter()
-    view = decode_gaussians(engine, gaussians.features)
-    prompts = scene_prompts(scene)
-    relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
-    seconds = time.perf_counter() - started
+def score_gaussians(relevancies: torch.Tensor, prompts: list[tuple[str, str, int]], object_ids: np.ndarray,
+                    part_ids: np.ndarray, threshold: float) -> dict[str, Any]:
+    """{"summary", "prompts"} of the (M, N) relevancies of `prompts` on N Gaussians with ground-truth ids (N,)."""
     scored = []
     for (label, prompt_kind, region), relevancy in zip(prompts, relevancies):
         truth = (object_ids if prompt_kind == "object" else part_ids) == region
-        chosen = selected(relevancy, config.query.threshold).numpy()
+        chosen = selected(relevancy, threshold).numpy()
         union = np.logical_or(truth, chosen).sum()
         iou = 0.0 if union == 0 else 100.0 * float(np.logical_and(truth, chosen).sum()) / float(union)
         scored.append({"prompt": label, "kind": prompt_kind, "iou": iou, "gaussians": int(truth.sum()),
                        "selected": int(chosen.sum())})
     summary = {group: {k: v for k, v in values.items() if k != "acc"}
                for group, values in summarise([{**p, "hit": False} for p in scored]).items()}
-    return {"summary": summary, "prompts": scored, "gaussians": int(len(gaussians)),
-            "gaussians_on_the_surface": int((object_ids >= 0).sum()), "query_s": seconds,
+    return {"summary": summary, "prompts": scored}
+
+
+def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
+    """The `3d` entry of results.json for the field `kind` (one with Gaussians): per prompt the IoU of the
+    selected Gaussians against the ones that belong to it, and the means per kind; `summary` and `prompts`
+    over all Gaussians, `opaque` the same over those of opacity above `OPAQUE`."""
+    scene = store.scene()
+    surface = ground_truth_points(scene)
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    if not has_gaussians(field):
+        raise InputError(f"--3d: the {kind} field has no Gaussians (the 3D metric scores Gaussians)")
+    features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
+    gaussians = field.to_gaussians(features)
+    cut = CUT_SHARE * scene.scene_init().scene_scale
+    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
+    opaque = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy()
+    started = time.perf_counter()
+    view = decode_gaussians(engine, gaussians.features)
+    prompts = scene_prompts(scene)
+    relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
+    seconds = time.perf_counter() - started
+    every = score_gaussians(relevancies, prompts, object_ids, part_ids, config.query.threshold)
+    opaque_only = score_gaussians(relevancies[:, torch.from_numpy(opaque)], prompts, object_ids[opaque],
+                                  part_ids[opaque], config.query.threshold)
+    return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())},
+            "gaussians": int(len(gaussians)), "gaussians_on_the_surface": int((object_ids >= 0).sum()),
+            "features": config.query.gaussian_features, "query_s": seconds,
             "ground_truth": f"nearest of {len(surface.positions)} labelled surface points back-projected from "
                             f"every view (stride {STRIDE}); none beyond {CUT_SHARE} x scene scale = {cut:.4f}",
-            "selection": f"normalised relevancy > {config.query.threshold} (min-max, x2 - 1, clip)"}
+            "counted": f"summary: every Gaussian; opaque: the Gaussians of opacity > {OPAQUE} (OpenGaussian's rule)",
+            "selection": f"normalised relevancy > {config.query.threshold} (min-max over the Gaussians counted, "
+                         "x2 - 1, clip)"}

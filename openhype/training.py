@@ -35,10 +35,11 @@ from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.image_metrics import psnr, ssim
 from openhype.latents import encode_masks
+from openhype.lifting import lift_targets
 from openhype.run_store import RunStore, stamp_key
 from openhype.supervision import FeatureSupervision, build_supervision, matched_targets, nearest_resized
-from representations.base import Camera, SceneField
-from representations.registry import build_field
+from representations.base import Camera, RenderOutput, SceneField, has_gaussians
+from representations.registry import build_field, kind_has_gaussians
 
 
 def _resized(image: torch.Tensor, camera: Camera) -> torch.Tensor:
@@ -87,15 +88,22 @@ Retargeter = Callable[[SceneField], tuple[torch.Tensor, dict[str, Any]]]
 def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
                 supervision: FeatureSupervision | None = None, progress: bool = True,
                 resume: dict[str, Any] | None = None, save_checkpoint: Checkpointer | None = None,
-                checkpoint_every: int = 500, retarget: Retargeter | None = None, retarget_step: int = 0) -> dict:
+                checkpoint_every: int = 500, retarget: Retargeter | None = None, retarget_step: int = 0,
+                gaussian_anchor: float = 0.0) -> dict:
     """Optimise `field` (on its device) on the train frames of `scene` for `steps` steps, resuming from
     the checkpoint mapping `resume` when given; `save_checkpoint` receives a checkpoint every
     `checkpoint_every` steps and at the end. With `retarget`, the supervision's targets are replaced by
-    what it returns before step `retarget_step` (the checkpoint keeps them). Returns the history: losses
-    every step, seconds, final step (and `retarget`: what the retargeter reported)."""
+    what it returns before step `retarget_step` (the checkpoint keeps them). `gaussian_anchor` > 0 (a
+    `GaussianField` only) adds that multiple of the per-Gaussian anchor (`anchor_loss`) to the feature
+    loss. Returns the history: losses
+    every step, seconds, final step, the supervision's `final_targets` (K, D) (and `retarget`: what the
+    retargeter reported)."""
     frames = scene.split("train")
     if not frames:
         raise ValueError("the scene has no train frames")
+    anchored = gaussian_anchor > 0 and supervision is not None
+    if anchored and not has_gaussians(field):
+        raise ValueError(f"train_field: gaussian_anchor needs a field with Gaussians, not {type(field).__name__}")
     device = field.device
     images = load_images(scene, frames, device)
     if supervision is not None:
@@ -125,7 +133,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             history["retarget"] = {"step": step, **found}
         frame = frames[int(torch.randint(len(frames), (1,), generator=generator))]
         camera, pixels = field.training_view(frame.camera, step, generator)
-        out = field.render(camera, pixels)
+        out = field.render(camera, pixels, feature_energy=True) if anchored else field.render(camera, pixels)
         target_rgb = _select(_resized(images[frame.name], camera), pixels)
         loss = RGB_LOSSES[field.rgb_loss](out.rgb, target_rgb)
         history["rgb_loss"].append(float(loss.detach()))
@@ -134,8 +142,10 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             index = _select(nearest_resized(index_map, camera), pixels)
             supervised = index >= 0
             if supervised.any():
-                predicted = out.feature[supervised]
-                feature_loss = supervision.loss(predicted, supervision.targets[index[supervised]]).mean()
+                predicted, targets = out.feature[supervised], supervision.targets[index[supervised]]
+                feature_loss = supervision.loss(predicted, targets).mean()
+                if anchored:
+                    feature_loss = feature_loss + gaussian_anchor * anchor_loss(out, supervised, targets).mean()
                 loss = loss + supervision.weight * feature_loss
                 history["feature_loss"].append(float(feature_loss.detach()))
         field.before_backward(step, out)
@@ -158,7 +168,19 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             save_checkpoint(checkpoint)
     field.eval()
     history["final_step"] = steps
+    if supervision is not None:  # the targets training ended with (merged, when retargeted); not checkpointed
+        history["final_targets"] = supervision.targets
     return history
+
+
+def anchor_loss(out: RenderOutput, supervised: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """(P,) the per-Gaussian anchor at the P `supervised` pixels with `targets` (P, D): sum_i w_i |f_i - t|² / D
+    over the Gaussians i a pixel blends (weights w detached, as the feature channels' geometry is), from the
+    render's feature energy (`SplatField.render(feature_energy=True)`), feature and opacity. Its minimiser
+    over the f_i is the lift: each Gaussian's weighted mean of the targets it covers."""
+    energy, feature = out.extras["feature_energy"][supervised], out.feature[supervised]
+    opacity, dim = out.opacity.detach()[supervised], targets.shape[-1]
+    return energy - 2.0 * (feature * targets).sum(-1) / dim + opacity * targets.pow(2).sum(-1) / dim
 
 
 @torch.no_grad()
@@ -232,16 +254,26 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
             return matched_targets(trained, cameras, mask_data, supervision.targets, config.train, progress, encode)
 
+    if config.train.gaussian_anchor > 0 and not kind_has_gaussians(kind):
+        raise InputError(f"train.gaussian_anchor: the {kind} field has no Gaussians to anchor (set it to 0)")
     history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
                           retarget=retarget, retarget_step=int(config.train.consensus_at * steps),
                           save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
-                                                                                          "fingerprint": key}))
+                                                                                          "fingerprint": key}),
+                          gaussian_anchor=config.train.gaussian_anchor)
+    lift = None
+    if has_gaussians(field):  # per-Gaussian features from the targets training ended with (openhype.lifting)
+        scene = store.scene()
+        cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}
+        final = dataclasses.replace(supervision, targets=history.pop("final_targets"))
+        lift = lift_targets(field, final, cameras)
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
                "target": config.train.target, "feature_loss": config.train.feature_loss,
                "consensus": config.train.consensus, "consensus_space": config.train.consensus_space,
-               "consensus_found": history.get("retarget")}
+               "consensus_found": history.get("retarget"), "gaussian_anchor": config.train.gaussian_anchor,
+               "lift": lift}
     store.save_field(name, kind, to_dict(config.field.of(kind)), field, summary, key, inputs)
     return {**summary, "reused": False}

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from collections.abc import Iterable
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -174,13 +175,73 @@ class SceneField(torch.nn.Module, abc.ABC):
         """Called after `loss.backward()` and before `optimizer.step()` (densify, prune, occupancy)."""
 
 
+class GaussianField(SceneField):
+    """The optional capability of a field made of N Gaussians (the splat): per-Gaussian features of its own.
+
+    A field kind that has it says so in its `FieldKind` entry (`gaussians=True`); the rest of the project
+    asks `has_gaussians(field)` (or the registry flag before a field exists), never for a class or kind
+    name. Two per-Gaussian feature sets exist: the *learned* ones (the feature parameters the renderer
+    composites: trained so that their blend is right, not to describe each Gaussian) and the *lifted*
+    ones (`lift`): each Gaussian's weighted mean of the pixel values it contributes to over a set of views,
+    f_i = sum_(v,p) w_i(v,p) x_v(p) / sum_(v,p) w_i(v,p), with w = alpha * T, the renderer's own compositing
+    weights (the normalised transpose of the renderer, as LUDVIG and Occam's LGS lift 2D features).
+    """
+
+    @property
+    @abc.abstractmethod
+    def num_gaussians(self) -> int:
+        """N."""
+
+    @abc.abstractmethod
+    def learned_features(self) -> torch.Tensor:
+        """(N, D) the feature parameters the renderer composites (detached)."""
+
+    @abc.abstractmethod
+    def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
+        """The transpose of rendering: (H, W, C) values at `camera`'s pixels -> (N, C) sum over the pixels p
+        of w_i(p) values(p), with w_i(p) Gaussian i's compositing weight at p (geometry as it is, no grad)."""
+
+    @abc.abstractmethod
+    def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(features (N, D), weight (N,)) of the last `set_lifted_features`, or None (never lifted)."""
+
+    @abc.abstractmethod
+    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor) -> None:
+        """Keep lifted features (N, D) and their total weights (N,) (kept with the field's state)."""
+
+    @torch.no_grad()
+    def lift(self, views: Iterable[tuple[Camera, torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lift per-pixel values onto the Gaussians: `views` yields (camera, values (H, W, D), weight (H, W)) with
+        weight 0 where a pixel has no value (1 where it has). Returns the weighted means (N, D) and the total
+        weights (N,); a Gaussian that no weighted pixel sees (total 0) keeps its learned feature. The result
+        does not depend on the order of the views (a sum)."""
+        sums, total = None, None
+        for camera, values, weight in views:
+            stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
+            contribution = self.splat_back(camera, stacked).double()
+            sums = contribution if sums is None else sums + contribution
+        learned = self.learned_features()
+        if sums is None:
+            return learned.clone(), torch.zeros(self.num_gaussians, dtype=learned.dtype, device=learned.device)
+        total = sums[:, -1]
+        seen = total > 0
+        means = sums[:, :-1] / torch.where(seen, total, torch.ones_like(total))[:, None]
+        return torch.where(seen[:, None], means.to(learned.dtype), learned), total.to(learned.dtype)
+
+
+def has_gaussians(field: SceneField) -> bool:
+    """Whether `field` has the `GaussianField` capability (per-Gaussian features, lifting, a Gaussian export)."""
+    return isinstance(field, GaussianField)
+
+
 @dataclasses.dataclass
 class ExportOptions:
     """What a point export may choose: at most `max_points` points (fields that sample points) and the
-    seed of that sampling."""
+    seed of that sampling; for a `GaussianField`, which per-Gaussian features it writes."""
 
     max_points: int = 50_000
     seed: int = 0
+    gaussian_features: Literal["lifted", "learned"] = "lifted"  # which per-Gaussian features a Gaussian field writes
 
 
 @dataclasses.dataclass

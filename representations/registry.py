@@ -27,13 +27,15 @@ class FieldKind:
     builder: `(config, SceneInit) -> SceneField`; config: its config dataclass (every field has a
     default); exporter: `(field, train cameras, ExportOptions) -> ExportedPoints`, or None when the kind
     exports nothing; smoke_settings: config values that make a few-step run on a tiny scene meaningful
-    (what the tests train with).
+    (what the tests train with); gaussians: its fields are `GaussianField`s (per-Gaussian features, lifting,
+    the anchor loss, the 3D metric on Gaussians), which the contract test checks against the built field.
     """
 
     builder: Reference
     config: Reference
     exporter: Reference | None = None
     smoke_settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    gaussians: bool = False
 
 
 def _resolve(reference: Reference) -> Any:
@@ -45,7 +47,7 @@ def _resolve(reference: Reference) -> Any:
 
 FIELD_REGISTRY: dict[str, FieldKind] = {
     "splat": FieldKind("representations.splat.field:build_splat_field", "representations.splat.config:SplatConfig",
-                       "representations.splat.export:export_gaussians"),
+                       "representations.splat.export:export_gaussians", gaussians=True),
     "nerf": FieldKind("representations.nerf.field:build_nerf_field", "representations.nerf.config:NerfConfig",
                       "representations.nerf.export:export_surface_points",
                       smoke_settings={"rays_per_batch": 256, "compile": False, "density_bias": 3.0}),
@@ -69,6 +71,11 @@ def field_kind(kind: str) -> FieldKind:
     if kind not in FIELD_REGISTRY:
         raise KeyError(f"unknown field kind {kind!r}; registered: {', '.join(registered_fields())}")
     return FIELD_REGISTRY[kind]
+
+
+def kind_has_gaussians(kind: str) -> bool:
+    """Whether fields of `kind` have per-Gaussian features (the `FieldKind.gaussians` flag)."""
+    return field_kind(kind).gaussians
 
 
 def field_config_class(kind: str) -> type:

@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.synth import generate_scene
     from openhype.training import train_run_field
     from openhype.verbs.common import resolve_config
+    from representations.registry import kind_has_gaussians
 
     out = Path(args.out)
     scene_dir, store = out / "scene", RunStore(out / "run")
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> None:
 
         started = time.perf_counter()
         results = evaluate_field(store, config, kind, progress=progress)[config.query.aggregation]
-        if kind == "splat":  # the 3D metric scores a splat's Gaussians
+        if kind_has_gaussians(kind):  # the 3D metric scores a field's Gaussians
             results["3d"] = evaluate_3d(store, config, kind)
         results_path = store.save_results(kind, results)
         stage("eval", started)
@@ -82,9 +83,10 @@ def run(args: argparse.Namespace) -> None:
     print(f"  object prompts: mIoU {summary['object']['miou']:5.1f}  accuracy {summary['object']['acc']:5.1f}")
     print(f"  part prompts:   mIoU {summary['part']['miou']:5.1f}  accuracy {summary['part']['acc']:5.1f}")
     if "3d" in results:
-        three_d = results["3d"]["summary"]
-        print(f"  3D, on the {results['3d']['gaussians']} Gaussians: object mIoU {three_d['object']['miou']:5.1f}, "
-              f"part mIoU {three_d['part']['miou']:5.1f}")
+        three_d, opaque = results["3d"]["summary"], results["3d"]["opaque"]["summary"]
+        print(f"  3D, {results['3d']['features']} features of the {results['3d']['gaussians']} Gaussians: object mIoU "
+              f"{three_d['object']['miou']:5.1f}, part mIoU {three_d['part']['miou']:5.1f} (opacity > 0.1: "
+              f"{opaque['object']['miou']:.1f} / {opaque['part']['miou']:.1f})")
     print(f"  test PSNR {results['psnr']:.2f} dB; query {results['timings']['query_ms_per_view']:.0f} ms/view; "
           f"total {sum(timings.values()) / 60:.1f} min")
     print(f"  results: {results_path}")

@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> None:
           f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "
           f"part mIoU {summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}; {psnr}wrote {path}")
     if args.three_d:
-        three_d = results["3d"]["summary"]
-        print(f"eval: 3D (Gaussians): object mIoU {three_d['object']['miou']:.1f}, part mIoU "
-              f"{three_d['part']['miou']:.1f} over {results['3d']['gaussians']} Gaussians")
+        three_d, opaque = results["3d"]["summary"], results["3d"]["opaque"]
+        print(f"eval: 3D ({results['3d']['features']} features of the Gaussians): object mIoU "
+              f"{three_d['object']['miou']:.1f}, part mIoU {three_d['part']['miou']:.1f} over "
+              f"{results['3d']['gaussians']} Gaussians; {opaque['summary']['object']['miou']:.1f} / "
+              f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1")

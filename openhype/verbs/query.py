@@ -110,16 +110,17 @@ def run(args: argparse.Namespace) -> None:
 def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     import time
 
-    from openhype.errors import InputError
-    from openhype.export import write_relevancy_ply
-    from openhype.gaussian_query import decode_gaussians, gaussian_relevancies, selected
+    from openhype.export import ply_path, write_relevancy_ply
+    from openhype.gaussian_query import check_step, decode_gaussians, gaussian_relevancies, selected
+    from openhype.lifting import gaussian_features
     from openhype.query import engine_for
 
+    check_step(args.step, config.query.steps)  # what the arguments alone decide, before the decode
+    ply_path(args.gaussians)
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
-    if not hasattr(field, "to_gaussians"):
-        raise InputError(f"--gaussians: the {kind} field has no Gaussians (train a splat field)")
-    gaussians = field.to_gaussians()
+    features = gaussian_features(field, config.query.gaussian_features, f"--gaussians: {store.field_dir(kind)}")
+    gaussians = field.to_gaussians(features)
     started = time.perf_counter()
     view = decode_gaussians(engine, gaussians.features)
     relevancy = gaussian_relevancies(engine, view, [args.prompt], args.step)[0].cpu()
@@ -129,7 +130,8 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     what = (f"geodesic step {args.step} of {config.query.steps} (1 = finest)" if args.step
             else f"{config.query.aggregation} aggregate over {config.query.steps} geodesic steps")
     written = write_relevancy_ply(args.gaussians, store, gaussians, relevancy, keep, args.prompt, what)
-    print(f"query: '{args.prompt}' on {view.count} Gaussians ({what}) in {seconds:.2f} s (decoding "
+    print(f"query: '{args.prompt}' on {view.count} Gaussians ({config.query.gaussian_features} features; "
+          f"{what}) in {seconds:.2f} s (decoding "
           f"{view.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
           f"wrote {written} Gaussians to {args.gaussians}")
 

@@ -370,7 +370,9 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     except ImportError:
         raise InputError("openhype view needs viser: pip install viser==1.1.1") from None
     from openhype.gaussian_query import decode_gaussians
+    from openhype.lifting import gaussian_features
     from openhype.query import engine_for, renders_language
+    from representations.base import has_gaussians
 
     check_port(host, port)
     if renders_language(store, kind):
@@ -379,8 +381,9 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
     gaussians = None
-    if hasattr(field, "to_gaussians"):
-        splats = field.to_gaussians()
+    if has_gaussians(field):
+        features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
+        splats = field.to_gaussians(features)
         arrays = splat_arrays(splats)
         view = decode_gaussians(engine, splats.features.to(engine.device))
         log(f"view: decoded the geodesics of {len(arrays)} Gaussians in {view.seconds:.1f} s")

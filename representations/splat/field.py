@@ -3,7 +3,9 @@
 Convention: parameters are the raw Gaussians of `gaussians.py` in a ParameterDict `gaussians`
 (first dimension N, which densification changes); `render` draws colour (view-dependent SH) and
 the D feature channels in one rasteriser pass, plus the alpha-normalised expected depth (0 where
-the opacity is 0) and the opacity. Background colour fills the transparent part of `rgb` only.
+the opacity is 0) and the opacity. Background colour fills the transparent part of `rgb` only. It is a
+`GaussianField`: besides its learned feature parameters it keeps lifted per-Gaussian features (buffers
+`lifted` (N, D) and `lift_weight` (N,), empty until lifted) in its state.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Any
 
 import torch
 
-from representations.base import Camera, RenderOutput, SceneField, SceneInit
+from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
@@ -21,7 +23,7 @@ from representations.splat.rasterize import rasterize
 from representations.splat.strategy import DefaultStrategy
 
 
-class SplatField(SceneField):
+class SplatField(GaussianField):
     def __init__(self, config: SplatConfig, gaussians: Gaussians, scene_scale: float) -> None:
         super().__init__()
         if gaussians.sh_degree != config.sh_degree or gaussians.features.shape[1] != config.feature_dim:
@@ -35,16 +37,65 @@ class SplatField(SceneField):
             {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
         self.strategy = DefaultStrategy.from_config(config.strategy)
         self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed)
+        self.register_buffer("lifted", torch.zeros(0, config.feature_dim))
+        self.register_buffer("lift_weight", torch.zeros(0))
 
     @property
     def num_gaussians(self) -> int:
         return self.gaussians["means"].shape[0]
 
-    def to_gaussians(self) -> Gaussians:
-        """A detached copy of the current Gaussians (for PLY export)."""
-        return Gaussians(**{name: p.detach().cpu().clone() for name, p in self.gaussians.items()})
+    def to_gaussians(self, features: torch.Tensor | None = None) -> Gaussians:
+        """A detached CPU copy of the current Gaussians (for PLY export), with `features` (N, D) in place of
+        the learned feature parameters when given (e.g. the lifted ones)."""
+        copied = {name: p.detach().cpu().clone() for name, p in self.gaussians.items()}
+        if features is not None:
+            if tuple(features.shape) != tuple(copied["features"].shape):
+                raise ValueError(f"features must have shape {tuple(copied['features'].shape)}, "
+                                 f"got {tuple(features.shape)}")
+            copied["features"] = features.detach().cpu().clone()
+        return Gaussians(**copied)
 
-    def render(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
+    def learned_features(self) -> torch.Tensor:
+        return self.gaussians["features"].detach()
+
+    def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        if self.lifted.shape[0] != self.num_gaussians or self.num_gaussians == 0:
+            return None  # never lifted (or lifted before the Gaussians changed)
+        return self.lifted, self.lift_weight
+
+    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor) -> None:
+        n, d = self.num_gaussians, self.feature_dim
+        if tuple(features.shape) != (n, d) or tuple(weight.shape) != (n,):
+            raise ValueError(f"lifted features must be ({n}, {d}) with weights ({n},), "
+                             f"got {tuple(features.shape)} and {tuple(weight.shape)}")
+        self.lifted = features.detach().to(self.lifted.device, torch.float32).clone()
+        self.lift_weight = weight.detach().to(self.lift_weight.device, torch.float32).clone()
+
+    def _activated(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        g = self.gaussians
+        return g["means"], g["quats"], torch.exp(g["log_scales"]), torch.sigmoid(g["opacity_logits"])
+
+    def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
+        # The gradient of <render(colours), values> with respect to the colours is sum_p w_i(p) values(p): one
+        # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached.
+        device = self.gaussians["means"].device
+        if values.shape[:2] != (camera.height, camera.width):
+            raise ValueError(f"splat_back: values must be ({camera.height}, {camera.width}, C), "
+                             f"got {tuple(values.shape)}")
+        geometry = [tensor.detach() for tensor in self._activated()]
+        with torch.enable_grad():
+            colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
+            image, _, _, _ = rasterize(*geometry, colours, camera.world_to_camera.to(device),
+                                       camera.intrinsics.to(device), camera.width, camera.height,
+                                       backend=self.config.backend)
+            (weighted,) = torch.autograd.grad(image, colours, values.to(device, image.dtype))
+        return weighted
+
+    def render(self, camera: Camera, pixels: torch.Tensor | None = None, *,
+               feature_energy: bool = False) -> RenderOutput:
+        """With `feature_energy`, extras["feature_energy"] (H, W) (or (P,)) is sum_i w_i |f_i|² / D, the blend
+        of the Gaussians' own squared feature norms: with the rendered feature F and opacity a it gives
+        sum_i w_i |f_i - t|² / D = energy - 2 t.F / D + a |t|² / D, the per-Gaussian anchor of training."""
         if not isinstance(camera, Camera):
             raise TypeError(f"render needs a Camera, got {type(camera).__name__}")
         g = self.gaussians
@@ -53,17 +104,20 @@ class SplatField(SceneField):
         directions = g["means"] - c2w[:3, 3]
         coefficients = torch.cat([g["sh0"], g["shN"]], dim=1)
         rgb = sh_to_rgb(coefficients, directions, self.config.sh_degree)
-        channels = torch.cat([rgb, g["features"]], dim=-1)
+        parts = [rgb, g["features"]] + ([g["features"].pow(2).mean(-1, keepdim=True)] if feature_energy else [])
+        channels = torch.cat(parts, dim=-1)
         image, alpha, depth, meta = rasterize(
-            g["means"], g["quats"], torch.exp(g["log_scales"]), torch.sigmoid(g["opacity_logits"]),
-            channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
+            *self._activated(), channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
             camera.width, camera.height, backend=self.config.backend,
             geometry_channels=None if self.config.features_move_geometry else 3)
         background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
         rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
         expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))
-        out = RenderOutput(rgb=rgb_image, feature=image[..., 3:], depth=expected_depth, opacity=alpha,
+        feature = image[..., 3:3 + self.feature_dim]
+        out = RenderOutput(rgb=rgb_image, feature=feature, depth=expected_depth, opacity=alpha,
                            extras={"meta": meta, "means2d": meta["means2d"], "radii": meta["radii"]})
+        if feature_energy:
+            out.extras["feature_energy"] = image[..., -1]
         if pixels is not None:
             pixels = torch.as_tensor(pixels, device=device).long().reshape(-1)
             n_pixels = camera.width * camera.height
@@ -73,6 +127,8 @@ class SplatField(SceneField):
             for name in ("rgb", "feature", "depth", "opacity"):
                 value = getattr(out, name)
                 setattr(out, name, value.reshape(n_pixels, *value.shape[2:])[pixels])
+            if feature_energy:
+                out.extras["feature_energy"] = out.extras["feature_energy"].reshape(-1)[pixels]
         return out
 
     def param_groups(self) -> list[dict[str, Any]]:
@@ -123,11 +179,15 @@ class SplatField(SceneField):
         return self.scene_scale * c.lr_means * (c.lr_means_final / c.lr_means) ** progress
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        # The number of Gaussians changes in training: resize parameters to the checkpoint first.
+        # The number of Gaussians changes in training: resize parameters and lift buffers to the checkpoint first.
         for name in PARAMETER_NAMES:
             value = state_dict.get(f"gaussians.{name}")
             if value is not None and value.shape != self.gaussians[name].shape:
                 self.gaussians[name] = torch.nn.Parameter(torch.empty_like(value, device=self.gaussians[name].device))
+        state_dict = dict(state_dict)
+        for name in ("lifted", "lift_weight"):  # fields saved before lifting existed hold none: never lifted
+            value = state_dict.setdefault(name, getattr(self, name)[:0])
+            setattr(self, name, torch.empty_like(value, device=getattr(self, name).device))
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed)
         return result

@@ -23,18 +23,31 @@ def test_splat_export_is_a_3dgs_ply_with_the_field_features(tiny_run, tmp_path):
     ply = PlyData.read(str(out))
     vertex = ply["vertex"]
     names = [p.name for p in vertex.properties]
-    gaussians = RunStore(tiny_run).load_field("splat").to_gaussians()
+    field = RunStore(tiny_run).load_field("splat")
+    gaussians = field.to_gaussians()
     n_rest, dim = gaussians.shN.shape[1] * 3, gaussians.features.shape[1]
     assert names == (INRIA_HEAD + [f"f_rest_{i}" for i in range(n_rest)] + INRIA_TAIL
                      + [f"f_hyp_{i}" for i in range(dim)])
     assert all(p.val_dtype in ("f4", "float32", "float") for p in vertex.properties)
     features = np.stack([vertex[f"f_hyp_{i}"] for i in range(dim)], -1)
-    np.testing.assert_array_equal(features, gaussians.features.numpy())
+    # the default per-Gaussian features are the lifted ones, not the learned parameters
+    np.testing.assert_array_equal(features, field.lifted_features()[0].numpy())
+    assert not np.array_equal(features, gaussians.features.numpy())
     np.testing.assert_array_equal(np.stack([vertex[a] for a in "xyz"], -1), gaussians.means.numpy())
     comments = header_comments(ply)
     assert comments["curvature"] == "1" and comments["field"] == "splat" and comments["format"] == "3dgs"
     assert "tangent vectors at the origin of the Lorentz model" in comments["features"]
     assert comments["feature_model"].startswith("label-minilm")
+    assert comments["features_of"].startswith("each Gaussian (lifted")
+
+
+def test_splat_export_of_the_learned_features(tiny_run, tmp_path):
+    out = tmp_path / "learned.ply"
+    assert main(["export", str(tiny_run), str(out), "--field", "splat", "--set", "query.gaussian_features=learned"]) == 0
+    vertex = PlyData.read(str(out))["vertex"]
+    gaussians = RunStore(tiny_run).load_field("splat").to_gaussians()
+    features = np.stack([vertex[f"f_hyp_{i}"] for i in range(gaussians.features.shape[1])], -1)
+    np.testing.assert_array_equal(features, gaussians.features.numpy())
 
 
 def test_nerf_export_is_a_point_cloud_of_surface_features(tiny_run, tmp_path):
