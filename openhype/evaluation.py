@@ -19,13 +19,13 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from hyperbolic import lorentz
 from openhype.config import Config, QueryConfig
 from openhype.data import Frame, Scene
 from openhype.device import resolve_device
 from openhype.errors import InputError
 from openhype.image_metrics import psnr
 from openhype.labels import boxes_of, resize_relevancy
+from openhype.latents import encode_masks
 from openhype.mask_data import ImageMasks
 from openhype.protocol import Protocol, score_map, score_steps, summarise
 from openhype.query import DecodedView, QueryEngine, aggregate, engine_for, renders_language
@@ -230,8 +230,8 @@ def baseline_2d_tangent_map(store: RunStore, record: ImageMasks) -> torch.Tensor
     if len(record) == 0:
         return tangent_map
     device = next(model.parameters()).device
-    latents = model.encode(torch.from_numpy(record.features).float().to(device)).cpu()
-    targets = lorentz.to_boundary(lorentz.logmap0(latents, c=model.curvature), c=model.curvature)
+    _, _, targets = encode_masks(model, torch.from_numpy(record.features).float().to(device))
+    targets = targets.cpu()
     smallest = torch.from_numpy(record.smallest_covering())
     covered = smallest >= 0
     tangent_map[covered] = targets[smallest[covered]]

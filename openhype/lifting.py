@@ -4,10 +4,10 @@ Convention: what is lifted is the field's final supervision (`openhype.supervisi
 every train pixel's target (its smallest covering mask's, after the consensus of views), with weight 1
 where a mask covers the pixel and 0 where none does, at each train view's full resolution. The weights of
 the mean are the renderer's own alpha * T (`representations.base.GaussianField.lift`): one backward pass of
-the rasteriser per train view, no new dependency. A Gaussian that no supervised pixel sees keeps its
-learned feature and is counted as unseen. `gaussian_features` is the one place that picks what a field
-answers per Gaussian (`query.gaussian_features`: lifted or learned) for the export, `query --gaussians`,
-the viewer and the 3D metric.
+the rasteriser per train view, no new dependency. A Gaussian that no supervised pixel sees gets the zero
+vector (the origin: the root of every hierarchy) and is counted as unseen. `gaussian_features` is the one
+place that picks what a field answers per Gaussian (`query.gaussian_features`: lifted or learned) for the
+export, `query --gaussians`, the viewer and the 3D metric.
 """
 
 from __future__ import annotations

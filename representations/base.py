@@ -184,7 +184,8 @@ class GaussianField(SceneField):
     composites: trained so that their blend is right, not to describe each Gaussian) and the *lifted*
     ones (`lift`): each Gaussian's weighted mean of the pixel values it contributes to over a set of views,
     f_i = sum_(v,p) w_i(v,p) x_v(p) / sum_(v,p) w_i(v,p), with w = alpha * T, the renderer's own compositing
-    weights (the normalised transpose of the renderer, as LUDVIG and Occam's LGS lift 2D features).
+    weights (the normalised transpose of the renderer, as LUDVIG and Occam's LGS lift 2D features);
+    a Gaussian no weighted pixel sees gets the zero vector (the origin).
     """
 
     @property
@@ -213,8 +214,10 @@ class GaussianField(SceneField):
     def lift(self, views: Iterable[tuple[Camera, torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
         """Lift per-pixel values onto the Gaussians: `views` yields (camera, values (H, W, D), weight (H, W)) with
         weight 0 where a pixel has no value (1 where it has). Returns the weighted means (N, D) and the total
-        weights (N,); a Gaussian that no weighted pixel sees (total 0) keeps its learned feature. The result
-        does not depend on the order of the views (a sum)."""
+        weights (N,). A Gaussian that no weighted pixel sees (total 0) gets the zero vector: nothing describes
+        it, and its learned feature (fitted only through blends it never took part in) is arbitrary, where
+        the origin is the root every hierarchy shares. The result does not depend on the order of the views
+        (a sum)."""
         sums, total = None, None
         for camera, values, weight in views:
             stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
@@ -222,11 +225,11 @@ class GaussianField(SceneField):
             sums = contribution if sums is None else sums + contribution
         learned = self.learned_features()
         if sums is None:
-            return learned.clone(), torch.zeros(self.num_gaussians, dtype=learned.dtype, device=learned.device)
+            return torch.zeros_like(learned), learned.new_zeros(self.num_gaussians)
         total = sums[:, -1]
         seen = total > 0
         means = sums[:, :-1] / torch.where(seen, total, torch.ones_like(total))[:, None]
-        return torch.where(seen[:, None], means.to(learned.dtype), learned), total.to(learned.dtype)
+        return torch.where(seen[:, None], means, torch.zeros_like(means)).to(learned.dtype), total.to(learned.dtype)
 
 
 def has_gaussians(field: SceneField) -> bool:

@@ -43,7 +43,8 @@ def test_splat_export_is_a_3dgs_ply_with_the_field_features(tiny_run, tmp_path):
 
 def test_splat_export_of_the_learned_features(tiny_run, tmp_path):
     out = tmp_path / "learned.ply"
-    assert main(["export", str(tiny_run), str(out), "--field", "splat", "--set", "query.gaussian_features=learned"]) == 0
+    assert main(["export", str(tiny_run), str(out), "--field", "splat",
+                 "--set", "query.gaussian_features=learned"]) == 0
     vertex = PlyData.read(str(out))["vertex"]
     gaussians = RunStore(tiny_run).load_field("splat").to_gaussians()
     features = np.stack([vertex[f"f_hyp_{i}"] for i in range(gaussians.features.shape[1])], -1)

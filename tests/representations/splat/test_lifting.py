@@ -1,0 +1,141 @@
+"""Lifting per-pixel values onto a splat's Gaussians (`GaussianField.lift`, `SplatField.splat_back`)."""
+
+import math
+
+import pytest
+import torch
+
+from representations.base import Camera, has_gaussians
+from representations.registry import build_field, field_config_class, kind_has_gaussians, registered_fields
+from representations.splat.config import SplatConfig
+from representations.splat.field import SplatField
+from representations.splat.gaussians import Gaussians
+
+WIDTH, HEIGHT, DIM = 16, 12, 4
+
+
+def camera(y: float = 0.0) -> Camera:
+    c2w = torch.eye(4)
+    c2w[1, 3], c2w[2, 3] = y, -3.0  # looking along +z at the origin from 3 units away
+    return Camera(20.0, 20.0, WIDTH / 2, HEIGHT / 2, WIDTH, HEIGHT, c2w)
+
+
+def hand_built_field() -> SplatField:
+    """Three small opaque Gaussians: one left of the image centre, one right of it, one behind the cameras."""
+    config = SplatConfig(feature_dim=DIM, densify=False)
+    n, bases = 3, (config.sh_degree + 1) ** 2 - 1
+    gaussians = Gaussians(
+        means=torch.tensor([[-0.6, 0.0, 0.0], [0.6, 0.0, 0.0], [0.0, 0.0, -6.0]]),
+        quats=torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1), log_scales=torch.full((n, 3), math.log(0.05)),
+        opacity_logits=torch.full((n,), 2.0), sh0=torch.zeros(n, 1, 3), shN=torch.zeros(n, bases, 3),
+        features=torch.randn(n, DIM, generator=torch.Generator().manual_seed(0)))
+    return SplatField(config, gaussians, scene_scale=1.0)
+
+
+def two_regions(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Values (H, W, D): a on the left half, b on the right; weight 1 except an unsupervised top row."""
+    values = torch.empty(HEIGHT, WIDTH, DIM)
+    values[:, : WIDTH // 2], values[:, WIDTH // 2:] = a, b
+    weight = torch.ones(HEIGHT, WIDTH)
+    weight[0] = 0.0
+    return values, weight
+
+
+def test_a_gaussian_that_only_covers_one_region_gets_its_value():
+    field = hand_built_field()
+    a, b = torch.tensor([1.0, 2.0, 3.0, 4.0]), torch.tensor([-5.0, 0.5, 0.0, 8.0])
+    views = [(camera(y), *two_regions(a, b)) for y in (0.0, 0.1, -0.1)]
+    features, weight = field.lift(views)
+    torch.testing.assert_close(features[0], a)
+    torch.testing.assert_close(features[1], b)
+    assert weight[0] > 0 and weight[1] > 0
+
+
+def test_a_gaussian_no_view_sees_gets_the_origin_and_weight_zero():
+    field = hand_built_field()
+    values, weight = two_regions(torch.ones(DIM), -torch.ones(DIM))
+    features, total = field.lift([(camera(), values, weight)])
+    assert total[2] == 0 and total[0] > 0
+    assert torch.equal(features[2], torch.zeros(DIM)) and torch.isfinite(features).all()
+    empty, none = field.lift([])  # no views at all: every Gaussian unseen, features defined
+    assert (none == 0).all() and torch.equal(empty, torch.zeros_like(field.learned_features()))
+
+
+def tiny_splat() -> SplatField:
+    g = torch.Generator().manual_seed(1)
+    points = torch.rand(200, 3, generator=g) * 2 - 1
+    from representations.base import SceneInit
+
+    init = SceneInit(torch.full((3,), -1.0), torch.full((3,), 1.0), points, torch.rand(200, 3, generator=g))
+    torch.manual_seed(0)
+    return build_field("splat", SplatConfig(feature_dim=DIM), init)
+
+
+def random_views(count: int) -> list[tuple[Camera, torch.Tensor, torch.Tensor]]:
+    g = torch.Generator().manual_seed(2)
+    return [(camera(0.2 * k - 0.3), torch.randn(HEIGHT, WIDTH, DIM, generator=g),
+             (torch.rand(HEIGHT, WIDTH, generator=g) > 0.3).float()) for k in range(count)]
+
+
+def test_the_lift_does_not_depend_on_the_order_of_views():
+    field, views = tiny_splat(), random_views(4)
+    forward, w_forward = field.lift(views)
+    backward, w_backward = field.lift(views[::-1])
+    torch.testing.assert_close(forward, backward, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(w_forward, w_backward, atol=1e-6, rtol=1e-6)
+
+
+def test_splat_back_is_the_transpose_of_rendering():
+    # <render(colours), values> = <colours, splat_back(values)> for any colours
+    field, (cam, values, _) = tiny_splat(), random_views(1)[0]
+    colours = torch.randn(field.num_gaussians, DIM, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        field.gaussians["features"].copy_(colours)
+        rendered = field.render(cam).feature
+    left = (rendered * values).sum()
+    right = (colours * field.splat_back(cam, values)).sum()
+    torch.testing.assert_close(left, right, rtol=1e-4, atol=1e-4)
+
+
+def test_the_lift_minimises_the_per_gaussian_anchor():
+    from openhype.training import anchor_loss
+
+    field, views = tiny_splat(), random_views(3)
+    features, weight = field.lift(views)
+    with torch.no_grad():
+        field.gaussians["features"].copy_(features)
+    total = 0.0
+    for cam, values, mask in views:
+        out = field.render(cam, feature_energy=True)
+        supervised = mask > 0
+        total = total + anchor_loss(out, supervised, values[supervised]).sum()
+    (grad,) = torch.autograd.grad(total, field.gaussians["features"])
+    seen = weight > 1e-3
+    assert seen.sum() > 10
+    assert grad[seen].abs().max() < 1e-3 * weight[seen].max()
+
+
+def test_lifted_features_are_kept_in_the_state_and_sized_with_it():
+    field = hand_built_field()
+    assert field.lifted_features() is None
+    features, weight = field.lift([(camera(), *two_regions(torch.ones(DIM), torch.zeros(DIM)))])
+    field.set_lifted_features(features, weight)
+    fresh = SplatField(SplatConfig(feature_dim=DIM, densify=False), field.to_gaussians(), 1.0)
+    fresh.load_state_dict(field.state_dict())
+    torch.testing.assert_close(fresh.lifted_features()[0], features)
+    with pytest.raises(ValueError):
+        field.set_lifted_features(features[:2], weight[:2])
+    old = {k: v for k, v in field.state_dict().items() if k not in ("lifted", "lift_weight")}
+    fresh.load_state_dict(old)  # a field saved before lifting existed: loads, never lifted
+    assert fresh.lifted_features() is None
+
+
+@pytest.mark.parametrize("kind", registered_fields())
+def test_the_registry_flag_says_which_fields_have_gaussians(kind):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    from representations.base import SceneInit
+
+    init = SceneInit(torch.full((3,), -1.0), torch.full((3,), 1.0), torch.rand(50, 3, generator=g) * 2 - 1,
+                     torch.rand(50, 3, generator=g))
+    assert has_gaussians(build_field(kind, field_config_class(kind)(), init)) == kind_has_gaussians(kind)
