@@ -1,6 +1,9 @@
 """Query time per view: one render, the exact path and the fast path (each distinct feature decoded once),
-on the same views in one run, with the per-prompt IoU difference between the paths; and the discrete
-alternative (rendering the field once per level, T times).
+on the same views in one run, with the per-prompt IoU difference between the paths; for a field with
+Gaussians the Gaussian path too (`query.path=gaussians`: the one-off decode of the Gaussians, then per view
+the scoring of its prompts on the Gaussians and the composite of their relevancies, first with every prompt
+new to the view, then with prompts already scored for an earlier view, as in an evaluation); and the
+discrete alternative (rendering the field once per level, T times).
 
 Usage: .venv/bin/python benchmarks/bench_query.py RUN [--fields splat,nerf] [--views 3] [--baseline]
        [--quanta 1e-4,0.2,0.4]
@@ -12,19 +15,27 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from openhype.config import load_config  # noqa: E402
-from openhype.evaluation import LabelledView, baseline_2d_tangent_map, native_views, protocols_for, score_view  # noqa: E402
-from openhype.query import QueryEngine, engine_for  # noqa: E402
-from openhype.run_store import RunStore  # noqa: E402
+from openhype.composited_query import GaussianScorer
+from openhype.config import load_config
+from openhype.evaluation import (
+    LabelledView,
+    PixelRelevancy,
+    baseline_2d_tangent_map,
+    native_views,
+    protocols_for,
+    score_view,
+)
+from openhype.gaussian_query import decode_gaussians
+from openhype.lifting import gaussian_features
+from openhype.query import QueryEngine, engine_for
+from openhype.run_store import RunStore
+from representations.base import has_gaussians
 
 
 def timed_path(engine: QueryEngine, tangent_map: torch.Tensor, view: LabelledView, protocols) -> tuple[float, float,
@@ -34,8 +45,37 @@ def timed_path(engine: QueryEngine, tangent_map: torch.Tensor, view: LabelledVie
     decoded = engine.decode_view(tangent_map)
     decode_s = time.perf_counter() - started
     started = time.perf_counter()
-    scored = score_view(engine, view, decoded, protocols)[engine.config.aggregation]
+    scored = score_view(view, PixelRelevancy(engine, decoded), protocols)[engine.config.aggregation]
     return decode_s, time.perf_counter() - started, scored, decoded.representatives
+
+
+def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEngine) -> None:
+    """Print the Gaussian path against the exact one on the same views."""
+    protocols = protocols_for(exact, maps[0][0].size[1], (exact.config.aggregation,))
+    features = gaussian_features(field, exact.config.gaussian_features, str(store.field_dir(name)))
+    gaussians = decode_gaussians(exact, features)  # the one-off decode (what the run's cache saves again)
+    render = 1000 * float(np.mean([render_s for _, _, render_s in maps]))
+    fresh_ms, kept_ms, gaps, per_prompt = [], [], [], {}
+    kept = GaussianScorer(exact, field, gaussians)
+    for view, tangent_map, _ in maps:
+        reference = score_view(view, PixelRelevancy(exact, exact.decode_view(tangent_map)), protocols)
+        fresh = GaussianScorer(exact, field, gaussians).view(view.frame.camera)  # every prompt new
+        scored = score_view(view, fresh, protocols)[exact.config.aggregation]
+        fresh_ms.append(1000 * fresh.seconds)
+        again = kept.view(view.frame.camera)  # prompts scored for earlier views are kept
+        score_view(view, again, protocols)
+        kept_ms.append(1000 * again.seconds)
+        for a, b in zip(reference[exact.config.aggregation], scored):
+            gaps.append(b["iou"] - a["iou"])
+            per_prompt.setdefault(a["prompt"], []).append(b["iou"] - a["iou"])
+    print(f"  {name} gaussian path ({len(features)} Gaussians, {exact.config.gaussian_features} features): one-off "
+          f"decode {gaussians.seconds:.1f} s; per view with its {np.mean([len(v.prompts) for v, _, _ in maps]):.0f} "
+          f"prompts new: {np.mean(fresh_ms):.0f} ms ({np.mean(fresh_ms) / render:.2f}x one render of {render:.0f} ms); "
+          f"with prompts kept from earlier views: {np.mean(kept_ms):.0f} ms ({np.mean(kept_ms) / render:.2f}x)")
+    print(f"    IoU of the gaussian path minus the exact path: mean {np.mean(gaps):+.2f}, max |.| "
+          f"{np.max(np.abs(gaps)):.2f} points over {len(gaps)} prompts")
+    for prompt, values in sorted(per_prompt.items(), key=lambda item: np.mean(item[1])):
+        print(f"      {prompt:32s} {np.mean(values):+6.2f} ({len(values)} views)")
 
 
 def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float | None]], fast_paths: list[QueryEngine],
@@ -122,6 +162,8 @@ def main() -> None:
                         field.render(view.frame.camera)
                     discrete_s.append(time.perf_counter() - started)
         compare_paths(kind, maps, fast_paths, exact, discrete_s)
+        if has_gaussians(field):
+            gaussian_path(kind, store, field, maps, exact)
     if args.baseline:
         records = {r.name: r for r in store.mask_data(splits=("test",)).test}
         maps = [(view, baseline_2d_tangent_map(store, records[view.frame.name]), None) for view in views]

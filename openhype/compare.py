@@ -59,9 +59,11 @@ SUPERVISION_ABLATIONS = {
     "gaussian-anchor": {"gaussian_anchor": 1.0},
     "geodesic-at-radius": {"target": "extrapolated", "feature_loss": "geodesic_at_radius", "consensus": "none"},
 }
-GAUSSIAN_ABLATIONS = ("gaussian-anchor",)  # rows only fields with Gaussians have
+# ablation name -> the query settings it fixes: the same trained field scored another way
+QUERY_ABLATIONS = {"gaussian-path": {"path": "gaussians"}}  # the Gaussians decoded once, relevancy composited
+GAUSSIAN_ABLATIONS = ("gaussian-anchor", "gaussian-path")  # rows only fields with Gaussians have
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
-ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
+ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(QUERY_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
 # the rows of the paper's tables (NeRF supervision, path aggregation, 2D vs 3D)
 PAPER_ROWS = {"clip": "CLIP", "hyp-tangent": "Hyp. Tan.", "hyperbolic": "Hyperbolic",
               "extrapolated-geodesic": "+ Extrap.", "max": "Max", "mean": "Mean", "sum": "Sum",
@@ -198,6 +200,11 @@ def compare_units(config: Config, fields: list[str], ablations: list[str], basel
                        ("softmax",), kind, ablation, f"{kind} ({ablation})")
                   for ablation in ablations if ablation in SUPERVISION_ABLATIONS
                   and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
+        units += [Unit(f"{kind}-{ablation}", dataclasses.replace(
+                           config, query=dataclasses.replace(config.query, **QUERY_ABLATIONS[ablation])),
+                       ("softmax",), kind, None, f"{kind} ({ablation})")
+                  for ablation in ablations if ablation in QUERY_ABLATIONS
+                  and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
     if baseline:
         units.append(Unit(BASELINE_2D, config, aggregations, label="2D baseline"))
     return units
@@ -258,8 +265,8 @@ def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], 
     rows = {_row_label(label or name, aggregation): {**row_metrics(results),
                                                      "paper": paper_row(config, ablation, aggregation)}
             for aggregation, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
-    if kind_has_gaussians(kind) and store.scene().synthetic is not None:  # the configured aggregation's row
-        rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))
+    if kind_has_gaussians(kind) and store.scene().synthetic is not None and config.query.path == "pixels":
+        rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))  # the default's row
     return rows
 
 

@@ -39,12 +39,15 @@ _RELEVANCY_BUDGET = 1 << 26
 @dataclasses.dataclass
 class ViewMaps:
     """What a source gives for one test frame: the tangent map (H, W, D), the render (H, W, 3) in
-    [0, 1] or None, and the seconds it took to make the map."""
+    [0, 1] or None, and the seconds it took to make the map; or, on the Gaussian path, no tangent map but
+    the view's `relevancy` maps (`openhype.composited_query.CompositedView`; `seconds` is then the RGB
+    render's)."""
 
-    tangent_map: torch.Tensor
+    tangent_map: torch.Tensor | None
     rgb: np.ndarray | None
     seconds: float
     language: bool = False  # the map holds encoder features (a field trained on clip targets), not tangents
+    relevancy: Any = None
 
 
 ViewSource = Callable[[Frame], ViewMaps]
@@ -104,15 +107,20 @@ def _at_size(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.stack([resize_relevancy(maps[..., t], *size) for t in range(maps.shape[-1])], axis=-1)
 
 
-def score_view(engine: QueryEngine, view: LabelledView, decoded: DecodedView,
-               protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
-    """IoU and localisation hit of every prompt of one view, for each protocol; the step relevancies of a
-    prompt are computed once for all protocols that share its negatives."""
-    group = max(1, _RELEVANCY_BUDGET // max(1, decoded.height * decoded.width * decoded.decoded.shape[1]))
-    scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
-    for start in range(0, len(view.prompts), group):
-        chunk = view.prompts[start:start + group]
-        texts = [p.prompt for p in chunk]
+class PixelRelevancy:
+    """A view's maps on the pixel path: every pixel's decoded geodesic (`DecodedView`) scored by the engine;
+    the step relevancies of a prompt are computed once for all protocols that share its negatives."""
+
+    def __init__(self, engine: QueryEngine, decoded: DecodedView):
+        self.engine, self.decoded = engine, decoded
+
+    def prompt_group(self) -> int:
+        decoded = self.decoded
+        return max(1, _RELEVANCY_BUDGET // max(1, decoded.height * decoded.width * decoded.decoded.shape[1]))
+
+    def maps(self, texts: list[str], protocols: dict[str, Protocol]) -> dict[str, np.ndarray]:
+        """name -> (M, H, W) maps of `texts` (per step: (M, H, W, T)) under each protocol."""
+        engine, decoded = self.engine, self.decoded
         steps = {negatives: engine.step_relevancies(decoded, texts, negatives)
                  for negatives in {p.negatives for p in protocols.values()} if negatives != "aggregated"}
         finals = {}
@@ -123,6 +131,17 @@ def score_view(engine: QueryEngine, view: LabelledView, decoded: DecodedView,
                 finals[name] = engine.relevancies(decoded, texts, protocol.aggregation, "aggregated").cpu().numpy()
             else:
                 finals[name] = aggregate(steps[protocol.negatives], protocol.aggregation).cpu().numpy()
+        return finals
+
+
+def score_view(view: LabelledView, relevancy: Any, protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
+    """IoU and localisation hit of every prompt of one view, for each protocol, from the view's maps
+    (`relevancy`: a `PixelRelevancy`, or the Gaussian path's `CompositedView`)."""
+    group = relevancy.prompt_group()
+    scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
+    for start in range(0, len(view.prompts), group):
+        chunk = view.prompts[start:start + group]
+        finals = relevancy.maps([p.prompt for p in chunk], protocols)
         for index, prompt in enumerate(chunk):
             boxes = boxes_of(prompt)
             for name, protocol in protocols.items():
@@ -141,35 +160,45 @@ def protocols_for(engine: QueryEngine, width: int, aggregations: tuple[str, ...]
 
 def evaluate_views(store: RunStore, config: Config, name: str, source: ViewSource,
                    aggregations: tuple[str, ...], *, train_s: float | None = None, made_from: dict[str, str],
-                   extra: dict[str, Any], progress: bool = True,
-                   views: list[LabelledView] | None = None) -> dict[str, dict[str, Any]]:
-    """results.json mappings (one per aggregation) of the tangent maps `source` gives for each view (the
-    native test views of a synthetic scene unless `views` are given). PSNR is the mean over views that
-    have a render; timings are per view in ms; `extra` keys are added to every mapping, `made_from` names
+                   extra: dict[str, Any], progress: bool = True, views: list[LabelledView] | None = None,
+                   engine: QueryEngine | None = None, one_off_timings: dict[str, Any] | None = None
+                   ) -> dict[str, dict[str, Any]]:
+    """results.json mappings (one per aggregation) of the maps `source` gives for each view (the native test
+    views of a synthetic scene unless `views` are given). PSNR is the mean over views that have a render;
+    timings are per view in ms: on the pixel path the query is render + traversal + decoding, on the Gaussian
+    path scoring + compositing (the RGB render beside it is `render_ms_per_view`); `one_off_timings` are
+    added to them (the Gaussian path's decode); `extra` keys are added to every mapping, `made_from` names
     the artifacts beside the auto-encoder."""
-    engine = engine_for(store, config.query)
+    engine = engine or engine_for(store, config.query)
     scene = store.scene()
     views = native_views(scene) if views is None else views
     protocols = protocols_for(engine, views[0].size[1], aggregations)
     prompts: dict[str, list] = {aggregation: [] for aggregation in aggregations}
-    psnrs, map_s, traversal_s, decoding_s = [], [], [], []
+    psnrs, map_s, traversal_s, decoding_s, query_s = [], [], [], [], []
     for view in tqdm(views, desc=f"eval {name}", unit="view", disable=not progress):
         maps = source(view.frame)
-        decoded = engine.view(maps.tangent_map, maps.language)
+        if maps.relevancy is None:
+            decoded = engine.view(maps.tangent_map, maps.language)
+            relevancy, timings = PixelRelevancy(engine, decoded), decoded.timings
+        else:
+            relevancy, timings = maps.relevancy, {"traversal_s": 0.0, "decoding_s": 0.0}
         if maps.rgb is not None:
             target = scene.load_image(view.frame).astype(np.float32) / 255.0
             psnrs.append(psnr(torch.from_numpy(maps.rgb), torch.from_numpy(target)))
         map_s.append(maps.seconds)
-        traversal_s.append(decoded.timings["traversal_s"])
-        decoding_s.append(decoded.timings["decoding_s"])
+        traversal_s.append(timings["traversal_s"])
+        decoding_s.append(timings["decoding_s"])
         view_protocols = protocols if view.size[1] == views[0].size[1] else \
             protocols_for(engine, view.size[1], aggregations)
-        for aggregation, scored in score_view(engine, view, decoded, view_protocols).items():
+        for aggregation, scored in score_view(view, relevancy, view_protocols).items():
             prompts[aggregation] += scored
-    timings = {"query_ms_per_view": 1000 * float(np.mean(np.add(np.add(map_s, traversal_s), decoding_s))),
+        query_s.append(relevancy.seconds if maps.relevancy is not None
+                       else maps.seconds + timings["traversal_s"] + timings["decoding_s"])
+    timings = {"query_ms_per_view": 1000 * float(np.mean(query_s)),
                "render_ms_per_view": 1000 * float(np.mean(map_s)),
                "traversal_ms_per_view": 1000 * float(np.mean(traversal_s)),
                "decoding_ms_per_view": 1000 * float(np.mean(decoding_s))}
+    timings.update(one_off_timings or {})
     encoder = store.mask_data(splits=()).encoder_name
     autoencoder = store.autoencoder_stamp()
     made_from = {"autoencoder": autoencoder.digest if autoencoder else None, **made_from}
@@ -193,6 +222,18 @@ def rendered_views(field: SceneField, language: bool = False) -> ViewSource:
     return source
 
 
+def composited_views(field: SceneField, scorer: Any) -> ViewSource:
+    """The Gaussian path's view source: the RGB render (for PSNR, timed) and the view's composited maps."""
+
+    @torch.no_grad()
+    def source(frame: Frame) -> ViewMaps:
+        started = time.perf_counter()
+        rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
+        return ViewMaps(None, rgb, time.perf_counter() - started, relevancy=scorer.view(frame.camera))
+
+    return source
+
+
 def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | None = None,
                    aggregations: tuple[str, ...] | None = None, progress: bool = True,
                    views: list[LabelledView] | None = None) -> dict[str, dict[str, Any]]:
@@ -203,14 +244,27 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     field = store.load_field(name, resolve_device(config.query.device, "query.device"))
     train_info = store.train_info(name)
     language = renders_language(store, name)
+    engine, one_off, source = engine_for(store, config.query), None, None
+    if config.query.path == "gaussians":
+        if language:
+            raise InputError(f"query.path=gaussians: the {name} field renders encoder features (no geodesic)")
+        from openhype.composited_query import GaussianScorer, cached_gaussian_view
+
+        gaussians = cached_gaussian_view(store, name, field, engine)
+        scorer = GaussianScorer(engine, field, gaussians)
+        one_off = {"gaussian_decode_s": gaussians.seconds, "gaussian_decode_cached": gaussians.cached,
+                   "gaussians": gaussians.count}
+        source = composited_views(field, scorer)
     extra = {"train": {"target": train_info.get("target"), "feature_loss": train_info.get("feature_loss"),
                        "steps": train_info.get("steps"), "gaussian_anchor": train_info.get("gaussian_anchor")},
              "lift": train_info.get("lift"), "field_megabytes": field_megabytes(field),
-             "query": "language features scored directly (no traversal)" if language else "geodesic traversal"}
+             "query": "language features scored directly (no traversal)" if language else
+                      "geodesic traversal of each Gaussian, relevancy composited" if source is not None else
+                      "geodesic traversal of each pixel"}
     aggregations = tuple(aggregations or (config.query.aggregation,))
-    return evaluate_views(store, config, name, rendered_views(field, language), aggregations,
+    return evaluate_views(store, config, name, source or rendered_views(field, language), aggregations,
                           train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
-                          progress=progress, views=views)
+                          progress=progress, views=views, engine=engine, one_off_timings=one_off)
 
 
 def field_megabytes(field: SceneField) -> float:

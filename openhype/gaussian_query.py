@@ -23,10 +23,12 @@ from openhype.query import DecodedView, QueryEngine
 
 @dataclasses.dataclass
 class GaussianView:
-    """The decoded geodesics of N Gaussians (a `DecodedView` of N x 1 "pixels") and the seconds it took."""
+    """The decoded geodesics of N Gaussians (a `DecodedView` of N x 1 "pixels"), the seconds it took and
+    whether it came from the run's cache (`openhype.composited_query.cached_gaussian_view`)."""
 
     decoded: DecodedView
     seconds: float
+    cached: bool = False
 
     @property
     def count(self) -> int:

@@ -63,6 +63,10 @@ class Protocol:
             box, mode, aggregation = scaled(REFERENCE_BOX), scaled(REFERENCE_MODE), query.aggregation
         decoding = "exact: every pixel" if query.exact else \
             f"each distinct feature once (tangent vectors equal on a grid of {query.quantum:g} share a decode)"
+        if query.path == "gaussians":
+            decoding = (f"the Gaussians' {query.gaussian_features} features: each geodesic decoded once, every "
+                        "prompt scored per Gaussian and its relevancy composited by the rasteriser (the origin's "
+                        "relevancy behind the Gaussians)")
         return cls(query.steps, aggregation, tuple(query.canonical_phrases), query.relevancy_temperature,
                    query.threshold, box, mode, width, query.protocol, query.negatives, decoding)
 

@@ -11,6 +11,9 @@ Layout of `RUN/` (every path is derived here and nowhere else):
     eval/NAME/results.json        metrics of field NAME, or of the 2D baseline (NAME "2d-baseline")
     eval/NAME/results-SUITE.json  metrics on other labels (SUITE names the label format and protocol)
     compare/UNIT.json             records of `openhype compare`'s finished units (in its per-seed runs)
+    cache/NAME-FEATURES/          decoded.npy, canonical.npy, index.npy, stamp.json: the decoded geodesics
+                                  of field NAME's Gaussians (FEATURES: lifted | learned) for the query path
+                                  `query.path=gaussians` (`openhype.composited_query`); rebuilt when stale
     pictures/                     relevancy strips, Poincare-disk plots, query pictures
 
 Validity (one mechanism for every stage): each artifact folder holds `stamp.json`, a `Stamp` with `key`
@@ -44,6 +47,7 @@ from openhype.mask_data import SPLITS, MaskData, load_mask_data, read_manifest
 from representations.registry import build_field, field_config_class
 
 if TYPE_CHECKING:
+    import numpy as np
     import torch
 
     from hyperbolic.autoencoder import HyperbolicAutoencoder
@@ -52,6 +56,7 @@ if TYPE_CHECKING:
     from representations.base import SceneField
 
 STAMP = "stamp.json"
+CACHED_PARTS = ("decoded", "canonical", "index")  # the arrays of a decoded-Gaussians cache
 BASELINE_2D = "2d-baseline"
 
 
@@ -184,6 +189,9 @@ class RunStore:
     @property
     def pictures_dir(self) -> Path:
         return self.root / "pictures"
+
+    def gaussian_cache_dir(self, name: str, features: str) -> Path:
+        return self.root / "cache" / f"{name}-{features}"
 
     # -- the run folder itself -------------------------------------------------------------------
     def require(self) -> RunStore:
@@ -427,6 +435,32 @@ class RunStore:
             return {}
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise InputError(f"{self.train_info_file(name)}: not valid JSON; train the field again") from None
+
+    # -- the decoded Gaussians -------------------------------------------------------------------
+    def decoded_gaussians(self, name: str, features: str, key: str) -> dict[str, np.ndarray] | None:
+        """The cached arrays (decoded, canonical, index) of field NAME's Gaussians made under stamp `key`, or
+        None when there are none, they are unfinished or were made from something else (then rebuilt)."""
+        import numpy as np
+
+        folder = self.gaussian_cache_dir(name, features)
+        stamp = _read_stamp(folder)
+        if stamp is None or stamp.key != key:
+            return None
+        try:
+            return {part: np.load(folder / f"{part}.npy", allow_pickle=False) for part in CACHED_PARTS}
+        except (OSError, ValueError):  # a damaged cache is only a cache: decode again
+            return None
+
+    def save_decoded_gaussians(self, name: str, features: str, key: str, inputs: dict[str, str],
+                               arrays: dict[str, np.ndarray]) -> None:
+        """Write the decoded Gaussians of field NAME as one folder that replaces the old one whole."""
+        import numpy as np
+
+        with atomic.atomic_dir(self.gaussian_cache_dir(name, features)) as folder:
+            for part in CACHED_PARTS:
+                with atomic.atomic_path(folder / f"{part}.npy") as temporary, open(temporary, "wb") as handle:
+                    np.save(handle, arrays[part], allow_pickle=False)
+            atomic.write_json(folder / STAMP, Stamp("decoded-gaussians", key, key, inputs).to_json())
 
     # -- results and records ---------------------------------------------------------------------
     def save_results(self, name: str, results: dict[str, Any], suite: str | None = None) -> Path:

@@ -203,6 +203,11 @@ class GaussianField(SceneField):
         of w_i(p) values(p), with w_i(p) Gaussian i's compositing weight at p (geometry as it is, no grad)."""
 
     @abc.abstractmethod
+    def composite_values(self, camera: Camera, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Render per-Gaussian values (N, C) as the field renders its features: (H, W, C) sum_i w_i(p) values_i
+        and the opacity (H, W) (no grad)."""
+
+    @abc.abstractmethod
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """(features (N, D), weight (N,)) of the last `set_lifted_features`, or None (never lifted)."""
 

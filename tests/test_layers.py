@@ -24,6 +24,7 @@ OPENHYPE_LAYERS = {
     "openhype.masks": 1, "openhype.encoders": 1, "openhype.synth": 1, "openhype.preprocess": 1,
     "openhype.autoencoder_training": 1, "openhype.supervision": 1, "openhype.training": 1, "openhype.query": 1,
     "openhype.gaussian_query": 1, "openhype.mask_matching": 1, "openhype.lifting": 1,
+    "openhype.composited_query": 1,
     # 2: what is made from trained runs
     "openhype.protocol": 2, "openhype.evaluation": 2, "openhype.evaluation3d": 2, "openhype.export": 2,
     "openhype.pictures": 2, "openhype.hierarchy_walk": 2, "openhype.viewer": 2,

@@ -92,31 +92,46 @@ def run(args: argparse.Namespace) -> None:
 
     engine = engine_for(store, config.query)
     check_step(args.step, engine.config.steps)
-    field = store.load_field(kind, engine.device)
-    view = query_view(field, engine, frame.camera, renders_language(store, kind))
-    if args.step is None:
-        relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
-    else:
-        relevancy = engine.step_relevancy(view.decoded, args.prompt)[..., args.step - 1].cpu().numpy()
-    mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
-    mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * view.rgb)
     default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
     out = Path(args.out) if args.out else store.picture_file(default)
-    write_png(out, side_by_side(view.rgb, overlay(view.rgb, relevancy), mask_picture))
-    print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}); relevancy "
+    field = store.load_field(kind, engine.device)
+    how = ""
+    if config.query.path == "gaussians":
+        import torch
+
+        from openhype.composited_query import GaussianScorer, cached_gaussian_view
+
+        gaussians = cached_gaussian_view(store, kind, field, engine)
+        composited = GaussianScorer(engine, field, gaussians).view(frame.camera)
+        relevancy = composited.relevancy(args.prompt, args.step).cpu().numpy()
+        with torch.no_grad():
+            rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
+        made = "loaded from the cache" if gaussians.cached else "decoded"
+        how = (f" (gaussian path: {gaussians.count} Gaussians {made} in {gaussians.seconds:.1f} s, scored and "
+               f"composited in {composited.seconds:.2f} s)")
+    else:
+        view = query_view(field, engine, frame.camera, renders_language(store, kind))
+        rgb = view.rgb
+        if args.step is None:
+            relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
+        else:
+            relevancy = engine.step_relevancy(view.decoded, args.prompt)[..., args.step - 1].cpu().numpy()
+    mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
+    mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * rgb)
+    write_png(out, side_by_side(rgb, overlay(rgb, relevancy), mask_picture))
+    print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}){how}; relevancy "
           f"{relevancy.min():.3f}..{relevancy.max():.3f}; wrote {out}")
 
 
 def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     import time
 
-    from openhype.export import ply_path, write_relevancy_ply
+    from openhype.export import write_relevancy_ply
     from openhype.gaussian_query import check_step, decode_gaussians, gaussian_relevancies, selected
     from openhype.lifting import gaussian_features
     from openhype.query import engine_for
 
     check_step(args.step, config.query.steps)  # what the arguments alone decide, before the decode
-    ply_path(args.gaussians)
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
     features = gaussian_features(field, config.query.gaussian_features, f"--gaussians: {store.field_dir(kind)}")

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from openhype.composited_query import GaussianScorer
 from openhype.errors import InputError
 from openhype.hierarchy_walk import markdown, scene_phrases, split_phrases, walk
 from openhype.pictures import to_uint8
@@ -97,6 +98,9 @@ class Viewer:
         import viser
 
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
+        # the Gaussian path (query.path=gaussians): the current view's map composited, nothing decoded per view
+        self.scorer = GaussianScorer(engine, field, gaussians[1]) \
+            if gaussians is not None and engine.config.path == "gaussians" else None
         self.scene = store.scene()
         self.map_width, self.render_width = map_width, render_width
         self.steps = engine.config.steps
@@ -263,7 +267,7 @@ class Viewer:
             return self._rendered[1]
         if wait and not self._view_worker.settled("map", SETTLE_S):
             return None
-        rendered = render_view(self.field, self.engine, view.camera(self.map_width))
+        rendered = render_view(self.field, self.engine, view.camera(self.map_width), decode=self.scorer is None)
         self._rendered = (view, rendered)
         return rendered
 
@@ -281,7 +285,8 @@ class Viewer:
         rendered = self._rendered_view(view, wait=fresh and self.scores is not None)
         if rendered is None:
             return
-        relevancy = None if selection.show == "RGB" else view_relevancy(self.encoder, rendered, selection)
+        relevancy = None if selection.show == "RGB" else view_relevancy(self.encoder, rendered, selection,
+                                                                        self.scorer)
         self.view_image.image = to_uint8(coloured(rendered.rgb, relevancy, selection.show))
         seconds = time.perf_counter() - started
         if self.scores is None:
@@ -369,7 +374,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         import viser  # noqa: F401
     except ImportError:
         raise InputError("openhype view needs viser: pip install viser==1.1.1") from None
-    from openhype.gaussian_query import decode_gaussians
+    from openhype.composited_query import cached_gaussian_view
     from openhype.lifting import gaussian_features
     from openhype.query import engine_for, renders_language
     from representations.base import has_gaussians
@@ -385,8 +390,9 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
         splats = field.to_gaussians(features)
         arrays = splat_arrays(splats)
-        view = decode_gaussians(engine, splats.features.to(engine.device))
-        log(f"view: decoded the geodesics of {len(arrays)} Gaussians in {view.seconds:.1f} s")
+        view = cached_gaussian_view(store, kind, field, engine)
+        made = "loaded the decoded geodesics from the run's cache" if view.cached else "decoded the geodesics"
+        log(f"view: {made} of {len(arrays)} Gaussians in {view.seconds:.1f} s")
         gaussians = (arrays, view)
     return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,
                   map_width=map_width, log=log)

@@ -2,10 +2,12 @@
 
 Convention: a `Selection` is what the GUI asks for: a prompt (empty: no relevancy), one geodesic step
 (1 = finest, at the boundary .. T = coarsest, next to the origin) or None for the aggregate over all
-steps, and a `Show` mode (`splats.SHOW_MODES`). The Gaussians are decoded once (`decode_gaussians`);
-a selection then costs `gaussian_relevancies` and a recolour (`GaussianScores.colours`, timed). A
-browser view is rendered by the field and decoded once per camera (`render_view`, slow: seconds on a
-CPU); any selection is then scored on that cache (`view_relevancy`). Relevancy maps are (H, W), pictures
+steps, and a `Show` mode (`splats.SHOW_MODES`). The Gaussians are decoded once (from the run's cache:
+`openhype.composited_query.cached_gaussian_view`); a selection then costs `gaussian_relevancies` and a
+recolour (`GaussianScores.colours`, timed). A browser view is rendered by the field and, on the pixel path,
+decoded once per camera (`render_view`, slow: seconds on a CPU); any selection is then scored on that cache
+(`view_relevancy`). On the Gaussian path (`query.path=gaussians`) nothing is decoded per view: the map is
+the composite of the Gaussians' relevancies (a `GaussianScorer`). Relevancy maps are (H, W), pictures
 (H, W, 3) float in [0, 1].
 """
 
@@ -18,6 +20,7 @@ import time
 import numpy as np
 import torch
 
+from openhype.composited_query import GaussianScorer
 from openhype.gaussian_query import GaussianView, gaussian_relevancies
 from openhype.query import DecodedView, QueryEngine
 from openhype.viewer.splats import coloured
@@ -77,34 +80,39 @@ class GaussianScores:
 
 @dataclasses.dataclass
 class RenderedView:
-    """One browser view rendered and decoded: its camera, rgb (H, W, 3) in [0, 1], tangent (H, W, D),
-    depth (H, W), the decoded geodesics and the seconds of rendering and decoding."""
+    """One browser view rendered (and decoded on the pixel path): its camera, rgb (H, W, 3) in [0, 1],
+    tangent (H, W, D), depth (H, W), the decoded geodesics (None on the Gaussian path) and the seconds of
+    rendering and decoding."""
 
     camera: Camera
     rgb: np.ndarray
     tangent: torch.Tensor
     depth: torch.Tensor
-    decoded: DecodedView
+    decoded: DecodedView | None
     render_s: float
     decode_s: float
 
 
 @torch.no_grad()
-def render_view(field: SceneField, engine: QueryEngine, camera: Camera) -> RenderedView:
+def render_view(field: SceneField, engine: QueryEngine, camera: Camera, decode: bool = True) -> RenderedView:
     started = time.perf_counter()
     out = field.render(camera)
     rendered = time.perf_counter()
-    decoded = engine.decode_view(out.feature)
+    decoded = engine.decode_view(out.feature) if decode else None
     return RenderedView(camera, out.rgb.clamp(0, 1).cpu().numpy(), out.feature.cpu(), out.depth.cpu(), decoded,
                         rendered - started, time.perf_counter() - rendered)
 
 
 @torch.no_grad()
-def view_relevancy(encoder: PromptEncoder, view: RenderedView, selection: Selection) -> np.ndarray | None:
-    """(H, W) relevancy of the selection on a rendered view (None without a prompt)."""
+def view_relevancy(encoder: PromptEncoder, view: RenderedView, selection: Selection,
+                   scorer: GaussianScorer | None = None) -> np.ndarray | None:
+    """(H, W) relevancy of the selection on a rendered view (None without a prompt): from its decoded pixels,
+    or, with `scorer` (the Gaussian path), the composite of the Gaussians' relevancies at its camera."""
     if not selection.prompt.strip():
         return None
     encoder.prepare(selection.prompt)
+    if scorer is not None:
+        return scorer.view(view.camera).relevancy(selection.prompt, selection.step).cpu().numpy()
     engine = encoder.engine
     if selection.step is None:
         return engine.relevancies(view.decoded, [selection.prompt])[0].cpu().numpy()

@@ -75,6 +75,16 @@ class SplatField(GaussianField):
         g = self.gaussians
         return g["means"], g["quats"], torch.exp(g["log_scales"]), torch.sigmoid(g["opacity_logits"])
 
+    @torch.no_grad()
+    def composite_values(self, camera: Camera, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        device = self.gaussians["means"].device
+        if values.ndim != 2 or values.shape[0] != self.num_gaussians:
+            raise ValueError(f"composite_values: values must be ({self.num_gaussians}, C), got {tuple(values.shape)}")
+        image, alpha, _, _ = rasterize(*self._activated(), values.to(device, torch.float32),
+                                       camera.world_to_camera.to(device), camera.intrinsics.to(device),
+                                       camera.width, camera.height, backend=self.config.backend)
+        return image, alpha
+
     def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
         # The gradient of <render(colours), values> with respect to the colours is sum_p w_i(p) values(p): one
         # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached.

@@ -22,8 +22,10 @@ def test_training_lifts_the_final_targets_onto_the_gaussians(tiny_run):
     lifted, weight = field.lifted_features()
     assert int((weight <= 0).sum()) == info["unseen"]
     assert torch.isfinite(lifted).all() and not torch.equal(lifted, field.learned_features())
-    # 2 steps do not reach the consensus, so the final targets are the auto-encoder's: the lift of those again
+    # the targets training ended with (merged at step int(2 / 3) = 0, kept by the checkpoint): lifted again
     supervision = build_supervision(store.mask_data(), store.latents(), load_config().train)
+    checkpoint = torch.load(store.field_dir("splat") / "checkpoint.pt", weights_only=False)
+    supervision.targets = checkpoint["targets"]
     scene = store.scene()
     cameras = {frame.name: frame.camera for frame in scene.split("train")}
     again, _ = field.lift(target_views(supervision, cameras))
@@ -55,20 +57,25 @@ def test_a_field_without_gaussians_offers_no_per_gaussian_features(tiny_run, cap
 
 
 def test_anchored_training_pulls_each_gaussian_towards_its_lift(run_copy):
-    store, config = RunStore(run_copy), load_config()
+    # features fast enough to settle in a few dozen steps (the default rate is tuned for 1000); no densification
+    store = RunStore(run_copy)
+    config = load_config(overrides=["field.splat.lr_features=0.3",
+                                    "field.splat.densify=false"])
     supervision = build_supervision(store.mask_data(), store.latents(), config.train)
     scene = store.scene()
     cameras = {frame.name: frame.camera for frame in scene.split("train")}
 
     def gap(anchor: float) -> float:
         field = new_field(store, config, "splat")
-        history = train_field(field, scene, 30, supervision=supervision, progress=False, gaussian_anchor=anchor)
-        assert len(history["feature_loss"]) == 30 and torch.is_tensor(history["final_targets"])
+        history = train_field(field, scene, 60, supervision=supervision, progress=False, gaussian_anchor=anchor)
+        assert len(history["feature_loss"]) == 60 and torch.is_tensor(history["final_targets"])
         lifted, weight = field.lift(target_views(supervision, cameras))
         seen = weight > 0
         return float((field.learned_features() - lifted)[seen].norm(dim=-1).median())
 
-    assert gap(1.0) < 0.8 * gap(0.0)
+    anchored, free = gap(1.0), gap(0.0)
+    print(f"median distance to the lift: anchored {anchored:.3f}, free {free:.3f}")
+    assert anchored < 0.5 * free
 
 
 def test_train_json_records_the_anchor_and_the_lift(run_copy):
