@@ -60,8 +60,9 @@ SUPERVISION_ABLATIONS = {
     "geodesic-at-radius": {"target": "extrapolated", "feature_loss": "geodesic_at_radius", "consensus": "none"},
 }
 # ablation name -> the query settings it fixes: the same trained field scored another way
-QUERY_ABLATIONS = {"gaussian-path": {"path": "gaussians"}}  # the Gaussians decoded once, relevancy composited
-GAUSSIAN_ABLATIONS = ("gaussian-anchor", "gaussian-path")  # rows only fields with Gaussians have
+QUERY_ABLATIONS = {"pixel-path": {"path": "pixels"},  # every pixel's geodesic decoded: the exact path
+                   "gaussian-path": {"path": "gaussians"}}  # the Gaussians decoded once, relevancy composited
+GAUSSIAN_ABLATIONS = ("gaussian-anchor", "pixel-path", "gaussian-path")  # rows only fields with Gaussians have
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
 ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(QUERY_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
 # the rows of the paper's tables (NeRF supervision, path aggregation, 2D vs 3D)
@@ -156,6 +157,7 @@ class Unit:
     kind: str | None = None
     variant: str | None = None
     label: str = ""
+    with_3d: bool = True  # a query ablation scores the same Gaussians: its 3D metric is the field's own
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,7 +186,8 @@ def run_unit(store: RunStore, unit: Unit, progress: bool = True) -> UnitResult:
         compute = lambda store_, config, aggregations: _baseline_rows(store_, config, aggregations, progress)
     else:
         compute = lambda store_, config, aggregations: _field_rows(store_, config, aggregations, unit.kind,
-                                                                   progress, unit.variant, unit.label)
+                                                                   progress, unit.variant, unit.label,
+                                                                   unit.with_3d)
     rows, recorded = _recorded(store, unit.config, unit.name, unit.aggregations, compute)
     return UnitResult(rows, recorded, time.perf_counter() - started)
 
@@ -202,7 +205,7 @@ def compare_units(config: Config, fields: list[str], ablations: list[str], basel
                   and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
         units += [Unit(f"{kind}-{ablation}", dataclasses.replace(
                            config, query=dataclasses.replace(config.query, **QUERY_ABLATIONS[ablation])),
-                       ("softmax",), kind, None, f"{kind} ({ablation})")
+                       ("softmax",), kind, None, f"{kind} ({ablation})", with_3d=False)
                   for ablation in ablations if ablation in QUERY_ABLATIONS
                   and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
     if baseline:
@@ -252,10 +255,11 @@ def _baseline_rows(store: RunStore, config: Config, aggregations: tuple[str, ...
 
 
 def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], kind: str, progress: bool,
-                variant: str | None = None, label: str = "") -> dict[str, dict]:
-    """Train field `kind` (or its variant `variant`) and evaluate it: one row per aggregation. A field
-    finished under these very settings is reused (units that differ only in query settings share it);
-    one of other settings is replaced (`force`)."""
+                variant: str | None = None, label: str = "", with_3d: bool = True) -> dict[str, dict]:
+    """Train field `kind` (or its variant `variant`) and evaluate it: one row per aggregation, the first with
+    the 3D metric (`with_3d`, fields with Gaussians on synthetic scenes). A field finished under these very
+    settings is reused (units that differ only in query settings share it); one of other settings is
+    replaced (`force`)."""
     name = store.field_name(kind, variant)
     key, _ = field_key(store, config, kind)
     stamp = store.field_stamp(name)
@@ -265,8 +269,8 @@ def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], 
     rows = {_row_label(label or name, aggregation): {**row_metrics(results),
                                                      "paper": paper_row(config, ablation, aggregation)}
             for aggregation, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
-    if kind_has_gaussians(kind) and store.scene().synthetic is not None and config.query.path == "pixels":
-        rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))  # the default's row
+    if with_3d and kind_has_gaussians(kind) and store.scene().synthetic is not None:
+        rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))
     return rows
 
 

@@ -22,16 +22,32 @@ from typing import Any
 import numpy as np
 import torch
 
+from openhype.config import QueryConfig
+from openhype.errors import InputError
 from openhype.gaussian_query import GaussianView, decode_gaussians
 from openhype.lifting import gaussian_features
 from openhype.query import DecodedView, QueryEngine
 from openhype.run_store import RunStore, stamp_key
-from representations.base import Camera, GaussianField, has_gaussians
+from representations.base import Camera, GaussianField, SceneField, has_gaussians
 
 
-def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engine: QueryEngine) -> GaussianView:
+def takes_gaussian_path(config: QueryConfig, field: SceneField, where: str, language: bool = False) -> bool:
+    """Whether a query of `field` runs on its Gaussians (`query.path`: auto takes them when the field has
+    them and renders tangent features); `InputError` naming `where` when `gaussians` is asked of a field
+    without them."""
+    if config.path == "pixels":
+        return False
+    if config.path == "gaussians" and (language or not has_gaussians(field)):
+        what = "renders encoder features (no geodesic)" if language else "has no Gaussians"
+        raise InputError(f"query.path=gaussians: {where} {what}; use query.path=pixels")
+    return has_gaussians(field) and not language
+
+
+def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
+                         write: bool = True) -> GaussianView:
     """The decoded geodesics of field NAME's Gaussians: from the run's cache when it was made from this field,
-    auto-encoder and settings, else decoded now and cached (`seconds` is the decode's, or the load's)."""
+    auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the decode's, or the
+    load's. The cache holds N x T x F float16 values (0.9 GB for 60k Gaussians, 20 steps, F = 384)."""
     config = engine.config
     source = config.gaussian_features
     features = gaussian_features(field, source, str(store.field_dir(name)))
@@ -49,6 +65,8 @@ def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engin
                               torch.from_numpy(cached["index"]).to(device))
         return GaussianView(decoded, time.perf_counter() - started, cached=True)
     view = decode_gaussians(engine, features)
+    if not write:
+        return view
     store.save_decoded_gaussians(name, source, key, inputs, {
         "decoded": view.decoded.decoded.cpu().numpy(), "canonical": view.decoded.canonical.cpu().numpy(),
         "index": view.decoded.index.cpu().numpy()})

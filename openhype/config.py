@@ -205,10 +205,12 @@ class QueryConfig:
     # metric): lifted (each Gaussian's weighted mean of the merged train targets it contributes to, made
     # after training; `openhype.lifting`) or learned (its feature parameters, fitted only through the blend)
     gaussian_features: Literal["lifted", "learned"] = "lifted"
-    # how a view is queried: pixels (decode the geodesic of every pixel's rendered feature: the exact path)
-    # or gaussians (a field with Gaussians only: each Gaussian's geodesic decoded once and cached in the run,
-    # every prompt scored per Gaussian, its relevancy composited per view; `openhype.composited_query`)
-    path: Literal["pixels", "gaussians"] = "pixels"
+    # how a view is queried: pixels (decode the geodesic of every pixel's rendered feature: the exact path),
+    # gaussians (a field with Gaussians only: each Gaussian's geodesic decoded once and cached in the run,
+    # every prompt scored per Gaussian, its relevancy composited per view; `openhype.composited_query`), or
+    # auto: gaussians for a field that has them, else pixels (docs/results/per-gaussian-features.md: within 1
+    # point of the exact path over 3 seeds on two scenes, at a tenth of its time)
+    path: Literal["auto", "pixels", "gaussians"] = "auto"
     device: Device = "auto"  # auto: CUDA when available
 
 

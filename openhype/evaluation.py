@@ -245,11 +245,9 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     train_info = store.train_info(name)
     language = renders_language(store, name)
     engine, one_off, source = engine_for(store, config.query), None, None
-    if config.query.path == "gaussians":
-        if language:
-            raise InputError(f"query.path=gaussians: the {name} field renders encoder features (no geodesic)")
-        from openhype.composited_query import GaussianScorer, cached_gaussian_view
+    from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 
+    if takes_gaussian_path(config.query, field, f"the {name} field", language):
         gaussians = cached_gaussian_view(store, name, field, engine)
         scorer = GaussianScorer(engine, field, gaussians)
         one_off = {"gaussian_decode_s": gaussians.seconds, "gaussian_decode_cached": gaussians.cached,

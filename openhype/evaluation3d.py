@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from openhype.composited_query import cached_gaussian_view
 from openhype.config import Config
 from openhype.errors import InputError
-from openhype.gaussian_query import decode_gaussians, gaussian_relevancies, selected
+from openhype.gaussian_query import gaussian_relevancies, selected
 from openhype.lifting import gaussian_features
 from openhype.protocol import summarise
 from openhype.query import engine_for
@@ -112,7 +113,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
     opaque = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy()
     started = time.perf_counter()
-    view = decode_gaussians(engine, gaussians.features)
+    view = cached_gaussian_view(store, kind, field, engine, write=False)  # the Gaussian query path's, if cached
     prompts = scene_prompts(scene)
     relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
     seconds = time.perf_counter() - started

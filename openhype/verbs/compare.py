@@ -8,12 +8,13 @@ extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse (every 
 matched-consensus (the masks' features merged across the views through the field's depth, then
 encoded: the default), target-consensus (the targets merged instead), angle-norm, geodesic-at-radius,
 gaussian-anchor (fields with Gaussians: each Gaussian's own feature anchored to the targets it covers)),
-gaussian-path (the same field queried on its Gaussians: decoded once, relevancy composited) and max / mean
-/ sum aggregation (same fields, other aggregation). Rows of fields with Gaussians on a synthetic scene also
-give the 3D metric of their lifted and learned per-Gaussian features. The 2D baseline applies the same
-masks, encoder and auto-encoder directly to the test views (no 3D field). Each row names the paper's row
-it corresponds to. --seeds N repeats everything with N noise seeds of the label encoder and reports
-mean ± std.
+pixel-path / gaussian-path (the same field queried by decoding every pixel, or on its Gaussians: decoded
+once, relevancy composited; the default, query.path=auto, takes the Gaussians of a field that has them)
+and max / mean / sum aggregation (same fields, other aggregation). Rows of fields with Gaussians on a
+synthetic scene also give the 3D metric of their lifted and learned per-Gaussian features. The 2D
+baseline applies the same masks, encoder and auto-encoder directly to the test views (no 3D field). Each
+row names the paper's row it corresponds to. --seeds N repeats everything with N noise seeds of the label
+encoder and reports mean ± std.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ablations", default="",
                         help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
                              "extrapolated-tangent-mse, matched-consensus, target-consensus, angle-norm, "
-                             "geodesic-at-radius, gaussian-anchor, gaussian-path, max, mean, sum (default none)")
+                             "geodesic-at-radius, gaussian-anchor, pixel-path, gaussian-path, max, mean, sum "
+                             "(default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -96,10 +96,10 @@ def run(args: argparse.Namespace) -> None:
     out = Path(args.out) if args.out else store.picture_file(default)
     field = store.load_field(kind, engine.device)
     how = ""
-    if config.query.path == "gaussians":
-        import torch
+    from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 
-        from openhype.composited_query import GaussianScorer, cached_gaussian_view
+    if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
+        import torch
 
         gaussians = cached_gaussian_view(store, kind, field, engine)
         composited = GaussianScorer(engine, field, gaussians).view(frame.camera)

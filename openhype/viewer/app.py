@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from openhype.composited_query import GaussianScorer
+from openhype.composited_query import GaussianScorer, takes_gaussian_path
 from openhype.errors import InputError
 from openhype.hierarchy_walk import markdown, scene_phrases, split_phrases, walk
 from openhype.pictures import to_uint8
@@ -100,7 +100,7 @@ class Viewer:
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
         # the Gaussian path (query.path=gaussians): the current view's map composited, nothing decoded per view
         self.scorer = GaussianScorer(engine, field, gaussians[1]) \
-            if gaussians is not None and engine.config.path == "gaussians" else None
+            if gaussians is not None and takes_gaussian_path(engine.config, field, kind) else None
         self.scene = store.scene()
         self.map_width, self.render_width = map_width, render_width
         self.steps = engine.config.steps

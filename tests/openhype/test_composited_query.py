@@ -79,3 +79,12 @@ def test_compare_offers_the_gaussian_path_row_for_fields_with_gaussians():
     assert names == ["splat", "splat-gaussian-path", "nerf"]
     path_unit = units[1]
     assert path_unit.config.query.path == "gaussians" and path_unit.variant is None
+
+
+def test_the_default_path_takes_the_gaussians_of_a_field_that_has_them(run_copy):
+    store = RunStore(run_copy)
+    for kind, expected in (("splat", "relevancy composited"), ("nerf", "each pixel")):
+        assert main(["eval", str(run_copy), "--field", kind, "--quiet"]) == 0
+        assert expected in json.loads(store.results_file(kind).read_text())["query"]
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.path=pixels"]) == 0
+    assert json.loads(store.results_file("splat").read_text())["query"] == "geodesic traversal of each pixel"

@@ -26,7 +26,7 @@ from openhype.gaussian_query import gaussian_relevancies
 from openhype.run_store import RunStore
 from openhype.viewer.app import load_viewer
 from openhype.viewer.browser import chromium_page, control, set_slider, settled_screenshot, type_into, wait_until
-from openhype.viewer.splats import coloured
+from openhype.viewer.splats import coloured, scaled
 from tests.conftest import smoke_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,16 +36,16 @@ VIEWPORT = (900, 600)  # software WebGL draws every pixel on the CPU
 
 @pytest.fixture(scope="module")
 def splat_run(tiny_run, tmp_path_factory) -> Path:
-    """A copy of the tiny run whose splat trained 10 steps: after the shared run's 2 steps of tangent MSE the
-    geodesic steps of a prompt barely differ (relevancy spread ~1e-3; colours at steps 2 and 18 differ by
-    more than 8/255 on 0.2% of the Gaussians), so the Granularity slider would have nothing to show; after
-    10 steps they differ on ~75%. With the consensus of features (the default) on this run's 5-epoch
-    auto-encoder the steps drew nearly alike again (0.24% of the scene's pixels changed between steps 2 and
-    18), so the fixture keeps the consensus of targets it was measured with."""
+    """A copy of the tiny run whose auto-encoder trained 100 epochs (3 s) and whose splat trained 10 steps, at
+    the default settings. On the shared run's 5-epoch auto-encoder every Gaussian's geodesic decodes nearly
+    alike at every step (its lifted features: colours at steps 2 and 18 differ by more than 8/255 on 0.1% of
+    the Gaussians), so the Granularity slider would have nothing to show; with 100 epochs they differ on
+    99.8% (lifted) and 99.6% (learned features)."""
     run = tmp_path_factory.mktemp("viewer") / "run"
     shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["train-ae", str(run), "--epochs", "100", "--force", "--quiet"]) == 0
     assert main(["train", str(run), "--field", "splat", "--steps", "10", "--force", "--quiet",
-                 "--set", "train.consensus_space=targets", *smoke_overrides("splat")]) == 0
+                 *smoke_overrides("splat")]) == 0
     return run
 
 
@@ -78,7 +78,13 @@ def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
         assert wait_until(lambda: viewer.prompt.value == "red chair")
         assert viewer.wait_idle(30)
         prompted = _sent_colours(viewer)
-        assert (np.abs(prompted.astype(int) - rgb).max(axis=1) > 2).mean() > 0.5  # most Gaussians changed
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["red chair"])[0].numpy()
+        np.testing.assert_allclose(prompted / 255.0, coloured(viewer.scores.rgbs, relevancy, "both"),
+                                   atol=1 / 255 + 1e-6)
+        # "both" paints the Gaussians in the upper half of the relevancy range: those changed, the rest did not
+        upper = scaled(relevancy) > 0.75
+        changed = np.abs(prompted.astype(int) - rgb).max(axis=1) > 2
+        assert upper.any() and changed[upper].mean() > 0.9 and not changed[scaled(relevancy) < 0.5].any()
         assert "red chair" in viewer.status.content
 
         control(page, "Aggregate").click()
