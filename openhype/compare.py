@@ -37,6 +37,7 @@ from openhype.errors import InputError
 from openhype.evaluation import evaluate_baseline_2d, evaluate_field
 from openhype.evaluation3d import evaluate_3d
 from openhype.preprocess import preprocess
+from openhype.query import renders_language
 from openhype.run_store import BASELINE_2D, RunStore
 from openhype.training import field_key, train_run_field
 from representations.registry import kind_has_gaussians, registered_fields
@@ -269,7 +270,8 @@ def _field_rows(store: RunStore, config: Config, aggregations: tuple[str, ...], 
     rows = {_row_label(label or name, aggregation): {**row_metrics(results),
                                                      "paper": paper_row(config, ablation, aggregation)}
             for aggregation, results in evaluate_field(store, config, kind, variant, aggregations, progress).items()}
-    if with_3d and kind_has_gaussians(kind) and store.scene().synthetic is not None:
+    if with_3d and kind_has_gaussians(kind) and store.scene().synthetic is not None and \
+            not renders_language(store, name):  # a field of encoder features has no geodesic to score
         rows[_row_label(label or name, "softmax")].update(metrics_3d(store, config, name))
     return rows
 

@@ -26,7 +26,7 @@ from openhype.errors import InputError
 from openhype.gaussian_query import gaussian_relevancies, selected
 from openhype.lifting import gaussian_features
 from openhype.protocol import summarise
-from openhype.query import engine_for
+from openhype.query import engine_for, renders_language
 from openhype.run_store import RunStore
 from representations.base import has_gaussians
 
@@ -107,6 +107,9 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     field = store.load_field(kind, engine.device)
     if not has_gaussians(field):
         raise InputError(f"--3d: the {kind} field has no Gaussians (the 3D metric scores Gaussians)")
+    if renders_language(store, kind):
+        raise InputError(f"--3d: the {kind} field renders encoder features (train.target=clip); the 3D metric "
+                         "walks hyperbolic geodesics")
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
     gaussians = field.to_gaussians(features)
     cut = CUT_SHARE * scene.scene_init().scene_scale

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # two run directories (the auto-encoder loss), each with one field that both query.steps settings evaluate
 GRID = ["--set-grid", "query.steps=10,20", "--set-grid", "autoencoder.loss=distance_angle,distance",
         "--set", "train.steps=2", "--set", "autoencoder.epochs=2"]
-TIMINGS = ("train_s", "query_ms_per_view")  # what two runs of one unit may not share
+TIMINGS = ("train_s", "query_ms_per_view", "lift_s")  # what two runs of one unit may not share
 
 
 def quality(rows: dict) -> dict:
@@ -101,7 +101,8 @@ def test_a_lost_record_and_field_are_all_that_is_redone(serial, tiny_scene, tmp_
     lost = "sweep-splat-query.steps=10+autoencoder.loss=distance.json"
     before = records(out)
     (run / "compare" / lost).unlink()
-    shutil.rmtree(run / "field" / "splat")
+    shutil.rmtree(run / "field" / "splat")  # a lost field: its decoded Gaussians are made again with it
+    shutil.rmtree(run / "cache", ignore_errors=True)
     # run.json and config.yaml are rewritten by every run (as compare does); nothing else may change
     kept = {path: stamp for path, stamp in mtimes(out / tiny_scene.name).items()
             if not path.endswith(("run.json", "config.yaml"))}
