@@ -368,7 +368,16 @@ def changed_settings(config: Config) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------- YAML
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """PyYAML's safe loader, but a key given twice in one mapping is an error (not the last one wins)."""
+    """PyYAML's safe loader, but a key given twice in one mapping is an error (not the last one wins), and an
+    alias is refused where it stands: nested aliases expand without bound ("billion laughs"), and a config
+    has no use for them."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, f"an alias (*{event.anchor}): a config takes no aliases",
+                                              event.start_mark)
+        return super().compose_node(parent, index)
 
     def construct_mapping(self, node, deep=False):
         seen = set()

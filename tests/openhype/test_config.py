@@ -144,3 +144,27 @@ def test_changed_settings_names_exactly_the_keys_that_differ_from_the_defaults()
     config = load_config(None, ["preprocess.masks=classical", "field.splat.lr_features=0.0123", "train.steps=1000"])
     # train.steps=1000 is the default: not a change
     assert changed_settings(config) == {"preprocess.masks": "classical", "field.splat.lr_features": 0.0123}
+
+
+BILLION_LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + k)}: &{chr(98 + k)} [{', '.join(['*' + chr(97 + k)] * 10)}]\n" for k in range(8)) + \
+    "train:\n  steps: *i\n"
+
+
+def test_aliases_are_refused_at_once_naming_the_file(tmp_path, capsys):
+    import time
+
+    path = tmp_path / "laughs.yaml"
+    path.write_text(BILLION_LAUGHS)
+    started = time.perf_counter()
+    with pytest.raises(InputError, match=r"laughs.yaml: not valid YAML \(.*alias \(\*a\)"):
+        load_config(path)
+    with pytest.raises(InputError, match=r"alias"):
+        load_config(overrides=["train.steps=*a"])
+    assert time.perf_counter() - started < 1.0
+    assert main(["synth", str(tmp_path / "s"), "--config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "laughs.yaml" in err and "Traceback" not in err and len(err) < 400
+    plain = tmp_path / "anchor.yaml"  # an anchor without an alias is plain YAML
+    plain.write_text("train: &t\n  steps: 7\n")
+    assert load_config(plain).train.steps == 7
