@@ -4,11 +4,14 @@ Renders test view K with the trained field, walks every pixel's geodesic to the 
 step, scores it against the prompt and aggregates (softmax by default). The PNG shows the render, the
 relevancy heat map over it (min-max scaled) and the predicted mask of the evaluation protocol.
 
---gaussians OUT.ply (splat fields) renders nothing: each Gaussian's own feature is walked and scored the
-same way, and OUT.ply is a 3DGS PLY that splat viewers open, coloured by the relevancy (turbo), with a
-`relevancy` property; --select keeps only the Gaussians above --threshold (the protocol's normalisation:
-min-max, x2 - 1, clipped; default query.threshold); --step K scores one geodesic step (1 = finest, at the
-boundary) instead of the aggregate.
+With a field that has Gaussians the view is answered on them by default (query.path=auto: their decoded
+geodesics, cached in the run, scored and composited; query.path=pixels decodes every pixel instead).
+
+--gaussians OUT.ply (fields with Gaussians) renders nothing: each Gaussian's feature (lifted by default,
+query.gaussian_features) is walked and scored the same way, and OUT.ply is a 3DGS PLY that splat viewers
+open, coloured by the relevancy (turbo), with a `relevancy` property; --select keeps only the Gaussians
+above --threshold (the protocol's normalisation: min-max, x2 - 1, clipped; default query.threshold);
+--step K scores one geodesic step (1 = finest, at the boundary) instead of the aggregate.
 
 --pixel X,Y (column, row of test view K) lists that pixel's hierarchy instead: its geodesic is walked to
 the origin and, for each step (1 = finest, at the boundary .. T = coarsest), the radius and the phrases
