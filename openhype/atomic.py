@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -76,8 +77,21 @@ def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode())
 
 
+def _strict(value: Any) -> Any:
+    """`value` with every float that is not finite (NaN, ±inf) replaced by None: JSON has no NaN, and strict
+    parsers (JavaScript's among them) refuse a file that writes one."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _strict(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(item) for item in value]
+    return value
+
+
 def write_json(path: str | Path, value: Any) -> None:
-    write_text(path, json.dumps(value, indent=2) + "\n")
+    """Strict JSON (a figure that is not a number, e.g. the mean of no prompts, is written as null)."""
+    write_text(path, json.dumps(_strict(value), indent=2, allow_nan=False) + "\n")
 
 
 def save_torch(path: str | Path, value: Any) -> None:

@@ -114,3 +114,24 @@ def test_langsplat_scoring_picks_the_step_with_the_highest_smoothed_maximum():
     predicted = reference_smooth((output > 0.4).astype(np.uint8))
     expected = 100 * np.logical_and(truth, predicted).sum() / np.logical_or(truth, predicted).sum()
     assert level == 1 and value == pytest.approx(expected, abs=1e-9) and hit
+
+
+def _strict_json(text: str):
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_labels_without_part_prompts_write_strict_json(run_copy, tiny_scene, tmp_path):
+    # LERF-OVS has no part prompts: the part means are null, not NaN (which strict parsers refuse)
+    frames = read_lerf_ovs(tiny_scene / "labels" / "lerf-ovs")
+    objects = [LabelledFrame(f.name, f.image_name, f.height, f.width,
+                             tuple(p for p in f.prompts if p.kind == "object")) for f in frames]
+    write_lerf_ovs(tmp_path / "objects", objects)
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "objects"),
+                 "--format", "lerf-ovs"]) == 0
+    text = (run_copy / "eval" / "splat" / "results-lerf-ovs-openhype.json").read_text()
+    written = _strict_json(text)
+    assert written["summary"]["part"] == {"miou": None, "acc": None, "count": 0}
+    assert written["summary"]["object"]["count"] > 0 and written["summary"]["object"]["miou"] is not None
