@@ -8,6 +8,7 @@ stderr and exit code 2. Heavy imports stay inside each verb's `run`, so `openhyp
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# the errors of the place a command writes to, not of the command: reported in one line like bad input
+STORAGE_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -64,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"openhype {args.verb}: interrupted", file=sys.stderr)
         return 130
+    except OSError as error:  # a full disk, a read-only or forbidden place: one line, the writes are atomic
+        if error.errno not in STORAGE_ERRORS:
+            raise
+        print(f"openhype {args.verb}: error: {error.filename or 'a file'}: cannot write ({error.strerror}); "
+              "what was there before is unchanged", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return 0
 
 

@@ -77,3 +77,25 @@ def test_killed_commands_leave_whole_artifacts_and_complete_when_rerun(run_copy,
     assert not [p for p in [*run_copy.rglob("*"), *tmp_path.iterdir()] if ".partial-" in p.name]
     assert not (run_copy / ".lock").exists()
     assert RunStore(run_copy).field_stamp("splat").info["steps"] == 30 and out.exists()
+
+
+def test_a_full_disk_during_train_is_one_line_and_keeps_the_earlier_field(run_copy, monkeypatch, capsys):
+    import errno
+
+    from openhype import atomic
+    from openhype.cli import main
+
+    store = RunStore(run_copy)
+    before = store.field_file("splat").read_bytes()
+    real = atomic.write_bytes
+
+    def full(path, data):
+        if Path(path).name == "field.pt":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data)
+
+    monkeypatch.setattr(atomic, "write_bytes", full)
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--force", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0] and "field.pt" in err[0]
+    assert store.field_file("splat").read_bytes() == before  # the earlier field survived
