@@ -55,10 +55,13 @@ def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEng
     features = gaussian_features(field, exact.config.gaussian_features, str(store.field_dir(name)))
     gaussians = decode_gaussians(exact, features)  # the one-off decode (what the run's cache saves again)
     render = 1000 * float(np.mean([render_s for _, _, render_s in maps]))
-    fresh_ms, kept_ms, gaps, per_prompt = [], [], [], {}
+    single_ms, fresh_ms, kept_ms, gaps, per_prompt = [], [], [], [], {}
     kept = GaussianScorer(exact, field, gaussians)
     for view, tangent_map, _ in maps:
         reference = score_view(view, PixelRelevancy(exact, exact.decode_view(tangent_map)), protocols)
+        single = GaussianScorer(exact, field, gaussians).view(view.frame.camera)  # one new prompt on its own
+        single.relevancy(view.prompts[0].prompt)
+        single_ms.append(1000 * single.seconds)
         fresh = GaussianScorer(exact, field, gaussians).view(view.frame.camera)  # every prompt new
         scored = score_view(view, fresh, protocols)[exact.config.aggregation]
         fresh_ms.append(1000 * fresh.seconds)
@@ -71,7 +74,8 @@ def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEng
     print(f"  {name} gaussian path ({len(features)} Gaussians, {exact.config.gaussian_features} features): one-off "
           f"decode {gaussians.seconds:.1f} s; per view with its {np.mean([len(v.prompts) for v, _, _ in maps]):.0f} "
           f"prompts new: {np.mean(fresh_ms):.0f} ms ({np.mean(fresh_ms) / render:.2f}x one render of {render:.0f} ms); "
-          f"with prompts kept from earlier views: {np.mean(kept_ms):.0f} ms ({np.mean(kept_ms) / render:.2f}x)")
+          f"with prompts kept from earlier views: {np.mean(kept_ms):.0f} ms ({np.mean(kept_ms) / render:.2f}x); "
+          f"one new prompt: {np.mean(single_ms):.0f} ms ({np.mean(single_ms) / render:.2f}x)")
     print(f"    IoU of the gaussian path minus the exact path: mean {np.mean(gaps):+.2f}, max |.| "
           f"{np.max(np.abs(gaps)):.2f} points over {len(gaps)} prompts")
     for prompt, values in sorted(per_prompt.items(), key=lambda item: np.mean(item[1])):
