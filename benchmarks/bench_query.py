@@ -49,16 +49,16 @@ def timed_path(engine: QueryEngine, tangent_map: torch.Tensor, view: LabelledVie
     return decode_s, time.perf_counter() - started, scored, decoded.representatives
 
 
-def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEngine) -> None:
-    """Print the Gaussian path against the exact one on the same views."""
+def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEngine,
+                  references: list[list[dict]]) -> None:
+    """Print the Gaussian path against the exact one (its scored prompts of each view: `references`)."""
     protocols = protocols_for(exact, maps[0][0].size[1], (exact.config.aggregation,))
     features = gaussian_features(field, exact.config.gaussian_features, str(store.field_dir(name)))
     gaussians = decode_gaussians(exact, features)  # the one-off decode (what the run's cache saves again)
     render = 1000 * float(np.mean([render_s for _, _, render_s in maps]))
     single_ms, fresh_ms, kept_ms, gaps, per_prompt = [], [], [], [], {}
     kept = GaussianScorer(exact, field, gaussians)
-    for view, tangent_map, _ in maps:
-        reference = score_view(view, PixelRelevancy(exact, exact.decode_view(tangent_map)), protocols)
+    for (view, _, _), reference in zip(maps, references):
         single = GaussianScorer(exact, field, gaussians).view(view.frame.camera)  # one new prompt on its own
         single.relevancy(view.prompts[0].prompt)
         single_ms.append(1000 * single.seconds)
@@ -68,7 +68,7 @@ def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEng
         again = kept.view(view.frame.camera)  # prompts scored for earlier views are kept
         score_view(view, again, protocols)
         kept_ms.append(1000 * again.seconds)
-        for a, b in zip(reference[exact.config.aggregation], scored):
+        for a, b in zip(reference, scored):
             gaps.append(b["iou"] - a["iou"])
             per_prompt.setdefault(a["prompt"], []).append(b["iou"] - a["iou"])
     print(f"  {name} gaussian path ({len(features)} Gaussians, {exact.config.gaussian_features} features): one-off "
@@ -83,15 +83,16 @@ def gaussian_path(name: str, store: RunStore, field, maps: list, exact: QueryEng
 
 
 def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float | None]], fast_paths: list[QueryEngine],
-                  exact: QueryEngine, discrete_s: list[float] | None = None) -> None:
-    """Print the exact path and each fast path (one per quantum) on the same maps."""
+                  exact: QueryEngine, discrete_s: list[float] | None = None) -> list[list[dict]]:
+    """Print the exact path and each fast path (one per quantum) on the same maps; returns the exact path's
+    scored prompts of each view."""
     protocols = protocols_for(exact, maps[0][0].size[1], (exact.config.aggregation,))
     paths = {"exact": exact, **{f"fast q={engine.config.quantum:g}": engine for engine in fast_paths}}
     rows = {label: [] for label in paths}
     differences = {label: [] for label in paths}
     flips = dict.fromkeys(paths, 0)
     representatives = {label: [] for label in paths}
-    pixels = []
+    pixels, references = [], []
     for view, tangent_map, render_s in maps:
         pixels.append(tangent_map.shape[0] * tangent_map.shape[1])
         for label, engine in paths.items():
@@ -100,6 +101,7 @@ def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float 
             representatives[label].append(count)
             if label == "exact":
                 reference = scored
+                references.append(scored)
             else:
                 differences[label] += [abs(a["iou"] - b["iou"]) for a, b in zip(reference, scored)]
                 flips[label] += sum(a["hit"] != b["hit"] for a, b in zip(reference, scored))
@@ -125,6 +127,7 @@ def compare_paths(name: str, maps: list[tuple[LabelledView, torch.Tensor, float 
         decode = 1000 * float(np.mean([r[1] for r in rows["exact"]]))
         print(f"  {name} rendering {exact.config.steps} levels instead (a discrete hierarchy): {discrete + decode:.0f} "
               f"ms/view ({(discrete + decode) / (render + decode):.2f}x the exact continuous traversal)")
+    return references
 
 
 def main() -> None:
@@ -165,9 +168,9 @@ def main() -> None:
                     for _ in range(config.query.steps):  # one render per level of a discrete hierarchy
                         field.render(view.frame.camera)
                     discrete_s.append(time.perf_counter() - started)
-        compare_paths(kind, maps, fast_paths, exact, discrete_s)
+        references = compare_paths(kind, maps, fast_paths, exact, discrete_s)
         if has_gaussians(field):
-            gaussian_path(kind, store, field, maps, exact)
+            gaussian_path(kind, store, field, maps, exact, references)
     if args.baseline:
         records = {r.name: r for r in store.mask_data(splits=("test",)).test}
         maps = [(view, baseline_2d_tangent_map(store, records[view.frame.name]), None) for view in views]

@@ -199,16 +199,15 @@ def compare_units(config: Config, fields: list[str], ablations: list[str], basel
     aggregations = ("softmax",) + tuple(AGGREGATION_ABLATIONS[a] for a in ablations if a in AGGREGATION_ABLATIONS)
     units = []
     for kind in fields:
+        offered = [a for a in ablations if a not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind)]
         units.append(Unit(kind, config, aggregations, kind, label=kind))
         units += [Unit(RunStore.field_name(kind, ablation), ablation_config(config, kind, ablation, encoder_dim),
                        ("softmax",), kind, ablation, f"{kind} ({ablation})")
-                  for ablation in ablations if ablation in SUPERVISION_ABLATIONS
-                  and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
+                  for ablation in offered if ablation in SUPERVISION_ABLATIONS]
         units += [Unit(f"{kind}-{ablation}", dataclasses.replace(
                            config, query=dataclasses.replace(config.query, **QUERY_ABLATIONS[ablation])),
                        ("softmax",), kind, None, f"{kind} ({ablation})", with_3d=False)
-                  for ablation in ablations if ablation in QUERY_ABLATIONS
-                  and (ablation not in GAUSSIAN_ABLATIONS or kind_has_gaussians(kind))]
+                  for ablation in offered if ablation in QUERY_ABLATIONS]
     if baseline:
         units.append(Unit(BASELINE_2D, config, aggregations, label="2D baseline"))
     return units

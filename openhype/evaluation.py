@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 from openhype.config import Config, QueryConfig
 from openhype.data import Frame, Scene
 from openhype.device import resolve_device
@@ -222,7 +223,7 @@ def rendered_views(field: SceneField, language: bool = False) -> ViewSource:
     return source
 
 
-def composited_views(field: SceneField, scorer: Any) -> ViewSource:
+def composited_views(field: SceneField, scorer: GaussianScorer) -> ViewSource:
     """The Gaussian path's view source: the RGB render (for PSNR, timed) and the view's composited maps."""
 
     @torch.no_grad()
@@ -245,8 +246,6 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     train_info = store.train_info(name)
     language = renders_language(store, name)
     engine, one_off, source = engine_for(store, config.query), None, None
-    from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path
-
     if takes_gaussian_path(config.query, field, f"the {name} field", language):
         gaussians = cached_gaussian_view(store, name, field, engine)
         scorer = GaussianScorer(engine, field, gaussians)

@@ -49,10 +49,8 @@ def gaussian_features(field: SceneField, source: str, where: str) -> torch.Tenso
     if not has_gaussians(field):
         raise InputError(f"{where}: this field has no Gaussians (per-Gaussian features need a field kind with "
                          "them, e.g. splat)")
-    if source == "learned":
-        return field.learned_features()
-    lifted = field.lifted_features()
-    if lifted is None:
-        raise InputError(f"{where}: the field holds no lifted features (trained before lifting existed); train it "
-                         "again with --force, or --set query.gaussian_features=learned")
-    return lifted[0]
+    try:
+        return field.per_gaussian_features(source)
+    except ValueError as error:
+        raise InputError(f"{where}: {error}; train it again with --force, or --set "
+                         "query.gaussian_features=learned") from None

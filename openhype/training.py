@@ -242,21 +242,22 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "
               "training from scratch", file=sys.stderr)
         resume = None
+    scene = store.scene()
+    cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}  # train record order
     retarget = None
     if config.train.consensus == "matched":
-        scene = store.scene()
-        cameras = [scene.frame(record.name).camera for record in mask_data.train]
 
         def encode(features: torch.Tensor) -> torch.Tensor:  # the table build_supervision makes of latents
             _, tangents, targets = encode_masks(store.autoencoder().to(features.device), features)
             return tangents if config.train.target == "latent" else targets
 
         def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
-            return matched_targets(trained, cameras, mask_data, supervision.targets, config.train, progress, encode)
+            return matched_targets(trained, list(cameras.values()), mask_data, supervision.targets, config.train,
+                                   progress, encode)
 
     if config.train.gaussian_anchor > 0 and not kind_has_gaussians(kind):
         raise InputError(f"train.gaussian_anchor: the {kind} field has no Gaussians to anchor (set it to 0)")
-    history = train_field(field, store.scene(), steps, seed=config.train.seed, supervision=supervision,
+    history = train_field(field, scene, steps, seed=config.train.seed, supervision=supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
                           retarget=retarget, retarget_step=int(config.train.consensus_at * steps),
                           save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
@@ -264,8 +265,6 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
                           gaussian_anchor=config.train.gaussian_anchor)
     lift = None
     if has_gaussians(field):  # per-Gaussian features from the targets training ended with (openhype.lifting)
-        scene = store.scene()
-        cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}
         final = dataclasses.replace(supervision, targets=history.pop("final_targets"))
         lift = lift_targets(field, final, cameras)
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),

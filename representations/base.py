@@ -215,6 +215,16 @@ class GaussianField(SceneField):
     def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor) -> None:
         """Keep lifted features (N, D) and their total weights (N,) (kept with the field's state)."""
 
+    def per_gaussian_features(self, source: Literal["lifted", "learned"]) -> torch.Tensor:
+        """(N, D) what the field answers per Gaussian: its lifted features or its learned ones; ValueError when
+        lifted ones are asked of a field that was never lifted."""
+        if source == "learned":
+            return self.learned_features()
+        lifted = self.lifted_features()
+        if lifted is None:
+            raise ValueError("the field holds no lifted features (trained before lifting existed)")
+        return lifted[0]
+
     @torch.no_grad()
     def lift(self, views: Iterable[tuple[Camera, torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
         """Lift per-pixel values onto the Gaussians: `views` yields (camera, values (H, W, D), weight (H, W)) with
@@ -223,7 +233,7 @@ class GaussianField(SceneField):
         it, and its learned feature (fitted only through blends it never took part in) is arbitrary, where
         the origin is the root every hierarchy shares. The result does not depend on the order of the views
         (a sum)."""
-        sums, total = None, None
+        sums = None
         for camera, values, weight in views:
             stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
             contribution = self.splat_back(camera, stacked).double()

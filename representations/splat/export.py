@@ -12,12 +12,7 @@ def export_gaussians(field: SplatField, cameras: list[Camera], options: ExportOp
     are `options.gaussian_features`: the lifted ones (each Gaussian's weighted mean of the train targets it
     covers) or the learned feature parameters. ValueError when lifted features are asked of a field that
     has none."""
-    if options.gaussian_features == "lifted":
-        lifted = field.lifted_features()
-        if lifted is None:
-            raise ValueError("the field holds no lifted features (it was trained before lifting existed)")
-        gaussians = field.to_gaussians(lifted[0])
-        what = "each Gaussian (lifted: the weighted mean of the train targets it contributes to)"
-    else:
-        gaussians, what = field.to_gaussians(), "each Gaussian (its learned feature parameters)"
+    gaussians = field.to_gaussians(field.per_gaussian_features(options.gaussian_features))
+    what = ("each Gaussian (lifted: the weighted mean of the train targets it contributes to)"
+            if options.gaussian_features == "lifted" else "each Gaussian (its learned feature parameters)")
     return ExportedPoints(splat_table(gaussians), "3dgs", {"features_of": what}, int(gaussians.features.shape[1]))
