@@ -7,7 +7,9 @@ it, and a key is swept once. A grid point (`Setting`) is the base config (defaul
 with the point's values; where a point sets `autoencoder.latent_dim`, every registered field's
 `feature_dim` follows it (a field renders latents of that width) unless the point sets that itself or
 trains on clip targets (the encoder's width). Every point's config is checked when the grid is made,
-before any work; only the config module is needed, so a bad grid answers at once.
+before any work; only the config module is needed, so a bad grid answers at once. A plan's size
+(`planned_units`: grid points x scenes x seeds x fields) is counted from the axes alone, before any point's
+config is built, and a plan above `MAX_UNITS` is refused unless the caller raises the bound.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import re
 from typing import Any
 
@@ -29,6 +32,7 @@ SWEPT_SECTIONS = ("preprocess", "autoencoder", "field", "train", "query")
 NOT_SWEPT = {"field.kind": "choose the fields with --fields",
              "preprocess.label_noise_seed": "set by --seeds (seed S draws with S)"}
 LATENT_DIM = "autoencoder.latent_dim"
+MAX_UNITS = 1000  # a plan above this (days of work on a laptop) is refused unless --max-units raises it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +104,24 @@ def grid_axes(preset: str | None, options: list[str]) -> list[Axis]:
             raise InputError(f"--set-grid {axis.key}: a sweep varies keys of {', '.join(SWEPT_SECTIONS)} "
                              f"(the scene is made already)")
     return axes
+
+
+def planned_units(axes: list[Axis], scenes: int, seeds: int, fields: int) -> int:
+    """How many units a sweep of these axes plans: one per grid point, scene, seed and field kind."""
+    return math.prod(len(axis.values) for axis in axes) * scenes * seeds * fields
+
+
+def check_plan_size(axes: list[Axis], scenes: int, seeds: int, fields: int, max_units: int = MAX_UNITS) -> int:
+    """The planned number of units (`planned_units`); more than `max_units` is bad input."""
+    if max_units < 1:
+        raise InputError(f"--max-units: must be at least 1, got {max_units}")
+    units = planned_units(axes, scenes, seeds, fields)
+    if units > max_units:
+        points = math.prod(len(axis.values) for axis in axes)
+        raise InputError(f"the sweep plans {units:,} units ({points:,} grid points x {scenes} scene(s) x "
+                         f"{seeds} seed(s) x {fields} field(s)), more than --max-units {max_units:,}: "
+                         f"narrow the grid, or raise --max-units to go on")
+    return units
 
 
 def slug(values: tuple[tuple[str, Any], ...]) -> str:

@@ -18,7 +18,7 @@ from openhype.errors import InputError
 from openhype.evaluation import native_views
 from openhype.run_store import RunStore
 from openhype.sweep.executors import open_executor
-from openhype.sweep.grid import grid_axes, grid_settings
+from openhype.sweep.grid import MAX_UNITS, check_plan_size, grid_axes, grid_settings
 from openhype.sweep.plan import plan_sweep
 from openhype.sweep.progress import SweepProgress
 from openhype.sweep.report import sweep_table, write_report
@@ -44,8 +44,9 @@ def _scenes(paths: list[Path], out: Path) -> list[tuple[str, Path]]:
 
 def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | None, grid: list[str],
               fields: list[str], seeds: int = 1, executor: str = "local", ray_address: str | None = None,
-              workers: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run the sweep; write OUT/sweep.json, OUT/sweep.md and the plots; return the table."""
+              workers: int | None = None, progress: bool = True, max_units: int = MAX_UNITS) -> dict[str, Any]:
+    """Run the sweep; write OUT/sweep.json, OUT/sweep.md and the plots; return the table. A plan of more
+    than `max_units` units is refused before any grid point is built."""
     unknown = [kind for kind in fields if kind not in registered_fields()]
     if not fields or unknown:
         raise InputError(f"--fields: unknown {', '.join(unknown) or '(none given)'} "
@@ -55,6 +56,7 @@ def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | No
     if workers is not None and workers < 1:
         raise InputError(f"--workers: must be at least 1, got {workers}")
     axes = grid_axes(preset, grid)
+    check_plan_size(axes, len(scene_paths), seeds, len(fields), max_units)
     settings = grid_settings(to_dict(base), axes)
     scenes = _scenes(scene_paths, out)
     for setting in settings:

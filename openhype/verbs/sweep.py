@@ -10,7 +10,8 @@ stepwise/aggregated/none), noisy-views (preprocess.noisy_view_fraction 0/0.33 x 
 the run directory OUT/SCENE/seed-S (others get OUT/SCENE/KEY=VALUE/seed-S); each finished unit is
 recorded there, so a killed sweep run again does only what is missing. --executor ray runs the run
 directories side by side on Ray (a local Ray of --workers CPUs, or the cluster at --ray-address), one
-torch thread per unit, as the local executor does. Besides the tables: a plot per swept key
+torch thread per unit, as the local executor does. The sweep says how many units it plans before it builds
+them, and refuses more than --max-units (default 1,000). Besides the tables: a plot per swept key
 (OUT/sweep-KEY.png).
 """
 
@@ -20,7 +21,7 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from openhype.sweep.grid import PRESETS  # the config module only: `openhype --help` stays instant
+    from openhype.sweep.grid import MAX_UNITS, PRESETS  # the config module only: `openhype --help` stays instant
 
     parser.add_argument("scenes", metavar="SCENE[,SCENE...]", help="scene folders (synthetic: prompt annotations)")
     parser.add_argument("out", metavar="OUT", help="output folder")
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a running Ray cluster (HOST:PORT, ray://HOST:PORT or auto; default: start a "
                              "local Ray)")
     parser.add_argument("--workers", type=int, help="CPUs of the local Ray (default: all)")
+    parser.add_argument("--max-units", type=int, default=MAX_UNITS, metavar="N",
+                        help=f"refuse a plan of more units than this (default {MAX_UNITS:,}; a unit is one "
+                             f"setting, scene, seed and field)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (the progress lines stay)")
 
 
@@ -42,19 +46,23 @@ def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from openhype.config import to_dict
-    from openhype.sweep.grid import grid_axes, grid_settings
+    from openhype.sweep.grid import check_plan_size, grid_axes, grid_settings
     from openhype.verbs.common import resolve_config
 
     config = resolve_config(args)
-    grid_settings(to_dict(config), grid_axes(args.preset, args.grid))  # a bad grid answers before torch loads
-    from openhype.sweep.runner import run_sweep
-
     out = Path(args.out)
     scenes = [Path(scene.strip()) for scene in args.scenes.split(",") if scene.strip()]
     fields = [kind.strip() for kind in args.fields.split(",") if kind.strip()]
+    axes = grid_axes(args.preset, args.grid)
+    # counted from the axes alone, before any grid point is built: a huge grid answers at once
+    units = check_plan_size(axes, len(scenes), args.seeds, len(fields), args.max_units)
+    print(f"sweep: plans {units:,} unit(s)", flush=True)
+    grid_settings(to_dict(config), axes)  # a bad grid answers before torch loads
+    from openhype.sweep.runner import run_sweep
+
     table = run_sweep(scenes, out, config, args.preset, args.grid, fields, seeds=args.seeds,
                       executor=args.executor, ray_address=args.ray_address, workers=args.workers,
-                      progress=not args.quiet)
+                      progress=not args.quiet, max_units=args.max_units)
     print((out / "sweep.md").read_text())
     print(f"sweep: {len(table['units'])} units over {len(table['settings'])} settings; wrote {out / 'sweep.md'}, "
           f"{out / 'sweep.json'} and {len(table['axes'])} plot(s)")

@@ -210,6 +210,25 @@ def test_bad_input_stops_before_anything_is_written(tiny_scene, tmp_path, capsys
     assert not out.exists()
 
 
+def test_a_plan_of_a_million_units_is_refused_at_once_unless_asked(tiny_scene, tmp_path, capsys):
+    out = tmp_path / "out"
+    huge = ["--set-grid", "train.steps=" + ",".join(map(str, range(1, 1001))),
+            "--set-grid", "train.seed=" + ",".join(map(str, range(1000)))]
+    start = time.monotonic()
+    assert main(["sweep", str(tiny_scene), str(out), *huge]) == 2
+    assert time.monotonic() - start < 5  # counted from the axes: no grid point is built
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "plans 1,000,000 units" in err and "--max-units 1,000" in err, err
+    assert not out.exists()
+    # a bound raised past the plan lets it on to the next check (here: a bad value, found before any work)
+    assert main(["sweep", str(tiny_scene), str(out), "--set-grid", "query.steps=10,20,0", "--max-units", "3"]) == 2
+    captured = capsys.readouterr()
+    assert "plans 3 unit(s)" in captured.out and "query.steps: 0 is out of range" in captured.err
+    assert main(["sweep", str(tiny_scene), str(out), "--set-grid", "query.steps=10,20,30", "--seeds", "2",
+                 "--max-units", "5"]) == 2
+    assert "plans 6 units" in capsys.readouterr().err and not out.exists()
+
+
 @pytest.mark.parametrize("scenes, expected", [("{tmp}/nowhere", "scene not found"),
                                                ("{scene},{tmp}/nowhere", "scene not found"),
                                                ("{scene},{scene}", "two scenes are named"),
