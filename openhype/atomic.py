@@ -7,7 +7,8 @@ found by that mark (`remove_partials`, run by the run store under its lock). Fin
 permissions a plain `open` would give (0666 minus the umask; folders 0777 minus the umask), not mkstemp's private 0600.
 `atomic_dir(path)` does the same for a whole output directory: the caller fills a temporary sibling
 directory, which replaces `path` only when the block finishes without an exception (swapped in one step
-where Linux allows it, `replace_dir`).
+where Linux allows it, `replace_dir`). `check_writable(path)` asks the file system up front, before a
+command's work, whether `path` could be written at all (a read-only mount, a forbidden folder).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from openhype.errors import InputError
 
 PARTIAL = ".partial-"  # in the name of every temporary
 
@@ -44,6 +47,25 @@ def remove_partials_of(path: str | Path) -> None:
     path = Path(path)
     for partial in path.parent.glob(f".{path.name}{PARTIAL}*"):
         partial.unlink(missing_ok=True)
+
+
+def check_writable(path: str | Path) -> None:
+    """`InputError` naming `path` when it cannot be written: a probe file is made and removed in the nearest
+    folder of `path` that exists (`path` itself when it is a folder). Instant; it finds read-only file
+    systems and forbidden folders (also for root, which permission bits do not stop: the probe is a real
+    write), not a disk that fills up later."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: {folder} is a file, not a folder")
+    try:
+        handle, probe = tempfile.mkstemp(prefix=f".write-probe{PARTIAL}", dir=folder)
+    except OSError as error:
+        raise InputError(f"{path}: cannot write in {folder} ({error.strerror})") from None
+    os.close(handle)
+    os.unlink(probe)
 
 
 def _umask() -> int:

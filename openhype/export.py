@@ -49,11 +49,14 @@ def feature_comments(store: RunStore, name: str, kind: str) -> dict[str, str]:
 
 
 def ply_path(out: str | Path) -> Path:
-    """`out` as the Path of a PLY to write, or `InputError` saying why it cannot be one."""
+    """`out` as the Path of a PLY to write, or `InputError` saying why it cannot be one (its name, or a
+    place that cannot be written)."""
     try:
-        return check_output_path(out)
+        out = check_output_path(out)
     except ValueError as error:
         raise InputError(str(error)) from None
+    atomic.check_writable(out)
+    return out
 
 
 def write_exported_ply(out: Path, table, comments: dict[str, Any]) -> None:

@@ -219,6 +219,7 @@ class RunStore:
         advisory `flock`, released when the process ends (also by a crash or a kill); the file is removed
         when the command finishes, and a run folder this command created is removed if it stays empty.
         Holding it, the temporaries of an earlier killed writer are cleared away."""
+        atomic.check_writable(self.root)  # a read-only run answers now, not after the work
         created = not self.root.exists()
         self.root.mkdir(parents=True, exist_ok=True)
         handle = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o666)

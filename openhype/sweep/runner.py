@@ -1,9 +1,10 @@
 """`run_sweep`: check everything, plan the run directories and units, run them, write the report.
 
 Convention: every check comes before any work and before anything is written (the fields, the seeds,
-every grid point's config, the scenes and where OUT lies, the devices, the executor and its Ray
-address); a check that fails is an `InputError`. Work then goes through the run directories' units
-(`openhype.sweep.plan`), reused where recorded, so a killed sweep run again does only what is missing.
+the plan's size, every grid point's config, the scenes, where OUT lies and that it can be written, the
+devices, the executor and its Ray address); a check that fails is an `InputError`. Work then goes
+through the run directories' units (`openhype.sweep.plan`), reused where recorded, so a killed sweep run
+again does only what is missing.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from openhype import atomic
 from openhype.config import Config, to_dict
 from openhype.data import load_scene
 from openhype.device import resolve_device
@@ -59,6 +61,7 @@ def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | No
     check_plan_size(axes, len(scene_paths), seeds, len(fields), max_units)
     settings = grid_settings(to_dict(base), axes)
     scenes = _scenes(scene_paths, out)
+    atomic.check_writable(out)
     for setting in settings:
         resolve_device(setting.config.train.device, "train.device")
         resolve_device(setting.config.query.device, "query.device")

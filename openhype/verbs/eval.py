@@ -53,6 +53,9 @@ def run(args: argparse.Namespace) -> None:
 
     views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
     suite = suite_name(args.format, config.query) if args.labels else None
+    from openhype.atomic import check_writable
+
+    check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring
     if kind == BASELINE_2D:
         results = evaluate_baseline_2d(store, config, progress=not args.quiet, views=views)
     else:

@@ -23,16 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.errors import InputError
+    from openhype.export import export_run, ply_path
     from openhype.verbs.common import chosen_kind, open_run
-    from representations.ply import check_output_path
 
-    try:
-        check_output_path(args.out)
-    except ValueError as error:
-        raise InputError(str(error)) from None
+    ply_path(args.out)  # its name and its place, before any work
     store, config = open_run(args)
-    from openhype.export import export_run
     from representations.base import ExportOptions
 
     summary = export_run(store, config, args.out, chosen_kind(args, config),

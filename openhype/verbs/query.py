@@ -88,15 +88,17 @@ def run(args: argparse.Namespace) -> None:
     frame = test_frame(store, args.view)
     import numpy as np
 
+    from openhype.atomic import check_writable
     from openhype.gaussian_query import check_step
     from openhype.pictures import overlay, picture_slug, side_by_side, write_png
     from openhype.protocol import Protocol, segment
     from openhype.query import engine_for, query_view, renders_language
 
-    engine = engine_for(store, config.query)
-    check_step(args.step, engine.config.steps)
     default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
     out = Path(args.out) if args.out else store.picture_file(default)
+    check_writable(out)  # before the models load and the view is scored
+    engine = engine_for(store, config.query)
+    check_step(args.step, engine.config.steps)
     field = store.load_field(kind, engine.device)
     how = ""
     from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path

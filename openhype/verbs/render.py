@@ -23,13 +23,15 @@ def run(args: argparse.Namespace) -> None:
     kind = chosen_kind(args, config)
     import torch
 
+    from openhype.atomic import check_writable
     from openhype.device import resolve_device
     from openhype.pictures import write_png
 
     frame = test_frame(store, args.view)
+    out = Path(args.out) if args.out else store.picture_file(f"render-{kind}-{args.view}.png")
+    check_writable(out)
     field = store.load_field(kind, resolve_device(config.query.device, "query.device"))
     with torch.no_grad():
         rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
-    out = Path(args.out) if args.out else store.picture_file(f"render-{kind}-{args.view}.png")
     write_png(out, rgb)
     print(f"render: test view {args.view} ({frame.name}) at {frame.camera.width}x{frame.camera.height}; wrote {out}")

@@ -99,3 +99,36 @@ def test_a_full_disk_during_train_is_one_line_and_keeps_the_earlier_field(run_co
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0] and "field.pt" in err[0]
     assert store.field_file("splat").read_bytes() == before  # the earlier field survived
+
+
+
+# runs the command in a mount namespace of its own where the folders $1 and $2 are mounted read-only on
+# themselves: a real read-only file system (EROFS) for root and for anyone else, gone with the process
+READ_ONLY = ["unshare", "--map-root-user", "--mount", "sh", "-c",
+             'for d in "$1" "$2"; do mount --bind "$d" "$d" && mount -o remount,ro,bind "$d" || exit 99; done; '
+             'shift 2; exec "$@"', "sh"]
+
+
+def test_a_read_only_run_or_output_is_refused_before_any_work(run_copy, tmp_path):
+    run, place = run_copy, tmp_path / "place"
+    place.mkdir()
+    before = {str(p): p.stat().st_mtime_ns for p in run.rglob("*")}
+    commands = {
+        "train": ["train", str(run), "--field", "splat", "--steps", "2", "--force", "--quiet"],
+        "train-ae": ["train-ae", str(run), "--epochs", "2", "--force", "--quiet"],
+        "eval": ["eval", str(run), "--field", "splat", "--quiet"],
+        "query": ["query", str(run), "chair", "--field", "splat"],
+        "query --gaussians": ["query", str(run), "chair", "--field", "splat", "--gaussians", str(place / "q.ply")],
+        "export": ["export", str(run), str(place / "sub" / "e.ply"), "--field", "splat"],
+        "render": ["render", str(run), "--field", "splat", "--out", str(place / "r.png")],
+    }
+    for name, command in commands.items():
+        started = time.monotonic()
+        done = subprocess.run([*READ_ONLY, str(run), str(place), *openhype(*command)], capture_output=True,
+                              text=True, timeout=120)
+        seconds = time.monotonic() - started
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1, (name, done.returncode, done.stderr[-2000:])
+        assert "Read-only file system" in lines[0] and (str(run) in lines[0] or str(place) in lines[0]), (name, lines)
+        assert seconds < 30, (name, seconds)  # the imports and the check: no training, scoring or decoding
+    assert {str(p): p.stat().st_mtime_ns for p in run.rglob("*")} == before and not any(place.iterdir())
