@@ -10,6 +10,8 @@ stored per field by the run store; it names the artifacts it was computed from (
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -81,22 +83,35 @@ LABEL_FORMATS = ("lerf-ovs", "scannetpp")
 
 def labelled_views(scene: Scene, folder: Path, label_format: str) -> list[LabelledView]:
     """The scene frames a label folder annotates (matched by image name, any split), with its prompts at
-    the labels' size."""
-    from openhype.labels import match_frames, read_lerf_ovs, read_scannetpp
+    the labels' size (each checked against its frame's before any mask is made). A folder without a
+    single prompt is bad input: it would score nothing."""
+    from openhype.labels import frame_size_lookup, match_frames, read_lerf_ovs, read_scannetpp
 
     if label_format not in LABEL_FORMATS:
         raise InputError(f"--format: {label_format!r} is not one of {', '.join(LABEL_FORMATS)}")
-    frames = (read_lerf_ovs if label_format == "lerf-ovs" else read_scannetpp)(folder)
+    sizes = frame_size_lookup({frame.name: (frame.camera.height, frame.camera.width) for frame in scene.frames})
+    frames = (read_lerf_ovs if label_format == "lerf-ovs" else read_scannetpp)(folder, frame_size=sizes)
     matched = match_frames(frames, [frame.name for frame in scene.frames])
+    if not any(labels.prompts for labels in matched.values()):
+        raise InputError(f"{folder}: no prompts in its {len(matched)} label file(s) (every `objects` list is "
+                         f"empty): nothing to evaluate")
     return [LabelledView(scene.frame(name), list(labels.prompts), (labels.height, labels.width))
             for name, labels in matched.items()]
 
 
-def suite_name(label_format: str, query: QueryConfig) -> str:
-    """The name results on other labels are stored under: format, protocol preset, negatives if not the
-    default (e.g. `lerf-ovs-langsplat`, `scannetpp-openhype-negatives-none`)."""
+def suite_name(label_format: str, query: QueryConfig, folder: Path, recorded: str | None = None) -> str:
+    """The name results on a label folder are stored under: format, protocol preset, negatives if not the
+    default, the folder's name (e.g. `lerf-ovs-langsplat-teatime`, `scannetpp-openhype-negatives-none-
+    labels`). `recorded` is the label folder the results of that name were computed on, if any: when it
+    is another folder of the same name, a digest of this folder's path is added, so no folder's results
+    replace another's."""
     negatives = "" if query.negatives == "stepwise" else f"-negatives-{query.negatives}"
-    return f"{label_format}-{query.protocol}{negatives}"
+    here = str(Path(folder).resolve())
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", Path(here).name) or "labels"
+    suite = f"{label_format}-{query.protocol}{negatives}-{name}"
+    if recorded is not None and recorded != here:
+        suite += "-" + hashlib.sha256(here.encode()).hexdigest()[:8]
+    return suite
 
 
 def _at_size(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -469,6 +469,14 @@ class RunStore:
         atomic.write_json(path, results)
         return path
 
+    def results_label_folder(self, name: str, suite: str) -> str | None:
+        """The label folder that RUN/eval/NAME/results-SUITE.json was computed on, or None (no such file, or
+        one that cannot be read: it is replaced)."""
+        try:
+            return str(json.loads(self.results_file(name, suite).read_text())["labels"]["folder"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
     def compare_record(self, unit: str) -> dict[str, Any] | None:
         try:
             record = json.loads(self.compare_record_file(unit).read_text())

@@ -13,11 +13,12 @@ frames to the scene's frame names by image-name stem.
     by_scene_frame = match_frames(frames, [f.name for f in scene.split("test")])
 """
 
-from openhype.labels.align import match_frames, protocol_size, resize_relevancy
+from openhype.labels.align import frame_size_lookup, match_frames, protocol_size, resize_relevancy
 from openhype.labels.lerf_ovs import mask_to_polygons, rasterise, read_lerf_ovs, write_lerf_ovs
 from openhype.labels.scannetpp import read_scannetpp, write_scannetpp
 from openhype.labels.types import KINDS, LabelledFrame, LabelledPrompt, boxes_of, hit_any
 
-__all__ = ["KINDS", "LabelledFrame", "LabelledPrompt", "boxes_of", "hit_any", "mask_to_polygons", "match_frames",
+__all__ = ["KINDS", "LabelledFrame", "LabelledPrompt", "boxes_of", "frame_size_lookup", "hit_any", "mask_to_polygons",
+           "match_frames",
            "protocol_size", "rasterise", "read_lerf_ovs", "read_scannetpp", "resize_relevancy", "write_lerf_ovs",
            "write_scannetpp"]

@@ -4,7 +4,10 @@ Convention: messages read "FILE: objects[2].bbox: what is wrong"; the key path a
 names the JSON entry. Coordinates in files are image pixel coordinates (x right, y down, pixel
 (x, y) covers index column x and row y); they may lie up to `EDGE_TOLERANCE` pixels beyond the
 pixel-index range [0, W - 1] (annotation tools put vertices on the image's outer edge, x = W, or
-at -0.5), and are clipped into the image. Farther out is an error.
+at -0.5), and are clipped into the image. Farther out is an error. A label's size (`info`) is at most
+`MAX_LABEL_SIDE` pixels a side, and where the scene frame it labels is known (a `FrameSize` lookup), the
+frame's size scaled by one factor from 1/`MAX_LABEL_SCALE` to `MAX_LABEL_SCALE` (the same aspect ratio):
+both are checked before any mask is made, so a wrong size costs no memory and scores nothing silently.
 """
 
 from __future__ import annotations
@@ -21,6 +24,11 @@ from openhype.errors import InputError
 from openhype.labels.types import Box, LabelledFrame, LabelledPrompt
 
 EDGE_TOLERANCE = 1.0  # pixels beyond [0, W - 1] x [0, H - 1] that a coordinate may lie
+MAX_LABEL_SIDE = 20_000  # pixels: more than any camera's image; a mask of 20,000^2 is 400 MB already
+MAX_LABEL_SCALE = 8  # labels at the capture's size score frames trained up to 8x smaller (and the converse)
+
+# a label frame's name -> (height, width) of the scene frame it labels, or None where the scene has none
+FrameSize = Callable[[str], "tuple[int, int] | None"]
 
 
 def fail(path: Path, where: str, message: str) -> NoReturn:
@@ -139,15 +147,41 @@ def bbox(value: Any, width: int, height: int, path: Path, where: str) -> Box:
     return box
 
 
-def info(data: dict[str, Any], path: Path) -> tuple[dict[str, Any], str, str, int, int]:
-    """(info, image_name, name, height, width) of a frame's `info` entry."""
+def check_scale(path: Path, height: int, width: int, frame_height: int, frame_width: int) -> None:
+    """The label's size is the frame's scaled by one factor in [1/MAX_LABEL_SCALE, MAX_LABEL_SCALE]; the
+    height may miss the scaled one by the rounding of a downscaled image (max(1, 2 x scale) pixels)."""
+    scale = width / frame_width
+    if not 1 / MAX_LABEL_SCALE <= scale <= MAX_LABEL_SCALE or \
+            abs(height - frame_height * scale) > max(1.0, 2 * scale):
+        fail(path, "info", f"the label is {width}x{height} but its frame is {frame_width}x{frame_height}; a label "
+                           f"must be its frame's size scaled by one factor from 1/{MAX_LABEL_SCALE} to "
+                           f"{MAX_LABEL_SCALE} (the same aspect ratio)")
+
+
+def info(data: dict[str, Any], path: Path, frame_size: FrameSize | None = None
+         ) -> tuple[dict[str, Any], str, str, int, int]:
+    """(info, image_name, name, height, width) of a frame's `info` entry. `name` is the optional
+    `info.frame` (the scene frame's name, where the image name follows another numbering, as LangSplat's
+    does), else the image name's stem; with `info.frame`, `image_name` is that name with the file's image
+    suffix. The size is checked (module docstring) before it is returned."""
     entry = typed(get(data, "info", path, ""), dict, path, "info")
     image_name = typed(get(entry, "name", path, "info"), str, path, "info.name")
+    if "frame" in entry:
+        name = typed(entry["frame"], str, path, "info.frame")
+        if not name or Path(name).name != name or Path(name).suffix:
+            fail(path, "info.frame", f"{name!r} is not a frame name (a file name without suffix)")
+        image_name = name + Path(image_name).suffix
     name = Path(image_name).stem
     if not name:
         fail(path, "info.name", f"image name {image_name!r} has no file name stem")
     width = size(get(entry, "width", path, "info"), path, "info.width")
     height = size(get(entry, "height", path, "info"), path, "info.height")
+    for key, value in (("info.width", width), ("info.height", height)):
+        if value > MAX_LABEL_SIDE:
+            fail(path, key, f"{value} pixels is larger than any image read here (at most {MAX_LABEL_SIDE:,})")
+    expected = frame_size(name) if frame_size is not None else None
+    if expected is not None:
+        check_scale(path, height, width, *expected)
     return entry, image_name, name, height, width
 
 

@@ -8,7 +8,7 @@ first (`resize_relevancy`, bilinear). The protocol's filters then scale with the
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import cv2
@@ -16,6 +16,31 @@ import numpy as np
 
 from openhype.errors import InputError
 from openhype.labels.types import LabelledFrame
+
+
+def _scene_name(label_name: str, exact: set[str], by_stem: dict[str, list[str]]) -> list[str]:
+    """The scene frames a label frame name matches: itself, else the frames of that stem."""
+    return [label_name] if label_name in exact else by_stem.get(label_name, [])
+
+
+def _names(frame_names: Iterable[str]) -> tuple[list[str], set[str], dict[str, list[str]]]:
+    names = list(frame_names)
+    by_stem: dict[str, list[str]] = {}
+    for name in names:
+        by_stem.setdefault(Path(name).stem, []).append(name)
+    return names, set(names), by_stem
+
+
+def frame_size_lookup(frame_sizes: dict[str, tuple[int, int]]) -> Callable[[str], tuple[int, int] | None]:
+    """A label frame name -> (height, width) of the one scene frame it matches (`match_frames`' rule), or
+    None (no such frame, or several: `match_frames` says so). `frame_sizes`: {scene frame name: (h, w)}."""
+    _, exact, by_stem = _names(frame_sizes)
+
+    def size(label_name: str) -> tuple[int, int] | None:
+        candidates = _scene_name(label_name, exact, by_stem)
+        return frame_sizes[candidates[0]] if len(candidates) == 1 else None
+
+    return size
 
 
 def match_frames(labelled_frames: Iterable[LabelledFrame], frame_names: Iterable[str]) -> dict[str, LabelledFrame]:
@@ -26,24 +51,17 @@ def match_frames(labelled_frames: Iterable[LabelledFrame], frame_names: Iterable
     ("frame_00001.jpg"). A label whose frame the scene lacks, or whose stem several scene frames
     share, raises an `InputError` naming the label file.
     """
-    names = list(frame_names)
-    exact = set(names)
-    by_stem: dict[str, list[str]] = {}
-    for name in names:
-        by_stem.setdefault(Path(name).stem, []).append(name)
+    names, exact, by_stem = _names(frame_names)
     matched: dict[str, LabelledFrame] = {}
     for frame in labelled_frames:
         where = frame.source if frame.source is not None else f"frame {frame.name!r}"
-        if frame.name in exact:
-            scene_name = frame.name
-        else:
-            candidates = by_stem.get(frame.name, [])
-            if not candidates:
-                raise InputError(f"{where}: the scene has no frame {frame.name!r} (image {frame.image_name!r}; "
-                                 f"the scene has {len(names)} frames)")
-            if len(candidates) > 1:
-                raise InputError(f"{where}: frame {frame.name!r} matches several scene frames {candidates}")
-            scene_name = candidates[0]
+        candidates = _scene_name(frame.name, exact, by_stem)
+        if not candidates:
+            raise InputError(f"{where}: the scene has no frame {frame.name!r} (image {frame.image_name!r}; "
+                             f"the scene has {len(names)} frames)")
+        if len(candidates) > 1:
+            raise InputError(f"{where}: frame {frame.name!r} matches several scene frames {candidates}")
+        scene_name = candidates[0]
         if scene_name in matched:
             raise InputError(f"{where}: scene frame {scene_name!r} is also labelled by "
                              f"{matched[scene_name].source or matched[scene_name].name}")

@@ -5,7 +5,10 @@ Layout: a folder with `frame_00001.json` next to the frame's image `frame_00001.
      "objects": [{"category": "...", "bbox": [x1, y1, x2, y2],
                   "segmentation": [[x, y], [x, y], ...]}, ...]}
 Every `*.json` directly in the folder is read, hidden files aside (LangSplat globs `frame_*.json`);
-images are not needed.
+images are not needed. LangSplat's evaluation parses the frame's number from `info.name` (the digits
+before ".jpg") and takes number - 1 as the frame's place among the scene's images; files written for it
+(`write_lerf_ovs(numbers=...)`) carry the scene frame's own name in `info.frame`, an extra key LangSplat
+ignores and the reader prefers to the image name.
 
 Convention: coordinates are pixel coordinates (x = column, y = row); masks are (H, W) bool at
 the label's size; boxes are inclusive (see `openhype.labels.types`). A polygon is rasterised as
@@ -30,7 +33,7 @@ would: holes are then filled on reading. An empty mask cannot be written (no pol
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -142,9 +145,9 @@ def _polygon(value: Any, width: int, height: int, path: Path, where: str) -> np.
     return points
 
 
-def _read_frame(path: Path, kind: str) -> LabelledFrame:
+def _read_frame(path: Path, kind: str, frame_size: parse.FrameSize | None) -> LabelledFrame:
     data = parse.load_object(path)
-    _, image_name, name, height, width = parse.info(data, path)
+    _, image_name, name, height, width = parse.info(data, path, frame_size)
     prompts = parse.PromptUnion(path, height, width)
     for index, entry in enumerate(parse.objects(data, path)):
         where = f"objects[{index}]"
@@ -160,18 +163,20 @@ def _read_frame(path: Path, kind: str) -> LabelledFrame:
     return LabelledFrame(name, image_name, height, width, prompts.labelled(), None, path)
 
 
-def read_lerf_ovs(folder: str | Path, kind: str = "object") -> list[LabelledFrame]:
+def read_lerf_ovs(folder: str | Path, kind: str = "object", frame_size: parse.FrameSize | None = None
+                  ) -> list[LabelledFrame]:
     """The labelled frames of a LERF-OVS label folder, in file-name order.
 
-    `kind` is the kind of every prompt not marked `"is_part"`. Each bad file raises one
+    `kind` is the kind of every prompt not marked `"is_part"`. `frame_size` (`align.frame_size_lookup`)
+    checks each label's size against its scene frame's before any mask is made. Each bad file raises one
     `InputError` naming it and the entry.
     """
     if kind not in KINDS:
         raise InputError(f"kind must be one of {KINDS}, got {kind!r}")
-    return parse.read_frames(folder, lambda path: _read_frame(path, kind))
+    return parse.read_frames(folder, lambda path: _read_frame(path, kind, frame_size))
 
 
-def _document(frame: LabelledFrame, mode: str, folder: Path) -> dict[str, Any]:
+def _document(frame: LabelledFrame, mode: str, folder: Path, number: int | None) -> dict[str, Any]:
     entries = []
     for prompt in frame.prompts:
         if not prompt.mask.any():
@@ -186,24 +191,45 @@ def _document(frame: LabelledFrame, mode: str, folder: Path) -> dict[str, Any]:
             if prompt.kind == "part":
                 entry["is_part"] = True
             entries.append(entry)
-    return {"info": {"name": frame.image_name, "width": frame.width, "height": frame.height},
-            "objects": entries}
+    if number is None:
+        return {"info": {"name": frame.image_name, "width": frame.width, "height": frame.height}, "objects": entries}
+    return {"info": {"name": f"{langsplat_name(number)}.jpg", "frame": frame.name, "width": frame.width,
+                     "height": frame.height}, "objects": entries}
 
 
-def write_lerf_ovs(folder: str | Path, frames: Iterable[LabelledFrame], polygons: str = "exact") -> list[Path]:
+def langsplat_name(number: int) -> str:
+    """LangSplat's name of the frame `number` (1-based: the image's place among the scene's images sorted by
+    name, as LERF names its frames): its evaluation takes frame_00012 to be image 11 of its renders."""
+    return f"frame_{number:05d}"
+
+
+def write_lerf_ovs(folder: str | Path, frames: Iterable[LabelledFrame], polygons: str = "exact",
+                   numbers: Mapping[str, int] | None = None,
+                   images: Mapping[str, np.ndarray] | None = None) -> list[Path]:
     """Write `folder/<name>.json` per frame in LangSplat's layout; returns the paths written.
 
     polygons: "exact" (reading back gives exactly the same masks) or "outline" (outer contours
     only; holes come back filled). Part prompts get `"is_part": true`; `camera` is not written.
+    `numbers` ({frame name: 1-based number}) names the files as LangSplat's evaluation reads them
+    (`langsplat_name`: frame_00012.json of image frame_00012.jpg, number - 1 being the frame's place among
+    the scene's images), keeping the frame's own name in `info.frame`; `images` ({frame name: (H, W, 3)
+    uint8 RGB}) writes each frame's picture beside its file as that JPEG (LangSplat draws on it).
     Every frame is converted before any file is written, so bad input leaves the folder as it was.
     Other files in `folder` are left alone (a stray `*.json` there would be read back too).
     """
     folder = Path(folder)
     if polygons not in POLYGON_MODES:
         raise InputError(f"polygons must be one of {POLYGON_MODES}, got {polygons!r}")
-    documents = [(frame.name, _document(frame, polygons, folder)) for frame in parse.frames_to_write(frames, folder)]
+    numbers = dict(numbers or {})
+    documents = [(langsplat_name(numbers[frame.name]) if frame.name in numbers else frame.name, frame.name,
+                  _document(frame, polygons, folder, numbers.get(frame.name)))
+                 for frame in parse.frames_to_write(frames, folder)]
     paths = []
-    for name, document in documents:
-        paths.append(folder / f"{name}.json")
+    for stem, name, document in documents:
+        paths.append(folder / f"{stem}.json")
         atomic.write_text(paths[-1], json.dumps(document, indent=1) + "\n")
+        if images is not None and name in images:
+            rgb = np.ascontiguousarray(np.asarray(images[name], dtype=np.uint8)[..., ::-1])  # cv2 writes BGR
+            _, encoded = cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            atomic.write_bytes(folder / f"{stem}.jpg", encoded.tobytes())
     return paths

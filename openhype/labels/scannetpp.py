@@ -59,9 +59,9 @@ def _mask_image(json_path: Path, value: Any, height: int, width: int, where: str
     return pixels != 0
 
 
-def _read_frame(path: Path) -> LabelledFrame:
+def _read_frame(path: Path, frame_size: parse.FrameSize | None) -> LabelledFrame:
     data = parse.load_object(path)
-    entry, image_name, name, height, width = parse.info(data, path)
+    entry, image_name, name, height, width = parse.info(data, path, frame_size)
     camera = parse.typed(parse.get(entry, "camera", path, "info"), dict, path, "info.camera")
     prompts = parse.PromptUnion(path, height, width)
     for index, item in enumerate(parse.objects(data, path)):
@@ -76,13 +76,14 @@ def _read_frame(path: Path) -> LabelledFrame:
     return LabelledFrame(name, image_name, height, width, prompts.labelled(), camera, path)
 
 
-def read_scannetpp(folder: str | Path) -> list[LabelledFrame]:
+def read_scannetpp(folder: str | Path, frame_size: parse.FrameSize | None = None) -> list[LabelledFrame]:
     """The labelled frames of a ScanNet++ label folder, in file-name order.
 
-    Each bad file raises one `InputError` naming it and the entry (a missing, unreadable or
-    wrongly sized mask image included).
+    `frame_size` (`align.frame_size_lookup`) checks each label's size against its scene frame's before
+    any mask is read. Each bad file raises one `InputError` naming it and the entry (a missing,
+    unreadable or wrongly sized mask image included).
     """
-    return parse.read_frames(folder, _read_frame)
+    return parse.read_frames(folder, lambda path: _read_frame(path, frame_size))
 
 
 def _png(mask: np.ndarray) -> bytes:

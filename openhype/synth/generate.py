@@ -84,6 +84,7 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
     min_pixels = min_prompt_pixels(config)
     prompt_count = 0
     labelled = []  # the test views' prompts, also written as LERF-OVS and ScanNet++ label files
+    pictures = {}  # their images, written beside the LERF-OVS files (LangSplat's evaluation draws on them)
     with atomic_dir(out) as folder:
         for name, camera, role in tqdm(list(zip(names, cameras, split)), desc="synth: rendering",
                                        disable=not progress, unit="view"):
@@ -100,13 +101,16 @@ def generate_scene(out: str | Path, config: SynthConfig, progress: bool = True) 
                                     "min_pixels": min_pixels, "prompts": prompts})
                 if prompts:
                     labelled.append(labelled_frame(name, camera, prompts))
+                    pictures[name] = view.rgb
         image_paths = [f"images/{name}.png" for name in names]
         writers.write_transforms(folder / "transforms.json", cameras, image_paths, split, "points3D.ply")
         writers.write_colmap_text(folder / "sparse" / "0", cameras, [f"{n}.png" for n in names],
                                   points, colors)
         writers.write_points_ply(folder / "points3D.ply", points, colors)
         writers.write_json(folder / "scene.json", scene_description(model, renderer, config, min_pixels))
-        write_lerf_ovs(folder / LABEL_FOLDERS["lerf-ovs"], labelled)
+        # named as LangSplat's evaluation reads them: frame_N.jpg is image N of the scene's, counted from 1
+        numbers = {name: place + 1 for place, name in enumerate(sorted(names))}
+        write_lerf_ovs(folder / LABEL_FOLDERS["lerf-ovs"], labelled, numbers=numbers, images=pictures)
         write_scannetpp(folder / LABEL_FOLDERS["scannetpp"], labelled)
     seconds = time.perf_counter() - start
     return {"views": len(cameras), "objects": len(model.objects),

@@ -2,7 +2,8 @@
 
 With --labels DIR --format lerf-ovs|scannetpp the prompts come from label files of those formats (LERF-OVS
 as LangSplat labelled it; the OpenHype release's ScanNet++ benchmark), matched to the scene's frames by
-image name and scored at the labels' own size; results go to RUN/eval/KIND/results-FORMAT-PROTOCOL.json.
+image name and scored at the labels' own size; results go to RUN/eval/KIND/results-FORMAT-PROTOCOL-LABELS.json
+(LABELS the label folder's name, so each folder keeps its own results).
 --protocol langsplat scores as LangSplat's LERF-OVS evaluation does (unscaled filters, the step chosen by
 its highest smoothed relevancy); --negatives chooses where the canonical phrases enter.
 
@@ -52,7 +53,10 @@ def run(args: argparse.Namespace) -> None:
     from openhype.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
 
     views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
-    suite = suite_name(args.format, config.query) if args.labels else None
+    suite = None
+    if args.labels:
+        suite = suite_name(args.format, config.query, Path(args.labels))
+        suite = suite_name(args.format, config.query, Path(args.labels), store.results_label_folder(kind, suite))
     from openhype.atomic import check_writable
 
     check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring

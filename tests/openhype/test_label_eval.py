@@ -4,6 +4,7 @@ size are scored at theirs; bad labels exit 2 writing nothing."""
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ def test_label_files_of_the_scene_give_the_native_numbers(run_copy, tiny_scene, 
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels",
                  str(tiny_scene / "labels" / label_format), "--format", label_format]) == 0
     native = results(run_copy)
-    labelled = results(run_copy, f"results-{label_format}-openhype.json")
+    labelled = results(run_copy, f"results-{label_format}-openhype-{label_format}.json")
     key = lambda p: (p["view"], p["prompt"])  # noqa: E731
     assert sorted(native["prompts"], key=key) == sorted(labelled["prompts"], key=key)
     assert labelled["summary"] == native["summary"] and labelled["labels"]["format"] == label_format
@@ -36,9 +37,9 @@ def test_the_langsplat_preset_and_the_negative_variants_are_named_in_the_card(ru
                          (["--negatives", "none"], "lerf-ovs-openhype-negatives-none")):
         assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels",
                      str(tiny_scene / "labels" / "lerf-ovs"), "--format", "lerf-ovs", *extra]) == 0
-        card = results(run_copy, f"results-{suite}.json")["protocol"]
+        card = results(run_copy, f"results-{suite}-lerf-ovs.json")["protocol"]
         assert card["preset"] == suite.split("-")[2] and "negatives" in card
-    langsplat = results(run_copy, "results-lerf-ovs-langsplat.json")["protocol"]
+    langsplat = results(run_copy, "results-lerf-ovs-langsplat-lerf-ovs.json")["protocol"]
     assert langsplat["box_filter"] == 30 and langsplat["mode_filter"] == 7
     assert "reflect-101" in langsplat["filter_border"]
 
@@ -54,7 +55,7 @@ def test_labels_at_another_size_are_scored_at_their_size(run_copy, tiny_scene, t
     write_lerf_ovs(tmp_path / "big", doubled)
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "big"),
                  "--format", "lerf-ovs"]) == 0
-    big = results(run_copy, "results-lerf-ovs-openhype.json")
+    big = results(run_copy, "results-lerf-ovs-openhype-big.json")
     assert big["protocol"]["image_width"] == 2 * frames[0].width
     assert len(big["prompts"]) == sum(len(f.prompts) for f in frames)
 
@@ -65,6 +66,7 @@ def test_bad_labels_exit_2_and_write_nothing(run_copy, tiny_scene, tmp_path, cap
     first = sorted(labels.glob("*.json"))[0]
     document = json.loads(first.read_text())
     document["info"]["name"] = "frame_99999.png"
+    document["info"].pop("frame")  # then the image name names the frame
     first.write_text(json.dumps(document))
     before = sorted(p.name for p in (run_copy / "eval").rglob("*")) if (run_copy / "eval").exists() else []
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(labels),
@@ -131,7 +133,96 @@ def test_labels_without_part_prompts_write_strict_json(run_copy, tiny_scene, tmp
     write_lerf_ovs(tmp_path / "objects", objects)
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "objects"),
                  "--format", "lerf-ovs"]) == 0
-    text = (run_copy / "eval" / "splat" / "results-lerf-ovs-openhype.json").read_text()
+    text = (run_copy / "eval" / "splat" / "results-lerf-ovs-openhype-objects.json").read_text()
     written = _strict_json(text)
     assert written["summary"]["part"] == {"miou": None, "acc": None, "count": 0}
     assert written["summary"]["object"]["count"] > 0 and written["summary"]["object"]["miou"] is not None
+
+
+def _relabel(source, target, change):
+    """A copy of the label folder `source` at `target`, `change(document)` applied to its first file."""
+    shutil.copytree(source, target)
+    first = sorted(target.glob("*.json"))[0]
+    document = json.loads(first.read_text())
+    change(document)
+    first.write_text(json.dumps(document))
+    return first
+
+
+@pytest.mark.parametrize("change, expected", [
+    (lambda d: d["info"].update(width=100_000, height=100_000), "info.width: 100000 pixels is larger than any"),
+    (lambda d: d["info"].update(width=10 * d["info"]["width"], height=10 * d["info"]["height"]), "scaled by one"),
+    (lambda d: d["info"].update(width=2 * d["info"]["width"]), "the same aspect ratio"),
+])
+def test_a_label_size_that_cannot_be_its_frames_is_refused_before_any_mask(run_copy, tiny_scene, tmp_path, capsys,
+                                                                         change, expected):
+    import resource
+    import time
+
+    first = _relabel(tiny_scene / "labels" / "lerf-ovs", tmp_path / "labels", change)
+    started, peak = time.monotonic(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(tmp_path / "labels"),
+                 "--format", "lerf-ovs"]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and first.name in error and expected in error, error
+    assert time.monotonic() - started < 10  # the model loads; no mask of that size is made
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak < 500_000  # kB: no 9 GiB allocation
+    assert not list((run_copy / "eval").rglob("results-*"))
+
+
+def test_label_files_without_objects_are_bad_input(run_copy, tiny_scene, tmp_path, capsys):
+    labels = tmp_path / "empty"
+    shutil.copytree(tiny_scene / "labels" / "lerf-ovs", labels)
+    for path in labels.glob("*.json"):
+        document = json.loads(path.read_text())
+        path.write_text(json.dumps({**document, "objects": []}))
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(labels),
+                 "--format", "lerf-ovs"]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "no prompts" in error and str(labels) in error
+    assert not list((run_copy / "eval").rglob("results-*"))
+
+
+def test_each_label_folder_keeps_its_own_results(run_copy, tiny_scene, tmp_path):
+    # three folders: two of the same name in different places, one with its objects' prompts only
+    frames = read_lerf_ovs(tiny_scene / "labels" / "lerf-ovs")
+    objects = [LabelledFrame(f.name, f.image_name, f.height, f.width,
+                             tuple(p for p in f.prompts if p.kind == "object")) for f in frames]
+    write_lerf_ovs(tmp_path / "a" / "label", frames)
+    write_lerf_ovs(tmp_path / "b" / "label", objects)
+    write_lerf_ovs(tmp_path / "objects", objects)
+    for folder in (tmp_path / "a" / "label", tmp_path / "b" / "label", tmp_path / "objects", tmp_path / "a" / "label"):
+        assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--labels", str(folder),
+                     "--format", "lerf-ovs"]) == 0
+    written = {path.name: json.loads(path.read_text()) for path in (run_copy / "eval" / "splat").glob("results-*")}
+    assert len(written) == 3  # the second run on folder a replaced its own results only
+    by_folder = {result["labels"]["folder"]: result["summary"]["overall"]["count"] for result in written.values()}
+    assert by_folder == {str((tmp_path / "a" / "label").resolve()): sum(len(f.prompts) for f in frames),
+                         str((tmp_path / "b" / "label").resolve()): sum(len(f.prompts) for f in objects),
+                         str((tmp_path / "objects").resolve()): sum(len(f.prompts) for f in objects)}
+    assert "results-lerf-ovs-openhype-label.json" in written and "results-lerf-ovs-openhype-objects.json" in written
+
+
+def test_the_scenes_lerf_ovs_files_read_as_langsplats_evaluation_reads_them(tiny_scene):
+    # LangSplat's eval_gt_lerfdata: it globs frame_*.json and frame_*.jpg in the label folder and takes
+    # int(info.name.split('_')[-1].split('.jpg')[0]) - 1 as the frame's place among the scene's images
+    import glob
+    import os
+
+    import cv2
+
+    folder = tiny_scene / "labels" / "lerf-ovs"
+    images = sorted(path.stem for path in (tiny_scene / "images").iterdir())
+    json_paths = sorted(glob.glob(os.path.join(str(folder), "frame_*.json")))
+    jpg_paths = sorted(glob.glob(os.path.join(str(folder), "frame_*.jpg")))
+    assert json_paths and len(jpg_paths) == len(json_paths)
+    for json_path, jpg_path in zip(json_paths, jpg_paths):
+        info = json.loads(Path(json_path).read_text())["info"]
+        index = int(info["name"].split("_")[-1].split(".jpg")[0]) - 1
+        assert images[index] == info["frame"]  # its place is the frame the file labels
+        picture = cv2.imread(jpg_path)
+        assert picture.shape == (info["height"], info["width"], 3)
+        # the frame's own picture: the scene image nearest to the JPEG is the frame's
+        distances = {name: np.abs(picture.astype(int) - cv2.imread(str(tiny_scene / "images" / f"{name}.png"))
+                                  .astype(int)).mean() for name in images}
+        assert min(distances, key=distances.get) == info["frame"]
