@@ -6,16 +6,20 @@ selection change; a NeRF field is rendered on the server for the browser camera 
 and sent as the background image. The GUI labels are exactly: `Prompt` (text), `Granularity` (slider,
 geodesic step 1 = finest at the boundary .. T = coarsest near the origin), `Aggregate` (checkbox: the
 softmax aggregate over all steps instead of one step), `Show` (RGB | relevancy | both), `Phrases` (more
-phrases for the hierarchy, comma-separated), `Cameras` (the frustums on or off). The map of the current
-view (`map_width` wide, the camera of the client that moved last) and the hierarchy of a clicked pixel
-are computed by a background worker, so the GUI stays responsive; Gaussian recolouring has its own
-worker. `timings` records every update: ("colours", seconds from the GUI change to the colours being
-sent, seconds of scoring) and ("map", seconds, seconds of rendering and decoding).
+phrases for the hierarchy, comma-separated), `Cameras` (the frustums on or off); while Aggregate is ticked,
+Granularity is greyed out and a note under it says how to enable it. A typed prompt is scored once typing
+pauses (`TYPING_PAUSE_S`), not at every keystroke. The browser starts at the first test camera's pose.
+The map of the current view (`map_width` wide, the camera of the client that moved last) and the
+hierarchy of a clicked pixel are computed by a background worker, so the GUI stays responsive;
+Gaussian recolouring has its own worker. `timings` records every update: ("colours", seconds from the
+GUI change to the colours being sent, seconds of scoring) and ("map", seconds, seconds of rendering and
+decoding).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import html
 import socket
 import time
 from collections.abc import Callable
@@ -48,6 +52,24 @@ if TYPE_CHECKING:
     from representations.base import SceneField
 
 SETTLE_S = 0.25  # a camera is rendered once it has been still this long (dragging sends many poses)
+TYPING_PAUSE_S = 0.4  # a typed prompt is scored once typing has paused this long (every keystroke sends it)
+# viser 1.1.1 flies the camera on arrow keys unless the focused element is an input, textarea or select (its
+# isFormElement); a slider's thumb is none of those, so the keys moved both. This page script, run once from
+# a 1-pixel image's onload (viser's HTML control sets innerHTML, where <script> does not run), stops a key
+# pressed on a slider at <body>: after React's root has moved the slider, before viser's document listener.
+# Enter in a text field clicks the Query button, so a prompt is scored without waiting for the typing pause;
+# 120 ms later, as viser throttles every GUI message through one 50 ms slot that keeps only the newest (a
+# click at once would drop the last keystroke's update).
+PAGE_SCRIPT = (
+    "if(!window.openhypeKeys){window.openhypeKeys=true;"
+    "document.body.addEventListener('keydown',function(e){var t=e.target;if(!t||!t.closest)return;"
+    "if(t.closest('[role=slider]')){e.stopPropagation();return;}"
+    "if(e.key==='Enter'&&t.tagName==='INPUT'&&t.type==='text'){"
+    "var b=Array.from(document.querySelectorAll('button')).find(function(x){return x.textContent.trim()==='Query';});"
+    "if(b)setTimeout(function(){b.click();},120);}});}"
+)
+PIXEL = "data:image/gif;base64,R0lGODlhAQABAIAAAAAAAP///yH5BAEAAAAALAAAAAABAAEAAAIBRAA7"
+GRANULARITY_NOTE = "*Granularity picks one geodesic step: untick **Aggregate** to use it.*"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +92,7 @@ class Job:
     view: BrowserView | None
     submitted: float
     screen: tuple[float, float] | None = None  # a click
+    typed: bool = False  # a keystroke in Prompt: run once typing pauses
 
 
 def check_port(host: str, port: int) -> None:
@@ -156,14 +179,13 @@ class Viewer:
                 f"/cameras/{frame.split}/{frame.name}", fov=vertical_fov(frame.camera),
                 aspect=frame.camera.width / frame.camera.height, scale=scale, thickness=0.04 * scale,
                 color=(230, 120, 20) if frame.split == "test" else (90, 90, 90), wxyz=wxyz, position=position))
-        # the browser starts a little behind the first test camera, looking where it looks
+        # the browser starts at the first test camera's pose: where the fields were trained to be seen from
+        # (a step behind it sits among floaters), looking along its axis at the scene's depth, its own up
         start = (self.scene.split("test") or frames)[0].camera
-        target = look_at_point(start, centre)
-        origin = start.camera_to_world[:3, 3].double().numpy()
         initial = self.server.initial_camera
-        initial.position = tuple(float(v) for v in origin - 0.2 * (target - origin))
-        initial.look_at = tuple(float(v) for v in target)
-        initial.up = tuple(float(v) for v in up)
+        initial.position = tuple(float(v) for v in start.camera_to_world[:3, 3].double().numpy())
+        initial.look_at = tuple(float(v) for v in look_at_point(start, centre))
+        initial.up = tuple(float(v) for v in -start.camera_to_world[:3, 1].double().numpy())
         initial.fov = vertical_fov(start)
         self._marker_radius = 0.01 * init.scene_scale
 
@@ -189,10 +211,12 @@ class Viewer:
         gui = self.server.gui
         gui.configure_theme(control_width="large", show_share_button=False)  # sharing opens a tunnel
         self.prompt = gui.add_text("Prompt", initial_value=prompt, hint="a text query, e.g. legs of the red chair")
+        self.query_now = gui.add_button("Query", hint="score the prompt now (or press Enter in Prompt)")
         self.granularity = gui.add_slider("Granularity", min=1, max=self.steps, step=1, initial_value=1,
                                           hint=f"geodesic step: 1 = finest (boundary) .. {self.steps} = coarsest")
         self.aggregate = gui.add_checkbox("Aggregate", initial_value=True,
                                           hint="the softmax aggregate over every step instead of one step")
+        self.granularity_note = gui.add_markdown(GRANULARITY_NOTE)  # says why the slider is grey
         self.show = gui.add_dropdown("Show", options=SHOW_MODES, initial_value="both")
         self.phrases = gui.add_text("Phrases", initial_value="", hint="more phrases for the hierarchy, comma-separated")
         self.cameras = gui.add_checkbox("Cameras", initial_value=True,
@@ -203,12 +227,16 @@ class Viewer:
                                         format="png")
         self.hierarchy = gui.add_markdown("*Click a point of the scene to list its hierarchy, fine to coarse.*")
 
-        def changed(_event: Any) -> None:
-            self.granularity.disabled = self.aggregate.value
-            self.refresh()
+        def changed(event: Any) -> None:
+            if event.target is self.aggregate:  # a GUI property set re-renders the panel: only on a change
+                self.granularity.disabled = self.aggregate.value
+                self.granularity_note.visible = self.aggregate.value
+            self.refresh(typed=event.target is self.prompt)
 
         for handle in (self.prompt, self.granularity, self.aggregate, self.show):
             handle.on_update(changed)
+        self.query_now.on_click(lambda _event: self.refresh())  # a job that does not wait replaces the typed one
+        gui.add_html(f'<img alt="" width="1" height="1" src="{PIXEL}" onload="{html.escape(PAGE_SCRIPT)}">')
 
         @self.cameras.on_update
         def _(_event: Any) -> None:
@@ -219,9 +247,10 @@ class Viewer:
         step = None if self.aggregate.value else int(self.granularity.value)
         return Selection(str(self.prompt.value).strip(), step, str(self.show.value))
 
-    def refresh(self) -> None:
-        """Recompute what the GUI shows for the current selection (in the background)."""
-        job = Job(self.selection(), self._view, time.perf_counter())
+    def refresh(self, typed: bool = False) -> None:
+        """Recompute what the GUI shows for the current selection (in the background); `typed`: the prompt
+        changed by a keystroke, so the workers wait for typing to pause first."""
+        job = Job(self.selection(), self._view, time.perf_counter(), typed=typed)
         if self.scores is not None:
             self._colour_worker.submit("colours", job)
         if job.view is not None:
@@ -246,6 +275,8 @@ class Viewer:
 
     # -- the workers' jobs -----------------------------------------------------------------------
     def _update_colours(self, job: Job) -> None:
+        if job.typed and not self._colour_worker.settled("colours", TYPING_PAUSE_S):
+            return  # another keystroke came: its job scores the longer prompt
         colouring = self.scores.colours(job.selection)
         self.splats.rgbs = colouring.colours
         seconds = time.perf_counter() - job.submitted
@@ -272,6 +303,8 @@ class Viewer:
         return rendered
 
     def _update_map(self, job: Job) -> None:
+        if job.typed and not self._view_worker.settled("map", TYPING_PAUSE_S):
+            return
         started = time.perf_counter()
         view, selection = job.view, job.selection
         fresh = self._rendered is None or self._rendered[0] != view

@@ -24,7 +24,7 @@ from openhype.cli import main
 from openhype.config import load_config
 from openhype.gaussian_query import gaussian_relevancies
 from openhype.run_store import RunStore
-from openhype.viewer.app import load_viewer
+from openhype.viewer.app import TYPING_PAUSE_S, load_viewer
 from openhype.viewer.browser import chromium_page, control, set_slider, settled_screenshot, type_into, wait_until
 from openhype.viewer.splats import coloured, scaled
 from tests.conftest import smoke_overrides
@@ -105,6 +105,54 @@ def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
     seconds = [s for kind, s, _ in viewer.timings if kind == "colours"]
     assert seconds and max(seconds) < 1.0, seconds
     assert any("recoloured" in line for line in viewer.lines)
+
+
+def test_the_first_minute_camera_slider_keys_granularity_note_and_typing(viewer, splat_run):
+    start = RunStore(splat_run).scene().split("test")[0].camera.camera_to_world.double().numpy()
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        client = next(iter(viewer.server.get_clients().values()))
+        # the browser starts at test camera 0's pose, looking along its axis
+        assert wait_until(lambda: np.allclose(client.camera.position, start[:3, 3], atol=1e-3))
+        look = np.asarray(client.camera.look_at) - np.asarray(client.camera.position)
+        assert np.dot(look / np.linalg.norm(look), start[:3, 2]) > 0.999
+
+        # Granularity is grey while Aggregate is ticked, and the page says how to enable it
+        assert viewer.granularity.disabled and viewer.granularity_note.visible
+        page.get_by_text("untick", exact=False).wait_for()
+        control(page, "Aggregate").click()
+        assert wait_until(lambda: viewer.aggregate.value is False and not viewer.granularity_note.visible)
+        page.get_by_text("untick", exact=False).wait_for(state="detached")
+
+        # arrow keys on the focused slider move the slider, not the camera
+        before = np.array(client.camera.position, copy=True)
+        thumb = control(page, "Granularity", "[role=slider]")
+        thumb.focus()
+        for _ in range(2):
+            thumb.press("ArrowRight")
+        assert wait_until(lambda: viewer.granularity.value == 3), viewer.granularity.value
+        time.sleep(1.0)  # a held arrow would fly the camera every frame meanwhile
+        assert np.allclose(client.camera.position, before, atol=1e-6), (client.camera.position, before)
+
+        # a prompt typed key by key is scored once, when typing pauses
+        assert viewer.wait_idle(30)
+        done = len([1 for kind, _, _ in viewer.timings if kind == "colours"])
+        box = control(page, "Prompt")
+        box.click()
+        box.press_sequentially("legs", delay=60)
+        assert wait_until(lambda: viewer.prompt.value == "legs")
+        time.sleep(1.0)
+        assert viewer.wait_idle(30)
+        scored = [seconds for kind, seconds, _ in viewer.timings if kind == "colours"][done:]
+        assert len(scored) == 1 and "legs" in viewer.status.content, (scored, viewer.status.content)
+        # Enter scores at once, without the pause
+        box.press("End")
+        box.press_sequentially(" of the table", delay=60)
+        box.press("Enter")
+        assert wait_until(lambda: "legs of the table" in viewer.status.content, timeout=10), viewer.status.content
+        assert viewer.wait_idle(30)
+        last = [seconds for kind, seconds, _ in viewer.timings if kind == "colours"][-1]
+        assert last < TYPING_PAUSE_S, last  # from the key to the colours: it did not wait for a pause
 
 
 def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(viewer):
