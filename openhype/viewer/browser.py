@@ -82,7 +82,7 @@ def type_into(page: Any, label: str, text: str, keystrokes: bool = True) -> None
 
 
 def set_slider(page: Any, label: str, value: int) -> None:
-    """Move slider `label` to `value` by clicking its track there (arrow keys would also fly the camera)."""
+    """Move slider `label` to `value` by clicking its track there, as a mouse user would."""
     thumb = control(page, label, "[role=slider]")
     low, high = (float(thumb.get_attribute(name)) for name in ("aria-valuemin", "aria-valuemax"))
     track = control(page, label, ".mantine-Slider-track")
