@@ -36,7 +36,8 @@ class SplatField(GaussianField):
         self.gaussians = torch.nn.ParameterDict(
             {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
         self.strategy = DefaultStrategy.from_config(config.strategy)
-        self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed)
+        self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed,
+                                                             self.gaussians["means"].device)
         self.register_buffer("lifted", torch.zeros(0, config.feature_dim))
         self.register_buffer("lift_weight", torch.zeros(0))
 
@@ -199,7 +200,8 @@ class SplatField(GaussianField):
             value = state_dict.setdefault(name, getattr(self, name)[:0])
             setattr(self, name, torch.empty_like(value, device=getattr(self, name).device))
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
-        self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed)
+        self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed,
+                                                             self.gaussians["means"].device)
         return result
 
 

@@ -62,7 +62,8 @@ def split(params, optimizer, mask: torch.Tensor, generator: torch.Generator, sca
     rest = (~mask).nonzero().squeeze(1)
     scales = params["log_scales"].detach()[chosen].exp()
     rotations = quaternion_to_rotation(params["quats"].detach()[chosen])
-    noise = torch.randn(2, chosen.numel(), 3, generator=generator) * scales
+    # drawn where the generator lives (the CPU), then moved: one seed splits alike on every device
+    noise = torch.randn(2, chosen.numel(), 3, generator=generator, device=generator.device).to(scales.device) * scales
     offsets = torch.einsum("nij,bnj->bni", rotations, noise).reshape(-1, 3)
 
     def new_rows(name: str, p: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,10 @@ Convention: as in gsplat, the strategy object holds hyperparameters only; everyt
 during training (screen-space gradient accumulators, visit counts, the scene scale, the random
 generator for splits) lives in the `state` dict made by `initialize_state`. `params` is the
 field's ParameterDict (names of `gaussians.PARAMETER_NAMES`); `meta` is the rasteriser's meta
-(means2d (N, 2) with its gradient retained, radii (N, 2), width, height).
+(means2d (N, 2) with its gradient retained, radii (N, 2), width, height). The state's tensors live on
+the parameters' device (moved there at each step, should the field have moved), and every tensor made
+here is made on it: the split noise alone is drawn on the CPU generator and moved, so a seed splits alike
+on every device.
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ class DefaultStrategy(StrategyConfig):
     def from_config(cls, config: StrategyConfig) -> DefaultStrategy:
         return cls(**dataclasses.asdict(config))
 
-    def initialize_state(self, n_gaussians: int, scene_scale: float, seed: int = 0) -> dict[str, Any]:
-        generator = torch.Generator().manual_seed(seed)
-        return {"grad2d": torch.zeros(n_gaussians), "count": torch.zeros(n_gaussians),
+    def initialize_state(self, n_gaussians: int, scene_scale: float, seed: int = 0,
+                         device: torch.device | str = "cpu") -> dict[str, Any]:
+        generator = torch.Generator(device="cpu").manual_seed(seed)
+        return {"grad2d": torch.zeros(n_gaussians, device=device), "count": torch.zeros(n_gaussians, device=device),
                 "scene_scale": float(scene_scale), "generator": generator}
 
     def step_pre_backward(self, meta: dict) -> None:
@@ -42,6 +46,9 @@ class DefaultStrategy(StrategyConfig):
         report = {"duplicated": 0, "split": 0, "pruned": 0, "reset": 0}
         if step >= self.refine_stop_iter:
             return report
+        device = params["means"].device
+        for key in ("grad2d", "count"):
+            state[key] = state[key].to(device)
         self._accumulate(params, state, meta)
         if step > self.refine_start_iter and step % self.refine_every == 0:
             report["duplicated"], report["split"] = self._grow(params, optimizer, state)
@@ -54,9 +61,9 @@ class DefaultStrategy(StrategyConfig):
         return report
 
     def _accumulate(self, params, state: dict, meta: dict) -> None:
-        n = params["means"].shape[0]
+        n, device = params["means"].shape[0], params["means"].device
         if state["grad2d"].shape[0] != n:  # e.g. after loading a checkpoint of another size
-            state["grad2d"], state["count"] = torch.zeros(n), torch.zeros(n)
+            state["grad2d"], state["count"] = torch.zeros(n, device=device), torch.zeros(n, device=device)
         grad = meta["means2d"].grad
         if grad is None:
             return
@@ -79,7 +86,7 @@ class DefaultStrategy(StrategyConfig):
         if n_dupli:
             param_ops.duplicate(params, optimizer, dupli)
             self._extend_state(state, dupli)
-        is_split = torch.cat([high & ~small, torch.zeros(n_dupli, dtype=torch.bool)])
+        is_split = torch.cat([high & ~small, torch.zeros(n_dupli, dtype=torch.bool, device=high.device)])
         is_split &= torch.cumsum(is_split.long(), 0) <= max(0, room - n_dupli)
         n_split = int(is_split.sum())
         if n_split:

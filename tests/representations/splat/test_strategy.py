@@ -152,3 +152,28 @@ def test_the_feature_rate_decays_only_when_asked():
     decaying = tiny_field(lr_features=5e-2, lr_features_final=5e-4, lr_features_decay_steps=100)
     assert decaying.features_lr(0) == pytest.approx(5e-2) and decaying.features_lr(50) == pytest.approx(5e-3)
     assert decaying.features_lr(100) == pytest.approx(5e-4) and decaying.features_lr(1000) == pytest.approx(5e-4)
+
+
+def test_densification_and_pruning_make_every_tensor_on_the_parameters_device():
+    # the parameters on the CPU while new tensors default to torch's meta device: a tensor made without the
+    # parameters' device mixes devices and fails here, as it would on a user's GPU (where the default is the CPU)
+    strategy = DefaultStrategy(refine_start_iter=0, refine_every=10, reset_every=20)
+    field = tiny_field()
+    optimizer = adam_with_state(field)
+    with torch.no_grad():
+        field.gaussians["log_scales"][:10] = math.log(1e-4)   # duplicated
+        field.gaussians["log_scales"][10:20] = math.log(1.0)  # split
+        field.gaussians["opacity_logits"][20:24] = -10.0      # pruned
+    grad_scale = torch.zeros(30, 2)
+    grad_scale[:20] = 1.0
+    meta = fake_meta(field, grad_scale)
+    no_gradient = {**meta, "means2d": torch.zeros(30, 2)}
+    state = strategy.initialize_state(30, scene_scale=math.sqrt(3), device=field.gaussians["means"].device)
+    with torch.device("meta"):
+        report = strategy.step_post_backward(field.gaussians, optimizer, state, 10, meta)
+        assert (report["duplicated"], report["split"], report["pruned"]) == (10, 10, 4)
+        later = strategy.step_post_backward(field.gaussians, optimizer, state, 20, no_gradient)  # a reset
+    assert later["reset"] == 1 and field.num_gaussians == 46
+    assert all(p.device.type == "cpu" for p in field.parameters())
+    assert state["grad2d"].device.type == "cpu" and state["count"].shape == (46,)
+    assert_consistent(field, optimizer)
