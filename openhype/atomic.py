@@ -116,14 +116,6 @@ def write_json(path: str | Path, value: Any) -> None:
     write_text(path, json.dumps(_strict(value), indent=2, allow_nan=False) + "\n")
 
 
-def save_torch(path: str | Path, value: Any) -> None:
-    """`torch.save(value)` to `path`, atomically."""
-    import torch
-
-    with atomic_path(path) as temporary:
-        torch.save(value, temporary)
-
-
 def _exchange(first: Path, second: Path) -> bool:
     """Swap two paths in one step (Linux renameat2 RENAME_EXCHANGE); False where the system cannot."""
     try:

@@ -142,12 +142,6 @@ def read_manifest(folder: str | Path) -> dict[str, Any] | None:
         return None
 
 
-def outputs_complete(folder: str | Path, manifest: dict[str, Any]) -> bool:
-    """Whether every per-image file the manifest lists exists."""
-    return all((Path(folder) / entry["file"]).is_file()
-               for split in SPLITS for entry in manifest.get("splits", {}).get(split, []))
-
-
 def load_mask_data(folder: str | Path, splits: Iterable[str] = SPLITS) -> MaskData:
     """Read what `preprocess` wrote into `folder` (RUN/preprocess)."""
     folder = Path(folder)

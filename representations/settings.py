@@ -13,8 +13,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-DOMAIN_KEYS = ("minimum", "maximum", "above", "below", "nonempty")
-
 
 def setting(default: Any, *, minimum: float | None = None, maximum: float | None = None,
             above: float | None = None, below: float | None = None, nonempty: bool = False) -> Any:
