@@ -1,23 +1,19 @@
 """Auto-encoder training time per epoch: 60 images x 40 masks at D = 384 (the sentence model's width).
 
-Usage: .venv/bin/python benchmarks/bench_autoencoder.py [--epochs 5] [--images 60] [--masks 40]
+Usage: .venv/bin/python -m benchmarks.bench_autoencoder [--epochs 5] [--images 60] [--masks 40]
 Prints seconds per epoch (the default architecture 384 -> 512 -> 256 -> 128 -> 64 -> 32, 10 images per batch).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from openhype.autoencoder_training import train_autoencoder  # noqa: E402
-from openhype.config import AutoencoderConfig  # noqa: E402
-from openhype.synth.trees import random_tree_hierarchies  # noqa: E402
+from benchmarks.probes.trees import random_tree_hierarchies
+from openhype.core.config import AutoencoderConfig
+from openhype.stages.autoencoder_training import train_autoencoder
 
 
 def main() -> None:

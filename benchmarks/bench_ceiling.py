@@ -5,7 +5,7 @@ train-view encoder features averaged (over every train mask of that region), enc
 and extrapolated, the target the consensus of features aims at. The rendered ceiling fills each test view's
 ground-truth masks (the smallest covering each pixel) with their region's target and scores the maps with the
 run's protocol; regions no train view shows keep the test mask's own target. The 3D ceiling gives every
-labelled surface point of the 3D metric (`openhype.evaluation3d.ground_truth_points`) its part's target (its
+labelled surface point of the 3D metric (`openhype.outputs.evaluation3d.ground_truth_points`) its part's target (its
 object's where it has no part, the room's elsewhere) and scores those points as the metric scores Gaussians.
 Needs a synthetic scene with ground-truth masks (`preprocess.masks=gt`, the default).
 
@@ -23,16 +23,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from openhype.compare import prepare_run
-from openhype.config import Config, config_from_dict
-from openhype.data import load_scene
-from openhype.errors import InputError
-from openhype.evaluation import ViewMaps, evaluate_views
-from openhype.evaluation3d import CUT_SHARE, ground_truth_points, scene_prompts, score_gaussians
-from openhype.gaussian_query import decode_gaussians, gaussian_relevancies
-from openhype.latents import encode_masks
-from openhype.query import engine_for
-from openhype.run_store import RunStore
+from openhype.core.config import Config
+from openhype.core.config_loader import config_from_dict
+from openhype.core.data import load_scene
+from openhype.core.errors import InputError
+from openhype.core.latents import encode_masks
+from openhype.core.run_store import RunStore
+from openhype.outputs.evaluation import ViewMaps, evaluate_views
+from openhype.outputs.evaluation3d import CUT_SHARE, ground_truth_points, scene_prompts, score_gaussians
+from openhype.query.engine import engine_for
+from openhype.query.gaussians import decode_gaussians, gaussian_relevancies
+from openhype.studies.compare import prepare_run
 
 
 def region_targets(store: RunStore) -> dict[tuple[str, int], torch.Tensor]:

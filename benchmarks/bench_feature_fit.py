@@ -10,17 +10,14 @@ field is never trained on these views. Printed per field, over covered pixels: t
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hyperbolic import losses  # noqa: E402
-from openhype.evaluation import baseline_2d_tangent_map  # noqa: E402
-from openhype.run_store import RunStore  # noqa: E402
+from hyperbolic import losses
+from openhype.core.run_store import RunStore
+from openhype.outputs.evaluation import baseline_2d_tangent_map
 
 
 def main() -> None:

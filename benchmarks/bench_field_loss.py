@@ -12,23 +12,20 @@
     of the rendered feature, and of the 2D baseline's target (the test view's own mask), to the region's
     mean train target: where the field is closer than the 2D baseline, lifting to 3D averaged the views.
 
-Usage: python benchmarks/bench_field_loss.py [RUN] [--views K] [--angles 0.1,0.3,0.6] [--seeds 5]
+Usage: python -m benchmarks.bench_field_loss [RUN] [--views K] [--angles 0.1,0.3,0.6] [--seeds 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hyperbolic import losses  # noqa: E402
-from hyperbolic.consensus import angle_between, consensus, noisy_boundary_targets  # noqa: E402
+from benchmarks.probes.consensus import angle_between, consensus, noisy_boundary_targets
+from hyperbolic import losses
 
 LOSSES = {
     "geodesic (paper)": functools.partial(losses.field_feature_loss, c=1.0),
@@ -59,7 +56,7 @@ def synthetic(views: int, angles: list[float], seeds: int) -> None:
 
 
 def on_run(run_dir: Path) -> None:
-    from openhype.run_store import RunStore
+    from openhype.core.run_store import RunStore
 
     store = RunStore(run_dir).require()
     mask_data = store.mask_data(splits=("train",))
@@ -140,7 +137,7 @@ def fit_by_region_size(region_of_pixel: list, to_own: np.ndarray, groups: dict, 
 def test_view_angles(store, field, means) -> tuple[np.ndarray, np.ndarray]:
     """Angles to the region's mean train target on the test views' pixels of known regions: of the rendered
     feature, and of the 2D baseline's tangent (the test view's own smallest mask)."""
-    from openhype.evaluation import baseline_2d_tangent_map
+    from openhype.outputs.evaluation import baseline_2d_tangent_map
 
     scene = store.scene()
     field_angles, baseline_angles = [], []

@@ -1,20 +1,19 @@
 """How well the train masks are matched across views (`train.consensus = matched`), on a synthetic run.
 
 Renders every train view's depth with a trained field of RUN (as training does after `train.consensus_at`
-of the steps: half resolution, pixels above the opacity cut), matches the masks (`openhype.mask_matching`)
+of the steps: half resolution, pixels above the opacity cut), matches the masks (`openhype.stages.mask_matching`)
 and prints, against the scene's region ids (a synthetic part / object / group / room): the share of
 matches that join masks of one region (precision), the share of same-region mask pairs of different views
 that are matched (recall, an upper bound: two views need not both see a region), matches per mask, the
 time, and how far the targets lie from their region's mean direction before and after the consensus of
 targets, and from the target of the region's mean encoder feature before and after the consensus of features.
 
-Usage: python benchmarks/bench_matching.py RUN [--field splat] [--overlap 0.5] [--tolerance 0.05]
+Usage: python -m benchmarks.bench_matching RUN [--field splat] [--overlap 0.5] [--tolerance 0.05]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -22,14 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hyperbolic.consensus import angle_between  # noqa: E402
-from openhype.config import TrainConfig  # noqa: E402
-from openhype.latents import encode_masks  # noqa: E402
-from openhype.mask_matching import consensus_targets, match_masks  # noqa: E402
-from openhype.run_store import RunStore  # noqa: E402
-from openhype.supervision import match_geometry  # noqa: E402
+from benchmarks.probes.consensus import angle_between
+from openhype.core.config import TrainConfig
+from openhype.core.latents import encode_masks
+from openhype.core.run_store import RunStore
+from openhype.stages.mask_matching import consensus_targets, match_masks
+from openhype.stages.supervision import match_geometry
 
 
 def main() -> None:

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from openhype.config import FieldConfig, SynthConfig
+from openhype.core.config import FieldConfig, SynthConfig
 from representations.registry import build_field
 
 
 def load_or_make_scene(path: str | None, folder: Path):
-    from openhype.data import load_scene
+    from openhype.core.data import load_scene
     if path is None:
-        from openhype.synth.generate import generate_scene
+        from openhype.stages.synth.generate import generate_scene
         path = str(folder / "scene")
         generate_scene(path, SynthConfig(), progress=False)
     return load_scene(path)
@@ -100,7 +100,7 @@ def main() -> None:
         time_render(field, scene, "fresh field")
         if args.skip_train:
             return
-        from openhype.training import evaluate_psnr, train_field
+        from openhype.stages.training import evaluate_psnr, train_field
         start = time.perf_counter()
         train_field(field, scene, args.steps, seed=0, supervision=None, progress=True)
         train_seconds = time.perf_counter() - start

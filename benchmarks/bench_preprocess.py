@@ -12,19 +12,16 @@ speed does not depend on the weights); SAM runs only when a checkpoint is given.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from openhype.config import PreprocessConfig, SynthConfig  # noqa: E402
-from openhype.data import load_scene  # noqa: E402
-from openhype.encoders import build_encoder  # noqa: E402
-from openhype.encoders.label import LabelEncoder, sentence_model  # noqa: E402
-from openhype.masks import build_mask_generator  # noqa: E402
-from openhype.preprocess import process_image  # noqa: E402
+from openhype.core.config import PreprocessConfig, SynthConfig
+from openhype.core.data import load_scene
+from openhype.stages.encoders import build_encoder
+from openhype.stages.encoders.label import LabelEncoder, sentence_model
+from openhype.stages.masks import build_mask_generator
+from openhype.stages.preprocess import process_image
 
 
 def timed(label: str, count: int, work) -> None:
@@ -47,7 +44,7 @@ def main() -> None:
 
     temporary = None
     if args.scene is None:
-        from openhype.synth.generate import generate_scene
+        from openhype.stages.synth.generate import generate_scene
 
         temporary = tempfile.TemporaryDirectory()
         args.scene = str(Path(temporary.name) / "scene")

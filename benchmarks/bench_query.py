@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from openhype.composited_query import GaussianScorer
-from openhype.config import load_config
-from openhype.evaluation import (
+from openhype.core.config_loader import load_config
+from openhype.core.run_store import RunStore
+from openhype.outputs.evaluation import (
     LabelledView,
     PixelRelevancy,
     baseline_2d_tangent_map,
@@ -31,10 +31,10 @@ from openhype.evaluation import (
     protocols_for,
     score_view,
 )
-from openhype.gaussian_query import decode_gaussians
-from openhype.lifting import gaussian_features
-from openhype.query import QueryEngine, engine_for
-from openhype.run_store import RunStore
+from openhype.query.composited import GaussianScorer
+from openhype.query.engine import QueryEngine, engine_for
+from openhype.query.gaussians import decode_gaussians
+from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians
 
 

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from openhype.config import SynthConfig
-from openhype.synth import generate_scene
-from openhype.synth.cameras import make_cameras
-from openhype.synth.layout import default_layout
-from openhype.synth.model import build_model
-from openhype.synth.render import Renderer
+from openhype.core.config import SynthConfig
+from openhype.stages.synth import generate_scene
+from openhype.stages.synth.cameras import make_cameras
+from openhype.stages.synth.layout import default_layout
+from openhype.stages.synth.model import build_model
+from openhype.stages.synth.render import Renderer
 
 
 def main() -> None:

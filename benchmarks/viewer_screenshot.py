@@ -1,6 +1,6 @@
 """A screenshot of `openhype view`: start the viewer, open it in headless chromium, type a prompt, save a PNG.
 
-Usage: .venv/bin/python benchmarks/viewer_screenshot.py RUN OUT.png [--prompt "red chair"] [--field splat]
+Usage: .venv/bin/python -m benchmarks.viewer_screenshot RUN OUT.png [--prompt "red chair"] [--field splat]
            [--step K] [--show both] [--click 0.4,0.6] [--size 1280x800] [--no-cameras]
 The browser is Debian's chromium (scripts/setup.sh installs it; nothing is downloaded). --step K unticks
 Aggregate and moves Granularity to geodesic step K (1 = finest); --click X,Y (fractions of the window)
@@ -10,18 +10,12 @@ clicks a point first so the panel lists its hierarchy. The time of each update i
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from PIL import Image
 
-from PIL import Image  # noqa: E402
-
-from openhype.config import load_config  # noqa: E402
-from openhype.run_store import RunStore  # noqa: E402
-from openhype.viewer.app import load_viewer  # noqa: E402
-from openhype.viewer.browser import (  # noqa: E402
+from benchmarks.probes.browser import (
     chromium_page,
     control,
     set_slider,
@@ -30,6 +24,9 @@ from openhype.viewer.browser import (  # noqa: E402
     type_into,
     wait_until,
 )
+from openhype.core.config_loader import load_config
+from openhype.core.run_store import RunStore
+from openhype.outputs.viewer.app import load_viewer
 
 
 def main() -> None:

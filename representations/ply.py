@@ -4,7 +4,7 @@ Convention: a vertex table is a NumPy structured array whose field order is the 
 (float32 `<f4`, uchar `u1`, ...). Metadata goes into header comment lines `comment openhype <key>=<value>`
 (keys without spaces or '=', values on one line); viewers ignore them. Non-finite floats are refused.
 The writer writes where it is told (a path or a binary stream); callers that need an atomic file
-write to a temporary path and rename it (`openhype.atomic`).
+write to a temporary path and rename it (`openhype.core.atomic`).
 """
 
 from __future__ import annotations

@@ -1,16 +1,18 @@
 """Config fields with a declared domain: `setting(default, minimum=..., ...)` in a config dataclass.
 
 Convention: the domain is plain data in the dataclass field's metadata, read by the config loader
-(`openhype.config`), which checks every value when a config is loaded, before any work:
+(`openhype.core.config`), which checks every value when a config is loaded, before any work:
 - `minimum` / `maximum`: value >= minimum / value <= maximum; `above` / `below`: strict bounds;
 - `nonempty`: a string or list must have at least one item;
 - for a list of numbers the bounds hold for every item.
-Floats must always be finite; choices are `typing.Literal` annotations, not a domain.
+Floats must always be finite; choices are `typing.Literal` annotations, not a domain: `choices(cls, name)`
+reads them back, so a CLI flag or a builder checking a value names the same choices as the config.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import typing
 from typing import Any
 
 
@@ -50,3 +52,12 @@ def violates(value: Any, domain: dict[str, Any]) -> bool:
         if domain.get("below") is not None and item >= domain["below"]:
             return True
     return False
+
+
+def choices(config_class: type, name: str) -> tuple[Any, ...]:
+    """The values the `typing.Literal` annotation of field `name` of a config dataclass allows, in order."""
+    annotation = typing.get_type_hints(config_class)[name]
+    values = typing.get_args(annotation)
+    if typing.get_origin(annotation) is not typing.Literal or not values:
+        raise TypeError(f"{config_class.__name__}.{name} is not a Literal choice")
+    return values

@@ -3,6 +3,11 @@
 `tiny_run` is synth (4 train, 2 test views, 48x36) -> preprocess -> train-ae (5 epochs) -> every registered
 field trained for 2 steps with its registry smoke settings. Tests that change a run take `run_copy`
 (a private copy of it), so the shared one stays as built.
+
+Markers (pyproject.toml): `slow` (a test of more than about 10 s), `browser` (drives chromium), `ray` (starts
+a local Ray), `gpu` (runs the CUDA path where torch sees a GPU, and checks the refusal where it does not).
+`pytest --fast` leaves out slow, browser and ray tests: the set to run while working, in under 2 minutes on
+2 cores; plain `pytest` (and CI) runs everything.
 """
 
 from __future__ import annotations
@@ -14,6 +19,23 @@ import pytest
 
 from openhype.cli import main
 from representations.registry import field_kind, registered_fields
+
+LEFT_OUT_BY_FAST = ("slow", "browser", "ray")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--fast", action="store_true",
+                     help=f"leave out the tests marked {', '.join(LEFT_OUT_BY_FAST)} (a set of under 2 minutes)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not config.getoption("--fast"):
+        return
+    kept = [item for item in items if not any(item.get_closest_marker(name) for name in LEFT_OUT_BY_FAST)]
+    left_out = [item for item in items if item not in kept]
+    if left_out:
+        config.hook.pytest_deselected(items=left_out)
+        items[:] = kept
 
 TINY_SCENE = ["--train-views", "4", "--test-views", "2", "--width", "48", "--height", "36",
               "--set", "synth.surface_points=1500"]

@@ -1,7 +1,7 @@
 """The import direction of DESIGN.md, checked on every import of every module (top-level and inside
 functions): `hyperbolic` imports neither other package, `representations` does not import `openhype` (nor
 `hyperbolic`: it knows nothing of hyperbolic geometry), and inside `openhype` no module imports a higher
-layer: storage/config -> stages -> evaluation/export/pictures -> compare -> verbs -> cli."""
+layer. A module's layer is its folder: core -> stages -> query -> outputs -> studies -> verbs -> cli."""
 
 from __future__ import annotations
 
@@ -13,25 +13,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("hyperbolic", "representations", "openhype")
 
-# Inside openhype: module-name prefix -> layer (the longest matching prefix wins). Every module must match.
-OPENHYPE_LAYERS = {
-    # 0: storage and config (what every stage reads and writes)
-    "openhype": 0, "openhype.errors": 0, "openhype.atomic": 0, "openhype.config": 0, "openhype.device": 0,
-    "openhype.memory": 0, "openhype.run_store": 0, "openhype.mask_data": 0, "openhype.latents": 0,
-    "openhype.hierarchy": 0,
-    "openhype.image_metrics": 0, "openhype.data": 0, "openhype.labels": 0,
-    # 1: the stages
-    "openhype.masks": 1, "openhype.encoders": 1, "openhype.synth": 1, "openhype.preprocess": 1,
-    "openhype.autoencoder_training": 1, "openhype.supervision": 1, "openhype.training": 1, "openhype.query": 1,
-    "openhype.gaussian_query": 1, "openhype.mask_matching": 1, "openhype.lifting": 1,
-    "openhype.composited_query": 1,
-    # 2: what is made from trained runs
-    "openhype.protocol": 2, "openhype.evaluation": 2, "openhype.evaluation3d": 2, "openhype.export": 2,
-    "openhype.pictures": 2, "openhype.hierarchy_walk": 2, "openhype.viewer": 2,
-    # 3..5
-    "openhype.compare": 3, "openhype.sweep": 3, "openhype.verbs": 4, "openhype.cli": 5,
-}
-LAYER_NAMES = ["storage/config", "stages", "evaluation/export/pictures", "compare", "verbs", "cli"]
+# Inside openhype: the folder (openhype/FOLDER/...) -> its layer, from the bottom. Every module lies in one,
+# except the package's own __init__ (layer 0) and the console entry `cli` (the top).
+LAYER_FOLDERS = ("core", "stages", "query", "outputs", "studies", "verbs")
+LAYER_NAMES = [*LAYER_FOLDERS, "cli"]
 
 
 def module_name(path: Path) -> str:
@@ -62,8 +47,17 @@ def imports_of(path: Path, source: str | None = None) -> list[tuple[int, str]]:
 
 
 def layer_of(module: str) -> int | None:
-    matches = [prefix for prefix in OPENHYPE_LAYERS if module == prefix or module.startswith(prefix + ".")]
-    return OPENHYPE_LAYERS[max(matches, key=len)] if matches else None
+    """The layer of a dotted openhype module name, from its folder (None: not in any layer)."""
+    parts = module.split(".")
+    if parts == ["openhype"]:
+        return 0
+    if parts[:2] == ["openhype", "cli"]:
+        return len(LAYER_FOLDERS)
+    if len(parts) >= 3 and parts[1] in LAYER_FOLDERS:
+        return LAYER_FOLDERS.index(parts[1])
+    if len(parts) == 2 and parts[1] in LAYER_FOLDERS:  # the folder's own __init__
+        return LAYER_FOLDERS.index(parts[1])
+    return None
 
 
 def sources() -> list[Path]:
@@ -80,6 +74,8 @@ def upward_edges() -> list[str]:
             where = f"{path.relative_to(ROOT)}:{line} imports {target}"
             if top == "hyperbolic" and target_top in ("representations", "openhype"):
                 problems.append(f"{where} (hyperbolic imports torch only)")
+            elif target_top in ("benchmarks", "tests"):
+                problems.append(f"{where} (the product imports no benchmark, probe or test helper)")
             elif top == "representations" and target_top in ("openhype", "hyperbolic"):
                 problems.append(f"{where} (representations knows nothing of openhype or hyperbolic)")
             elif top == "openhype" and target_top == "openhype":
@@ -101,11 +97,16 @@ def test_no_upward_imports():
 
 @pytest.mark.parametrize("source, expected", [
     ("def f():\n    from openhype.cli import main\n", "openhype.cli"),
-    ("import openhype.compare as c\n", "openhype.compare"),
-    ("from .. import compare\n", "openhype.compare"),
+    ("import openhype.studies.compare as c\n", "openhype.studies.compare"),
+    ("from ...studies import compare\n", "openhype.studies.compare"),
 ])
 def test_the_scan_sees_imports_inside_functions_and_relative_ones(source, expected):
-    probe = ROOT / "openhype" / "data" / "probe.py"  # a storage-layer module (need not exist)
+    probe = ROOT / "openhype" / "core" / "data" / "probe.py"  # a core-layer module (need not exist)
     targets = [target for _, target in imports_of(probe, source)]
     assert any(t == expected or t.startswith(expected + ".") for t in targets)
-    assert layer_of(expected) > layer_of("openhype.data.probe")
+    assert layer_of(expected) > layer_of("openhype.core.data.probe")
+
+
+def test_a_module_outside_the_layer_folders_has_no_layer():
+    assert layer_of("openhype.evaluation") is None and layer_of("openhype.core.errors") == 0
+    assert layer_of("openhype.cli") == len(LAYER_FOLDERS) and layer_of("openhype.verbs.query") == 5

@@ -13,17 +13,18 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from openhype.errors import InputError
+from openhype.core.errors import InputError
 
 if TYPE_CHECKING:
-    from openhype.config import Config
-    from openhype.run_store import RunStore
+    from openhype.core.config import Config
+    from openhype.core.run_store import RunStore
 
 
 def resolve_config(args: argparse.Namespace, store: RunStore | None = None,
                    extra_overrides: list[str] | None = None) -> Config:
     """Defaults < RUN/config.yaml (when it exists) < --config < --set < verb flags (`extra_overrides`)."""
-    from openhype.config import Config, config_from_dict, load_config, merge_mappings, to_dict
+    from openhype.core.config import Config
+    from openhype.core.config_loader import config_from_dict, load_config, merge_mappings, to_dict
 
     base = None
     if store is not None:
@@ -40,7 +41,7 @@ def resolve_config(args: argparse.Namespace, store: RunStore | None = None,
 
 def open_run(args: argparse.Namespace, extra_overrides: list[str] | None = None) -> tuple[RunStore, Config]:
     """The run store of `args.run_dir` (which must exist) and the resolved config."""
-    from openhype.run_store import RunStore
+    from openhype.core.run_store import RunStore
 
     store = RunStore(Path(args.run_dir)).require()
     return store, resolve_config(args, store, extra_overrides)

@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.compare import run_compare
+    from openhype.studies.compare import run_compare
     from openhype.verbs.common import resolve_config
 
     out = Path(args.out)

@@ -1,9 +1,9 @@
-"""The whole method on the built-in synthetic scene, end to end, in about ten minutes on a laptop CPU.
+"""The whole method on the built-in synthetic scene, end to end, in 3-4 minutes on 2 CPU cores.
 
 synth -> preprocess (ground-truth masks, label encoder) -> train-ae -> train (splat) -> eval -> pictures,
 all under OUT (default ./openhype-demo). Running it again reuses the scene, the cached preprocessing, the
 auto-encoder and a finished field whose stamps match (--force retrains a field of other settings). The
-defaults are the config's (`openhype/config.py`); --set changes any of them, e.g. --set field.kind=nerf.
+defaults are the config's (`openhype/core/config.py`); --set changes any of them, e.g. --set field.kind=nerf.
 """
 
 from __future__ import annotations
@@ -22,15 +22,15 @@ def run(args: argparse.Namespace) -> None:
     import time
     from pathlib import Path
 
-    from openhype.autoencoder_training import train_run_autoencoder
-    from openhype.data import load_scene
-    from openhype.evaluation import evaluate_field
-    from openhype.evaluation3d import evaluate_3d
-    from openhype.pictures import write_run_pictures
-    from openhype.preprocess import preprocess
-    from openhype.run_store import RunStore
-    from openhype.synth import generate_scene
-    from openhype.training import train_run_field
+    from openhype.core.data import load_scene
+    from openhype.core.run_store import RunStore
+    from openhype.outputs.evaluation import evaluate_field
+    from openhype.outputs.evaluation3d import evaluate_3d
+    from openhype.outputs.pictures import write_run_pictures
+    from openhype.stages.autoencoder_training import train_run_autoencoder
+    from openhype.stages.preprocess import preprocess
+    from openhype.stages.synth import generate_scene
+    from openhype.stages.training import train_run_field
     from openhype.verbs.common import resolve_config
     from representations.registry import kind_has_gaussians
 

@@ -20,16 +20,19 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from openhype.core.config import QueryConfig
+    from openhype.core.labels import LABEL_FORMATS
     from openhype.verbs.common import field_help
+    from representations.settings import choices
 
     parser.add_argument("run_dir", metavar="RUN", help="run directory (after `openhype train`)")
     parser.add_argument("--field", help=field_help("field to evaluate, or 2d-baseline"))
     parser.add_argument("--labels", metavar="DIR", help="evaluate on these label files instead of the scene's own "
                         "annotations (frames matched by image name)")
-    parser.add_argument("--format", choices=("lerf-ovs", "scannetpp"), help="the label files' format (with --labels)")
-    parser.add_argument("--protocol", choices=("openhype", "langsplat"),
+    parser.add_argument("--format", choices=LABEL_FORMATS, help="the label files' format (with --labels)")
+    parser.add_argument("--protocol", choices=choices(QueryConfig, "protocol"),
                         help="protocol preset (default: config query.protocol, openhype)")
-    parser.add_argument("--negatives", choices=("stepwise", "aggregated", "none"),
+    parser.add_argument("--negatives", choices=choices(QueryConfig, "negatives"),
                         help="where the canonical phrases enter (default: config query.negatives, stepwise)")
     parser.add_argument("--3d", dest="three_d", action="store_true",
                         help="also the 3D metric (splat fields on synthetic scenes): the Gaussians each prompt "
@@ -40,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.errors import InputError
-    from openhype.run_store import BASELINE_2D
+    from openhype.core.errors import InputError
+    from openhype.core.run_store import BASELINE_2D
     from openhype.verbs.common import chosen_kind, open_run
 
     if (args.labels is None) != (args.format is None):
@@ -50,14 +53,14 @@ def run(args: argparse.Namespace) -> None:
     flags += [f"query.negatives={args.negatives}"] if args.negatives else []
     store, config = open_run(args, flags)  # these flags choose how to score; they change no setting of the run
     kind = BASELINE_2D if args.field == BASELINE_2D else chosen_kind(args, config)
-    from openhype.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
+    from openhype.outputs.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
 
     views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
     suite = None
     if args.labels:
         suite = suite_name(args.format, config.query, Path(args.labels))
         suite = suite_name(args.format, config.query, Path(args.labels), store.results_label_folder(kind, suite))
-    from openhype.atomic import check_writable
+    from openhype.core.atomic import check_writable
 
     check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring
     if kind == BASELINE_2D:
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> None:
         results["labels"] = {"folder": str(Path(args.labels).resolve()), "format": args.format,
                              "frames": len(views)}
     if args.three_d:
-        from openhype.evaluation3d import evaluate_3d
+        from openhype.outputs.evaluation3d import evaluate_3d
 
         results["3d"] = evaluate_3d(store, config, kind)
     path = store.save_results(kind, results, suite)

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.export import export_run, ply_path
+    from openhype.outputs.export import export_run, ply_path
     from openhype.verbs.common import chosen_kind, open_run
 
     ply_path(args.out)  # its name and its place, before any work

@@ -1,6 +1,6 @@
 """Masks, containment trees and crop features for every frame of a scene.
 
-Writes RUN/preprocess (format: `openhype.mask_data`), RUN/run.json (the scene path) and
+Writes RUN/preprocess (format: `openhype.core.mask_data`), RUN/run.json (the scene path) and
 RUN/config.yaml. Train frames feed the auto-encoder; test frames are preprocessed separately for the
 2D baseline. A second run with the same scene files and settings reuses the outputs (content hash);
 a changed setting recomputes them (the previous outputs stay until the new ones are complete).
@@ -17,11 +17,16 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from openhype.core.config import PreprocessConfig  # the config module only: `openhype --help` stays instant
+    from representations.settings import choices
+
     parser.add_argument("scene", metavar="SCENE", help="scene folder (nerfstudio, COLMAP or synthetic)")
     # dest "run_dir": the CLI keeps the verb's function in args.run
     parser.add_argument("run_dir", metavar="RUN", help="run directory to write into")
-    parser.add_argument("--masks", choices=("gt", "classical", "sam"), help="mask generator (default: config)")
-    parser.add_argument("--encoder", choices=("label", "openclip"), help="crop encoder (default: config)")
+    parser.add_argument("--masks", choices=choices(PreprocessConfig, "masks"),
+                        help="mask generator (default: config)")
+    parser.add_argument("--encoder", choices=choices(PreprocessConfig, "encoder"),
+                        help="crop encoder (default: config)")
     parser.add_argument("--force", action="store_true", help="recompute even when the cache matches")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -29,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.run_store import RunStore
+    from openhype.core.run_store import RunStore
     from openhype.verbs.common import resolve_config
 
     store = RunStore(Path(args.run_dir))
@@ -40,8 +45,8 @@ def run(args: argparse.Namespace) -> None:
     if args.encoder:
         flags.append(f"preprocess.encoder={args.encoder}")
     config = resolve_config(args, store, extra_overrides=flags)
-    from openhype.data import load_scene
-    from openhype.preprocess import preprocess
+    from openhype.core.data import load_scene
+    from openhype.stages.preprocess import preprocess
 
     scene = load_scene(Path(args.scene))
     with store.lock("preprocess"):

@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_pixel(text: str) -> tuple[int, int]:
     """"X,Y" -> (column, row)."""
-    from openhype.errors import InputError
+    from openhype.core.errors import InputError
 
     parts = text.split(",")
     try:
@@ -58,7 +58,7 @@ def parse_pixel(text: str) -> tuple[int, int]:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.errors import InputError
+    from openhype.core.errors import InputError
     from openhype.verbs.common import chosen_kind, open_run, test_frame
 
     if not args.prompt.strip():
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> None:
         if args.gaussians or args.step is not None or args.out:
             raise InputError("--pixel lists every geodesic step of one pixel; it takes no --gaussians, --step or --out")
     if args.gaussians:
-        from openhype.export import ply_path
+        from openhype.outputs.export import ply_path
 
         ply_path(args.gaussians)
     store, config = open_run(args)
@@ -88,11 +88,11 @@ def run(args: argparse.Namespace) -> None:
     frame = test_frame(store, args.view)
     import numpy as np
 
-    from openhype.atomic import check_writable
-    from openhype.gaussian_query import check_step
-    from openhype.pictures import overlay, picture_slug, side_by_side, write_png
-    from openhype.protocol import Protocol, segment
-    from openhype.query import engine_for, query_view, renders_language
+    from openhype.core.atomic import check_writable
+    from openhype.outputs.pictures import overlay, picture_slug, side_by_side, write_png
+    from openhype.outputs.protocol import Protocol, segment
+    from openhype.query.engine import engine_for, query_view, renders_language
+    from openhype.query.gaussians import check_step
 
     default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
     out = Path(args.out) if args.out else store.picture_file(default)
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> None:
     check_step(args.step, engine.config.steps)
     field = store.load_field(kind, engine.device)
     how = ""
-    from openhype.composited_query import GaussianScorer, cached_gaussian_view, takes_gaussian_path
+    from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 
     if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
         import torch
@@ -131,10 +131,10 @@ def run(args: argparse.Namespace) -> None:
 def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     import time
 
-    from openhype.export import write_relevancy_ply
-    from openhype.gaussian_query import check_step, decode_gaussians, gaussian_relevancies, selected
-    from openhype.lifting import gaussian_features
-    from openhype.query import engine_for
+    from openhype.outputs.export import write_relevancy_ply
+    from openhype.query.engine import engine_for
+    from openhype.query.gaussians import check_step, decode_gaussians, gaussian_relevancies, selected
+    from openhype.stages.lifting import gaussian_features
 
     check_step(args.step, config.query.steps)  # what the arguments alone decide, before the decode
     engine = engine_for(store, config.query)
@@ -159,9 +159,9 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
 def query_pixel(args: argparse.Namespace, store, config, kind: str, pixel: tuple[int, int]) -> None:
     import torch
 
-    from openhype.errors import InputError
-    from openhype.hierarchy_walk import chain, lines, scene_phrases, split_phrases, walk
-    from openhype.query import engine_for, renders_language
+    from openhype.core.errors import InputError
+    from openhype.outputs.walks import chain, lines, scene_phrases, split_phrases, walk
+    from openhype.query.engine import engine_for, renders_language
     from openhype.verbs.common import test_frame
 
     frame = test_frame(store, args.view)

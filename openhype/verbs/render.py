@@ -23,9 +23,9 @@ def run(args: argparse.Namespace) -> None:
     kind = chosen_kind(args, config)
     import torch
 
-    from openhype.atomic import check_writable
-    from openhype.device import resolve_device
-    from openhype.pictures import write_png
+    from openhype.core.atomic import check_writable
+    from openhype.core.device import resolve_device
+    from openhype.outputs.pictures import write_png
 
     frame = test_frame(store, args.view)
     out = Path(args.out) if args.out else store.picture_file(f"render-{kind}-{args.view}.png")

@@ -18,8 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype import atomic
-    from openhype.data import load_scene
+    from openhype.core import atomic
+    from openhype.core.data import load_scene
 
     scene = load_scene(Path(args.scene))
     init = scene.scene_init()

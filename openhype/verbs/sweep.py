@@ -21,7 +21,10 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from openhype.sweep.grid import MAX_UNITS, PRESETS  # the config module only: `openhype --help` stays instant
+    from openhype.studies.sweep.grid import (  # the config module only: `openhype --help` stays instant
+        MAX_UNITS,
+        PRESETS,
+    )
 
     parser.add_argument("scenes", metavar="SCENE[,SCENE...]", help="scene folders (synthetic: prompt annotations)")
     parser.add_argument("out", metavar="OUT", help="output folder")
@@ -45,8 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from openhype.config import to_dict
-    from openhype.sweep.grid import check_plan_size, grid_axes, grid_settings
+    from openhype.core.config_loader import to_dict
+    from openhype.studies.sweep.grid import check_plan_size, grid_axes, grid_settings
     from openhype.verbs.common import resolve_config
 
     config = resolve_config(args)
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> None:
     units = check_plan_size(axes, len(scenes), args.seeds, len(fields), args.max_units)
     print(f"sweep: plans {units:,} unit(s)", flush=True)
     grid_settings(to_dict(config), axes)  # a bad grid answers before torch loads
-    from openhype.sweep.runner import run_sweep
+    from openhype.studies.sweep.runner import run_sweep
 
     table = run_sweep(scenes, out, config, args.preset, args.grid, fields, seeds=args.seeds,
                       executor=args.executor, ray_address=args.ray_address, workers=args.workers,

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from openhype.synth import generate_scene
+    from openhype.stages.synth import generate_scene
     from openhype.verbs.common import resolve_config
 
     flags = [f"synth.{key}={value}" for key, value in (

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> None:
     flags = [f"field.kind={args.field}"] if args.field else []
     flags += [f"train.steps={args.steps}"] if args.steps is not None else []
     store, config = open_run(args, flags)  # checked before the stage (and torch) is imported
-    from openhype.training import train_run_field
+    from openhype.stages.training import train_run_field
 
     with store.lock("train"):
         summary = train_run_field(store, config, config.field.kind, progress=not args.quiet, force=args.force)

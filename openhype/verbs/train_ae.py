@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.verbs.common import open_run
 
     store, config = open_run(args, [f"autoencoder.epochs={args.epochs}"] if args.epochs is not None else [])
-    from openhype.autoencoder_training import train_run_autoencoder
+    from openhype.stages.autoencoder_training import train_run_autoencoder
 
     with store.lock("train-ae"):
         summary = train_run_autoencoder(store, config.autoencoder, progress=not args.quiet, force=args.force)

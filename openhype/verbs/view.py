@@ -33,14 +33,14 @@ def run(args: argparse.Namespace) -> None:
     import signal
     import threading
 
-    from openhype.errors import InputError
+    from openhype.core.errors import InputError
     from openhype.verbs.common import chosen_kind, open_run
 
     if not 16 <= args.map_width <= 1024:
         raise InputError(f"--map-width {args.map_width}: choose 16..1024 pixels")
     store, config = open_run(args)
     kind = chosen_kind(args, config)
-    from openhype.viewer.app import load_viewer
+    from openhype.outputs.viewer.app import load_viewer
 
     viewer = load_viewer(store, config, kind, host=args.host, port=args.port, prompt=args.prompt,
                          map_width=args.map_width, log=lambda line: print(line, flush=True))

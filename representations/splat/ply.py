@@ -6,7 +6,7 @@ float32 properties in this order: x, y, z, nx, ny, nz, f_dc_0..2, f_rest_0..(3(K
 (wxyz, unnormalised), then this project's f_hyp_0..f_hyp_{D-1}. Metadata (e.g. curvature, feature
 model) is stored as header comment lines `comment openhype <key>=<value>`; viewers ignore them.
 The file is written by the project's one PLY writer (`representations.ply`), where the caller says
-(callers that need atomic files write to a temporary path: `openhype.atomic`).
+(callers that need atomic files write to a temporary path: `openhype.core.atomic`).
 """
 
 from __future__ import annotations

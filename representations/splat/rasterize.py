@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import torch
 
+from representations.settings import choices
 from representations.splat.composite import composite
+from representations.splat.config import SplatConfig
 from representations.splat.projection import EPS2D, NEAR_PLANE, project_gaussians
 
-BACKENDS = ("auto", "torch", "gsplat")
+BACKENDS = choices(SplatConfig, "backend")
 
 
 def _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height) -> None:

@@ -132,7 +132,7 @@ def test_averaging_losses_have_finite_gradients_at_degenerate_points(loss, case)
 
 
 def test_the_angle_norm_loss_keeps_the_norm_where_tangent_mse_shrinks_it():
-    from hyperbolic.consensus import consensus, noisy_boundary_targets
+    from benchmarks.probes.consensus import consensus, noisy_boundary_targets
 
     generator = torch.Generator().manual_seed(0)
     truth = torch.randn(32, dtype=torch.float64, generator=generator)

@@ -14,8 +14,8 @@ import pytest
 import torch
 from plyfile import PlyData
 
-from openhype.mask_data import load_mask_data
-from openhype.run_store import RunStore, digest_of
+from openhype.core.mask_data import load_mask_data
+from openhype.core.run_store import RunStore, digest_of
 
 SEEDS = (0, 1)
 
@@ -55,6 +55,7 @@ def openhype(*args: str) -> list[str]:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.slow
 def test_killed_commands_leave_whole_artifacts_and_complete_when_rerun(run_copy, tiny_scene, tmp_path, seed):
     rng = random.Random(seed)
     run = str(run_copy)
@@ -82,8 +83,8 @@ def test_killed_commands_leave_whole_artifacts_and_complete_when_rerun(run_copy,
 def test_a_full_disk_during_train_is_one_line_and_keeps_the_earlier_field(run_copy, monkeypatch, capsys):
     import errno
 
-    from openhype import atomic
     from openhype.cli import main
+    from openhype.core import atomic
 
     store = RunStore(run_copy)
     before = store.field_file("splat").read_bytes()
@@ -109,6 +110,7 @@ READ_ONLY = ["unshare", "--map-root-user", "--mount", "sh", "-c",
              'shift 2; exec "$@"', "sh"]
 
 
+@pytest.mark.slow
 def test_a_read_only_run_or_output_is_refused_before_any_work(run_copy, tmp_path):
     run, place = run_copy, tmp_path / "place"
     place.mkdir()

@@ -15,12 +15,12 @@ import pytest
 import torch
 
 from openhype.cli import main
-from openhype.config import load_config
-from openhype.latents import encode_masks
-from openhype.mask_matching import consensus_targets, match_masks
-from openhype.run_store import RunStore
-from openhype.supervision import build_supervision, match_geometry, matched_targets
-from openhype.training import new_field, train_field
+from openhype.core.config_loader import load_config
+from openhype.core.latents import encode_masks
+from openhype.core.run_store import RunStore
+from openhype.stages.mask_matching import consensus_targets, match_masks
+from openhype.stages.supervision import build_supervision, match_geometry, matched_targets
+from openhype.stages.training import new_field, train_field
 from representations.registry import registered_fields
 from tests.conftest import smoke_overrides
 
@@ -92,10 +92,13 @@ def test_bad_view_and_missing_stages_exit_2(tiny_run, tmp_path, capsys):
     assert list(empty.iterdir()) == []
 
 
-def test_asking_for_cuda_without_one_names_cuda(run_copy, capsys):
-    if torch.cuda.is_available():
-        assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet",
-                     "--set", "train.device=cuda"]) == 0
+@pytest.mark.gpu
+def test_cuda_trains_through_densification_or_is_refused_naming_cuda(run_copy, capsys):
+    if torch.cuda.is_available():  # on a GPU: past growth, splits and pruning (a device mix fails there)
+        strategy = [f"field.splat.strategy.{key}" for key in ("refine_start_iter=2", "refine_every=3", "grow_grad2d=0")]
+        assert main(["train", str(run_copy), "--field", "splat", "--steps", "12", "--quiet", "--force",
+                     "--set", "train.device=cuda", *(arg for key in strategy for arg in ("--set", key))]) == 0
+        assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.device=cuda"]) == 0
         return
     assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet",
                  "--set", "train.device=cuda"]) == 2
@@ -214,6 +217,7 @@ def test_a_checkpoint_of_other_settings_is_not_resumed(run_copy, capsys):
     assert len(torch.load(store.checkpoint_file("splat"), weights_only=False)["history"]["rgb_loss"]) == 3
 
 
+@pytest.mark.slow
 def test_killed_training_continues_when_started_again(run_copy):
     command = [sys.executable, "-m", "openhype.cli", "train", str(run_copy), "--field", "splat", "--steps", "40",
                "--set", "train.checkpoint_every=2"]

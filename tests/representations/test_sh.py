@@ -1,10 +1,40 @@
-"""The spherical-harmonics colour (`representations.sh`): the hand-written contraction against einsum."""
+"""The spherical-harmonics colour (`representations.sh`): its basis against the real spherical harmonics
+built from SciPy's complex ones (an independent source of the constants and signs), and the hand-written
+contraction against einsum."""
 
 from __future__ import annotations
 
-import torch
+import math
 
-from representations.sh import num_sh_bases, sh_basis, sh_to_rgb
+import numpy as np
+import pytest
+import torch
+from scipy import special
+
+from representations.sh import SH_C0, SH_C1, num_sh_bases, sh_basis, sh_to_rgb
+
+
+def _real_sh_from_scipy(directions: np.ndarray, degree: int) -> np.ndarray:
+    """(N, (degree + 1)^2) real spherical harmonics in the 3DGS / gsplat order and sign convention: for each
+    l, m = -l .. l, sqrt(2) Im Y_l^|m| (m < 0), Y_l^0, sqrt(2) Re Y_l^m (m > 0), with SciPy's Y_l^m (which
+    carries the Condon-Shortley phase)."""
+    x, y, z = (directions / np.linalg.norm(directions, axis=1, keepdims=True)).T
+    polar, azimuth = np.arccos(np.clip(z, -1, 1)), np.arctan2(y, x)
+    columns = []
+    for band in range(degree + 1):
+        for m in range(-band, band + 1):
+            value = special.sph_harm_y(band, abs(m), polar, azimuth)
+            columns.append(np.sqrt(2) * value.imag if m < 0 else value.real if m == 0 else np.sqrt(2) * value.real)
+    return np.stack(columns, axis=1)
+
+
+def test_the_basis_is_the_real_spherical_harmonics_of_3dgs():
+    directions = np.random.default_rng(0).normal(size=(200, 3))
+    for degree in range(4):
+        ours = sh_basis(torch.as_tensor(directions / np.linalg.norm(directions, axis=1, keepdims=True)), degree)
+        np.testing.assert_allclose(ours.numpy(), _real_sh_from_scipy(directions, degree), rtol=1e-10, atol=1e-12)
+    assert SH_C0 == pytest.approx(1 / (2 * math.sqrt(math.pi)), abs=1e-15)  # Y_0^0
+    assert SH_C1 == pytest.approx(math.sqrt(3 / (4 * math.pi)), abs=1e-15)
 
 
 def _einsum_colour(coefficients: torch.Tensor, directions: torch.Tensor, degree: int) -> torch.Tensor:

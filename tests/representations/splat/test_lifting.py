@@ -98,7 +98,7 @@ def test_splat_back_is_the_transpose_of_rendering():
 
 
 def test_the_lift_minimises_the_per_gaussian_anchor():
-    from openhype.training import anchor_loss
+    from openhype.stages.training import anchor_loss
 
     field, views = tiny_splat(), random_views(3)
     features, weight = field.lift(views)

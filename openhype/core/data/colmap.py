@@ -1,0 +1,97 @@
+"""Loader for COLMAP sparse models (binary or text) through pycolmap.
+
+Convention: COLMAP stores world-to-camera poses in the OpenCV camera frame with pixel centres at
++0.5, the project's convention, so only the inverse is taken. Images are looked up in the nearest
+`images/` folder above the model (`SCENE/images` for `SCENE/sparse/0`). COLMAP has no split: the
+LLFF/Mip-NeRF 360 hold-out applies, every 8th image by name (0, 8, 16, ...) is a test view.
+Pinhole models only; a distortion model is accepted when its coefficients are zero.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from openhype.core.data.colmap_files import check_model_files
+from openhype.core.data.images import check_image
+from openhype.core.data.poses import check_rigid
+from openhype.core.data.scene import Frame
+from openhype.core.errors import InputError
+from representations.base import Camera
+
+MODEL_FILES = ("cameras", "images", "points3D")
+TEST_EVERY = 8
+PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
+
+
+def has_model(folder: Path) -> bool:
+    """Whether `folder` holds a COLMAP model (a cameras.bin or cameras.txt)."""
+    return (folder / "cameras.bin").is_file() or (folder / "cameras.txt").is_file()
+
+
+def find_model(root: Path) -> Path | None:
+    """The model folder of `root`: `root/sparse/0`, `root/sparse` or `root` itself."""
+    for candidate in (root / "sparse" / "0", root / "sparse", root):
+        if candidate.is_dir() and has_model(candidate):
+            return candidate
+    return None
+
+
+def _image_folder(model: Path) -> Path:
+    for folder in [model, *list(model.parents)[:3]]:
+        if (folder / "images").is_dir():
+            return folder / "images"
+    raise InputError(f"{model}: no images/ folder found beside or above the COLMAP model")
+
+
+def _camera(colmap_camera, where: str) -> tuple[float, float, float, float, int, int]:
+    name = colmap_camera.model.name
+    if name not in PINHOLE_MODELS:
+        raise InputError(f"{where}: camera model {name} is not supported (pinhole cameras only)")
+    params = np.asarray(colmap_camera.params, dtype=np.float64)
+    extra = params[list(colmap_camera.extra_params_idxs())]
+    if np.any(extra != 0):
+        raise InputError(f"{where}: camera model {name} has non-zero distortion; undistort the images first")
+    fx, fy = colmap_camera.focal_length_x, colmap_camera.focal_length_y
+    if not (fx > 0 and fy > 0 and colmap_camera.width > 0 and colmap_camera.height > 0):
+        size = f"{colmap_camera.width}x{colmap_camera.height}"
+        raise InputError(f"{where}: invalid intrinsics (f={fx}, {fy}, size {size})")
+    return (float(fx), float(fy), float(colmap_camera.principal_point_x),
+            float(colmap_camera.principal_point_y), int(colmap_camera.width), int(colmap_camera.height))
+
+
+def load_colmap(model: Path, check_images: bool = True) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """Frames (registered images, sorted by name) and the model's points and colours."""
+    import pycolmap
+
+    for stem in MODEL_FILES:
+        if not ((model / f"{stem}.bin").is_file() or (model / f"{stem}.txt").is_file()):
+            raise InputError(f"{model}: COLMAP model lacks {stem}.bin / {stem}.txt")
+    check_model_files(model)  # before pycolmap, which trusts the declared counts
+    try:
+        reconstruction = pycolmap.Reconstruction(str(model))
+    except Exception as error:  # pycolmap raises plain RuntimeErrors on broken files
+        raise InputError(f"{model}: cannot read the COLMAP model ({error})") from None
+    images = sorted((image for image in reconstruction.images.values() if image.has_pose),
+                    key=lambda image: image.name)
+    if not images:
+        raise InputError(f"{model}: the COLMAP model has no registered images")
+    folder = _image_folder(model)
+    frames = []
+    for index, image in enumerate(images):
+        where = f"{model}: image {image.name}"
+        fx, fy, cx, cy, width, height = _camera(reconstruction.cameras[image.camera_id], where)
+        w2c = check_rigid(np.asarray(image.cam_from_world().matrix(), dtype=np.float64), where)
+        c2w = np.linalg.inv(w2c)
+        image_path = folder / image.name
+        if check_images:
+            check_image(image_path, width, height)
+        split = "test" if index % TEST_EVERY == 0 else "train"
+        camera = Camera(fx, fy, cx, cy, width, height, torch.as_tensor(c2w, dtype=torch.float32))
+        frames.append(Frame(Path(image.name).stem, image_path, camera, split))
+    points3d = [point for _, point in sorted(reconstruction.points3D.items())]  # file order
+    points = np.array([p.xyz for p in points3d], dtype=np.float32).reshape(-1, 3)
+    colors = (np.array([p.color for p in points3d], dtype=np.float32).reshape(-1, 3)) / 255.0
+    return frames, points, colors

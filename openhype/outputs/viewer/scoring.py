@@ -1,0 +1,119 @@
+"""What the viewer computes for a selection: Gaussian colours, and the map of the current view.
+
+Convention: a `Selection` is what the GUI asks for: a prompt (empty: no relevancy), one geodesic step
+(1 = finest, at the boundary .. T = coarsest, next to the origin) or None for the aggregate over all
+steps, and a `Show` mode (`splats.SHOW_MODES`). The Gaussians are decoded once (from the run's cache:
+`openhype.query.composited.cached_gaussian_view`); a selection then costs `gaussian_relevancies` and a
+recolour (`GaussianScores.colours`, timed). A browser view is rendered by the field and, on the pixel path,
+decoded once per camera (`render_view`, slow: seconds on a CPU); any selection is then scored on that cache
+(`view_relevancy`). On the Gaussian path (`query.path=gaussians`) nothing is decoded per view: the map is
+the composite of the Gaussians' relevancies (a `GaussianScorer`). Relevancy maps are (H, W), pictures
+(H, W, 3) float in [0, 1].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+import torch
+
+from openhype.outputs.viewer.splats import coloured
+from openhype.query.composited import GaussianScorer
+from openhype.query.engine import DecodedView, QueryEngine
+from openhype.query.gaussians import GaussianView, gaussian_relevancies
+from representations.base import Camera, SceneField
+
+
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    prompt: str
+    step: int | None  # None: the aggregate over every step
+    show: str
+
+    def describe(self, steps: int) -> str:
+        return "aggregate" if self.step is None else f"step {self.step}/{steps}"
+
+
+class PromptEncoder:
+    """Embeds prompts once, from any thread (the text encoder itself is not thread-safe)."""
+
+    def __init__(self, engine: QueryEngine):
+        self.engine = engine
+        self._lock = threading.Lock()
+
+    def prepare(self, *prompts: str) -> None:
+        with self._lock:
+            self.engine.text_features(list(prompts))
+
+
+@dataclasses.dataclass
+class Colouring:
+    """Colours of the Gaussians for one selection: colours (N, 3), relevancy (N,) or None, and seconds
+    spent scoring and colouring."""
+
+    colours: np.ndarray
+    relevancy: np.ndarray | None
+    relevancy_s: float
+    colour_s: float
+
+
+class GaussianScores:
+    """The decoded Gaussians and their RGB colours (N, 3): colours for any selection."""
+
+    def __init__(self, encoder: PromptEncoder, view: GaussianView, rgbs: np.ndarray):
+        self.encoder, self.view, self.rgbs = encoder, view, rgbs
+
+    def colours(self, selection: Selection) -> Colouring:
+        started = time.perf_counter()
+        relevancy = None
+        if selection.prompt.strip() and selection.show != "RGB":
+            self.encoder.prepare(selection.prompt)
+            relevancy = gaussian_relevancies(self.encoder.engine, self.view, [selection.prompt],
+                                             selection.step)[0].cpu().numpy()
+        scored = time.perf_counter()
+        colours = coloured(self.rgbs, relevancy, selection.show)
+        return Colouring(colours, relevancy, scored - started, time.perf_counter() - scored)
+
+
+@dataclasses.dataclass
+class RenderedView:
+    """One browser view rendered (and decoded on the pixel path): its camera, rgb (H, W, 3) in [0, 1],
+    tangent (H, W, D), depth (H, W), the decoded geodesics (None on the Gaussian path) and the seconds of
+    rendering and decoding."""
+
+    camera: Camera
+    rgb: np.ndarray
+    tangent: torch.Tensor
+    depth: torch.Tensor
+    decoded: DecodedView | None
+    render_s: float
+    decode_s: float
+
+
+@torch.no_grad()
+def render_view(field: SceneField, engine: QueryEngine, camera: Camera, decode: bool = True) -> RenderedView:
+    started = time.perf_counter()
+    out = field.render(camera)
+    rendered = time.perf_counter()
+    decoded = engine.decode_view(out.feature) if decode else None
+    return RenderedView(camera, out.rgb.clamp(0, 1).cpu().numpy(), out.feature.cpu(), out.depth.cpu(), decoded,
+                        rendered - started, time.perf_counter() - rendered)
+
+
+@torch.no_grad()
+def view_relevancy(encoder: PromptEncoder, view: RenderedView, selection: Selection,
+                   scorer: GaussianScorer | None = None) -> np.ndarray | None:
+    """(H, W) relevancy of the selection on a rendered view (None without a prompt): from its decoded pixels,
+    or, with `scorer` (the Gaussian path), the composite of the Gaussians' relevancies at its camera."""
+    if not selection.prompt.strip():
+        return None
+    encoder.prepare(selection.prompt)
+    if scorer is not None:
+        return scorer.view(view.camera).relevancy(selection.prompt, selection.step).cpu().numpy()
+    engine = encoder.engine
+    if selection.step is None:
+        return engine.relevancies(view.decoded, [selection.prompt])[0].cpu().numpy()
+    return engine.step_relevancies(view.decoded, [selection.prompt])[0, ..., selection.step - 1].cpu().numpy()

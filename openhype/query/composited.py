@@ -1,0 +1,162 @@
+"""Queries at the cost of one render: the Gaussians are decoded once, every prompt is scored per Gaussian and
+its relevancy composited per view by the field's own rasteriser (`query.path = gaussians`).
+
+Convention: a field with Gaussians answers per Gaussian with `query.gaussian_features`
+(`openhype.stages.lifting.gaussian_features`). Each Gaussian's geodesic is traversed and decoded once
+(`openhype.query.gaussians.decode_gaussians`) and cached in the run (`RunStore.decoded_gaussians`, stamped
+with the field's and the auto-encoder's digests and every setting the decode depends on). A prompt's
+relevancy per Gaussian, per step (N, T) or aggregated (N,), with the same negatives and aggregation as a
+pixel's, is computed once per prompt and kept; a view's map is the composite
+sum_i w_i(p) r_i + (1 - a(p)) r_origin, with the origin's relevancy behind the Gaussians (where the
+rendered path's feature, the blend of the Gaussians' features, shrinks to the zero vector). The relevancy
+of a blend is not the blend of relevancies (the decoder is not linear), so this path is measured against
+the exact one (`benchmarks/bench_query.py`, compare's `pixel-path` row); `query.path=auto` takes it for a
+field with Gaussians (within one point of the exact path over 3 seeds on two scenes).
+Maps are (M, H, W) per prompt, or (M, H, W, T) per step, NumPy, as `openhype.outputs.evaluation.score_view` takes.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from openhype.core.config import QueryConfig
+from openhype.core.errors import InputError
+from openhype.core.run_store import RunStore, stamp_key
+from openhype.query.engine import DecodedView, QueryEngine
+from openhype.query.gaussians import GaussianView, decode_gaussians
+from openhype.stages.lifting import gaussian_features
+from representations.base import Camera, GaussianField, SceneField, has_gaussians
+
+
+def takes_gaussian_path(config: QueryConfig, field: SceneField, where: str, language: bool = False) -> bool:
+    """Whether a query of `field` runs on its Gaussians (`query.path`: auto takes them when the field has
+    them and renders tangent features); `InputError` naming `where` when `gaussians` is asked of a field
+    without them."""
+    if config.path == "pixels":
+        return False
+    if config.path == "gaussians" and (language or not has_gaussians(field)):
+        what = "renders encoder features (no geodesic)" if language else "has no Gaussians"
+        raise InputError(f"query.path=gaussians: {where} {what}; use query.path=pixels")
+    return has_gaussians(field) and not language
+
+
+def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
+                         write: bool = True) -> GaussianView:
+    """The decoded geodesics of field NAME's Gaussians: from the run's cache when it was made from this field,
+    auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the decode's, or the
+    load's. The cache holds N x T x F float16 values (0.7 GB for the demo's 60k Gaussians, 20 steps, F = 384)."""
+    config = engine.config
+    source = config.gaussian_features
+    features = gaussian_features(field, source, str(store.field_dir(name)))
+    inputs = {"field": store.current_field_stamp(name).digest, "autoencoder": store.autoencoder_stamp().digest}
+    settings = {"features": source, "steps": config.steps, "exact": config.exact, "quantum": config.quantum,
+                "canonical_phrases": list(config.canonical_phrases),
+                "encoder": store.mask_data(splits=()).encoder_name}
+    key = stamp_key(settings, inputs)
+    started = time.perf_counter()
+    cached = store.decoded_gaussians(name, source, key)
+    if cached is not None and cached["index"].shape == (len(features),):
+        device = engine.device
+        decoded = DecodedView(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
+                              torch.from_numpy(cached["canonical"]).to(device), {"traversal_s": 0.0, "decoding_s": 0.0},
+                              torch.from_numpy(cached["index"]).to(device))
+        return GaussianView(decoded, time.perf_counter() - started, cached=True)
+    view = decode_gaussians(engine, features)
+    if not write:
+        return view
+    store.save_decoded_gaussians(name, source, key, inputs, {
+        "decoded": view.decoded.decoded.cpu().numpy(), "canonical": view.decoded.canonical.cpu().numpy(),
+        "index": view.decoded.index.cpu().numpy()})
+    return view
+
+
+class GaussianScorer:
+    """Per-Gaussian relevancies of prompts (computed once per prompt and setting) and their composites."""
+
+    def __init__(self, engine: QueryEngine, field: GaussianField, gaussians: GaussianView):
+        if not has_gaussians(field):
+            raise TypeError(f"GaussianScorer needs a field with Gaussians, not {type(field).__name__}")
+        self.engine, self.field, self.gaussians = engine, field, gaussians
+        # the zero vector: what shows where no Gaussian covers a pixel (one decode)
+        self.origin = engine.decode_view(torch.zeros(1, 1, field.feature_dim, device=engine.device))
+        self._kept: dict[tuple, torch.Tensor] = {}
+
+    def _per(self, where: str, texts: list[str], key: tuple, compute) -> torch.Tensor:
+        """(M, K, ...) relevancies of `texts` on the Gaussians or the origin (`where`), each text computed once
+        per `key`."""
+        view = self.gaussians.decoded if where == "gaussians" else self.origin
+        missing = [text for text in dict.fromkeys(texts) if (where, text, key) not in self._kept]
+        if missing:
+            for text, values in zip(missing, compute(view, missing)):
+                self._kept[(where, text, key)] = values
+        return torch.stack([self._kept[(where, text, key)] for text in texts])
+
+    def step_relevancies(self, texts: list[str], negatives: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M, N, T) per Gaussian and (M, T) at the origin."""
+        def compute(view, missing):
+            return self.engine.step_relevancies(view, missing, negatives)[:, :, 0, :]
+
+        key = ("steps", negatives)
+        return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
+
+    def relevancies(self, texts: list[str], aggregation: str, negatives: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M, N) aggregated per Gaussian and (M,) at the origin."""
+        def compute(view, missing):
+            return self.engine.relevancies(view, missing, aggregation, negatives)[:, :, 0]
+
+        key = ("aggregated", aggregation, negatives)
+        return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
+
+    def composite(self, camera: Camera, per_gaussian: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+        """(M, N, ...) relevancies per Gaussian, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
+        shape = per_gaussian.shape
+        values = per_gaussian.reshape(shape[0], shape[1], -1).permute(1, 0, 2).reshape(shape[1], -1)
+        image, alpha = self.field.composite_values(camera, values)
+        behind = (1.0 - alpha)[..., None] * origin.reshape(1, 1, -1).to(image.device)
+        maps = (image + behind).reshape(camera.height, camera.width, shape[0], -1)
+        return maps.permute(2, 0, 1, 3).reshape(shape[0], camera.height, camera.width, *shape[2:])
+
+    def view(self, camera: Camera) -> CompositedView:
+        return CompositedView(self, camera)
+
+
+class CompositedView:
+    """One camera's maps on the Gaussian path (what `openhype.outputs.evaluation.score_view` scores); `seconds`
+    accumulates the scoring and compositing time."""
+
+    def __init__(self, scorer: GaussianScorer, camera: Camera):
+        self.scorer, self.camera, self.seconds = scorer, camera, 0.0
+
+    def prompt_group(self) -> int:
+        return 64  # maps are (M, H, W[, T]) of one view: small
+
+    @torch.no_grad()
+    def maps(self, texts: list[str], protocols: dict[str, Any]) -> dict[str, np.ndarray]:
+        """name -> (M, H, W) maps of `texts` (per step: (M, H, W, T)) under each `outputs.protocol.Protocol`."""
+        started = time.perf_counter()
+        out: dict[str, Any] = {}
+        for name, protocol in protocols.items():
+            if protocol.per_step:
+                per, origin = self.scorer.step_relevancies(texts, protocol.negatives)
+            else:
+                per, origin = self.scorer.relevancies(texts, protocol.aggregation, protocol.negatives)
+            out[name] = self.scorer.composite(self.camera, per, origin).cpu().numpy()
+        self.seconds += time.perf_counter() - started
+        return out
+
+    def relevancy(self, prompt: str, step: int | None = None) -> torch.Tensor:
+        """(H, W) one prompt's map: aggregated (the engine's settings), or at geodesic `step` (1 = finest)."""
+        started = time.perf_counter()
+        config = self.scorer.engine.config
+        if step is None:
+            per, origin = self.scorer.relevancies([prompt], config.aggregation, config.negatives)
+        else:
+            per, origin = self.scorer.step_relevancies([prompt], config.negatives)
+            per, origin = per[..., step - 1], origin[..., step - 1]
+        result = self.scorer.composite(self.camera, per, origin)[0]
+        self.seconds += time.perf_counter() - started
+        return result

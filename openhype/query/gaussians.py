@@ -1,0 +1,84 @@
+"""Text queries straight on the Gaussians of a splat field: no rendering at all.
+
+Convention: each Gaussian's feature parameter is a tangent vector at the origin (what the splat
+composites per pixel), so the traversal of `openhype.query.engine` runs on the Gaussians themselves: T points on
+each Gaussian's geodesic, decoded once (`GaussianView`), then any number of prompts are scored from that
+with the same relevancy and aggregation as a rendered view. Relevancies are (M, N) for M prompts and N
+Gaussians. `step` chooses one geodesic step instead of the aggregate: 1 is the finest (at the boundary), T
+the coarsest (next to the origin). The selection normalises like the evaluation protocol: min-max over
+the Gaussians, x2 - 1, clipped to [0, 1], kept when above the threshold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from openhype.core.errors import InputError
+from openhype.core.scaling import min_max, upper_half
+from openhype.query.engine import DecodedView, QueryEngine
+
+
+@dataclasses.dataclass
+class GaussianView:
+    """The decoded geodesics of N Gaussians (a `DecodedView` of N x 1 "pixels"), the seconds it took and
+    whether it came from the run's cache (`openhype.query.composited.cached_gaussian_view`)."""
+
+    decoded: DecodedView
+    seconds: float
+    cached: bool = False
+
+    @property
+    def count(self) -> int:
+        return self.decoded.height
+
+
+def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> GaussianView:
+    """(N, D) tangent features -> their decoded geodesics."""
+    if features.ndim != 2:
+        raise InputError(f"Gaussian features must be (N, D), got {tuple(features.shape)}")
+    started = time.perf_counter()
+    decoded = engine.decode_view(features.detach()[:, None, :])
+    return GaussianView(decoded, time.perf_counter() - started)
+
+
+def check_step(step: int | None, steps: int) -> None:
+    if step is not None and not 1 <= step <= steps:
+        raise InputError(f"--step {step}: the geodesic has steps 1 (finest, at the boundary) .. {steps} (coarsest)")
+
+
+@torch.no_grad()
+def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[str],
+                         step: int | None = None) -> torch.Tensor:
+    """(M, N) relevancy of each prompt on each Gaussian: aggregated over the geodesic (the config's
+    aggregation and negatives), or at geodesic `step` (1 = finest)."""
+    if not prompts or any(not p.strip() for p in prompts):
+        raise InputError("prompts: an empty prompt")
+    check_step(step, engine.config.steps)
+    if step is None:
+        return engine.relevancies(view.decoded, prompts)[:, :, 0]
+    # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
+    decoded = view.decoded
+    one_step = DecodedView(decoded.height, decoded.width, decoded.decoded[:, step - 1:step],
+                           decoded.canonical[:, step - 1:step], decoded.timings, decoded.index)
+    return engine.step_relevancies(one_step, prompts)[:, :, 0, 0]
+
+
+def normalised(relevancy: torch.Tensor) -> torch.Tensor:
+    """The protocol's normalisation of one prompt's (N,) relevancy: min-max, x2 - 1, clip to [0, 1]."""
+    return upper_half(relevancy.double())
+
+
+def selected(relevancy: torch.Tensor, threshold: float) -> torch.Tensor:
+    """(N,) bool: the Gaussians whose normalised relevancy is above `threshold`."""
+    return normalised(relevancy) > threshold
+
+
+def heat_colours(relevancy: np.ndarray) -> np.ndarray:
+    """(N,) relevancy -> (N, 3) turbo colours of its min-max scaled values, in [0, 1]."""
+    from matplotlib import colormaps
+
+    return colormaps["turbo"](min_max(relevancy))[:, :3]

@@ -1,0 +1,182 @@
+"""The auto-encoder stage: training the hyperbolic auto-encoder over per-image hierarchies.
+
+Convention: one `ImageHierarchy` per image: `features (N, F)` language features of its masks and
+`parent_index (N,)` the immediate parent of each mask within the image (-1 for roots). A batch holds
+`images_per_batch` whole images; negatives never cross images (`hyperbolic.losses`). The optimiser and
+schedule are the authors' (AdamW + OneCycleLR stepped every batch); the state with the lowest epoch
+loss is kept. The same hierarchies, config and seed give the same weights on the same machine.
+`train_run_autoencoder` is the stage over a run: it trains on RUN/preprocess's train masks and stores the
+model and every mask's latent and extrapolated target (RUN/autoencoder); when the stored auto-encoder's
+stamp says it was made from the same masks and settings, it is reused instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from hyperbolic import losses
+from hyperbolic.autoencoder import AutoencoderSpec, HyperbolicAutoencoder
+from openhype.core.config import AutoencoderConfig
+from openhype.core.config_loader import to_dict
+from openhype.core.errors import InputError
+from openhype.core.latents import compute_mask_latents
+from openhype.core.progress import progress_bar
+from openhype.core.run_store import RunStore, stamp_key
+
+
+@dataclasses.dataclass
+class ImageHierarchy:
+    features: torch.Tensor  # (N, F)
+    parent_index: torch.Tensor  # (N,) long, -1 for roots
+
+    def __post_init__(self) -> None:
+        self.features = torch.as_tensor(self.features, dtype=torch.float32)
+        self.parent_index = torch.as_tensor(self.parent_index, dtype=torch.long)
+        if self.features.ndim != 2 or self.parent_index.shape != (self.features.shape[0],):
+            raise InputError(f"hierarchy: features {tuple(self.features.shape)} and parent_index "
+                             f"{tuple(self.parent_index.shape)} do not match (expected (N, F) and (N,))")
+        if not torch.isfinite(self.features).all():
+            raise InputError("hierarchy: features contain NaN or infinite values")
+        if (self.parent_index >= self.features.shape[0]).any() or (self.parent_index < -1).any():
+            raise InputError("hierarchy: parent_index out of range")
+
+
+@dataclasses.dataclass
+class AutoencoderTrainingResult:
+    model: HyperbolicAutoencoder
+    epoch_losses: list[float]
+    best_epoch: int
+    seconds_per_epoch: float
+
+
+def collate(hierarchies: Sequence[ImageHierarchy]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Flatten images into one batch: features (N, F), parent_index (N,) in batch indices, image_index (N,)."""
+    features, parents, images = [], [], []
+    offset = 0
+    for image, hierarchy in enumerate(hierarchies):
+        count = hierarchy.features.shape[0]
+        features.append(hierarchy.features)
+        parents.append(torch.where(hierarchy.parent_index >= 0, hierarchy.parent_index + offset,
+                                   hierarchy.parent_index))
+        images.append(torch.full((count,), image, dtype=torch.long))
+        offset += count
+    return torch.cat(features), torch.cat(parents), torch.cat(images)
+
+
+# `autoencoder.loss` -> the contrastive terms added to L_r
+LOSS_TERMS = {"distance_angle": ("distance", "angle"), "distance": ("distance",), "angle": ("angle",)}
+
+
+def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, parent_index: torch.Tensor,
+                     image_index: torch.Tensor, temperature: float,
+                     loss: str = "distance_angle") -> dict[str, torch.Tensor]:
+    """L_r plus the contrastive terms `loss` names (`LOSS_TERMS`: L_d + L_a by default) on one batch;
+    returns each term (all three, for the record) and the sum of the chosen ones under "total"."""
+    latents, decoded = model(features)
+    blocks = losses.contrast_blocks(parent_index, image_index)  # shared by both terms
+    terms = {
+        "reconstruction": losses.reconstruction_loss(decoded, features),
+        "distance": losses.contrastive_distance_loss(latents, parent_index, image_index,
+                                                     temperature=temperature, c=model.curvature, blocks=blocks),
+        "angle": losses.contrastive_angle_loss(latents, parent_index, image_index,
+                                               temperature=temperature, c=model.curvature, blocks=blocks),
+    }
+    terms["total"] = terms["reconstruction"] + sum(terms[name] for name in LOSS_TERMS[loss])
+    return terms
+
+
+def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: AutoencoderConfig,
+                      progress: bool = True) -> AutoencoderTrainingResult:
+    """Train an auto-encoder on `hierarchies` (input dimension taken from the features)."""
+    import time
+
+    if not hierarchies:
+        raise InputError("auto-encoder training: no image hierarchies (empty mask set)")
+    input_dims = {h.features.shape[1] for h in hierarchies}
+    if len(input_dims) != 1:
+        raise InputError(f"auto-encoder training: images have different feature dimensions {sorted(input_dims)}")
+    spec = AutoencoderSpec(input_dim=input_dims.pop(), hidden_dims=tuple(config.hidden_dims),
+                           latent_dim=config.latent_dim, curvature=config.curvature)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        model = HyperbolicAutoencoder(spec)
+    generator = torch.Generator().manual_seed(config.seed)
+    batches_per_epoch = math.ceil(len(hierarchies) / config.images_per_batch)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    # OneCycleLR divides by the length of its warm-up phase: keep it >= 1 step on very short runs
+    total_steps = max(4, config.epochs * batches_per_epoch)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, max_lr=config.max_lr, total_steps=total_steps,
+        pct_start=max(config.pct_start, 2.0 / total_steps), div_factor=config.div_factor,
+        final_div_factor=config.final_div_factor)
+
+    epoch_losses: list[float] = []
+    best_loss, best_epoch, best_state = math.inf, -1, None
+    started = time.perf_counter()
+    bar = progress_bar(range(config.epochs), desc="auto-encoder", unit="epoch", enabled=progress)
+    for epoch in bar:
+        order = torch.randperm(len(hierarchies), generator=generator).tolist()
+        running = 0.0
+        for start in range(0, len(order), config.images_per_batch):
+            batch = [hierarchies[i] for i in order[start:start + config.images_per_batch]]
+            terms = autoencoder_loss(model, *collate(batch), temperature=config.temperature, loss=config.loss)
+            optimizer.zero_grad(set_to_none=True)
+            terms["total"].backward()
+            optimizer.step()
+            scheduler.step()
+            running += float(terms["total"].detach())
+        epoch_loss = running / batches_per_epoch
+        epoch_losses.append(epoch_loss)
+        if epoch_loss < best_loss:
+            best_loss, best_epoch = epoch_loss, epoch
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        bar.set_postfix(loss=f"{epoch_loss:.3f}", best=f"{best_loss:.3f}")
+    seconds_per_epoch = (time.perf_counter() - started) / max(1, config.epochs)
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    return AutoencoderTrainingResult(model, epoch_losses, best_epoch, seconds_per_epoch)
+
+
+def autoencoder_settings(config: AutoencoderConfig) -> dict[str, Any]:
+    """The settings the auto-encoder's stamp key covers: all of them, with `loss` only when it is not the
+    default (so auto-encoders trained before the key existed keep their stamps)."""
+    settings = to_dict(config)
+    if settings["loss"] == "distance_angle":
+        del settings["loss"]
+    return settings
+
+
+def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, dict[str, str]]:
+    """The stamp key of the run's auto-encoder under `config`, and its inputs (the preprocess digest)."""
+    preprocess = store.preprocess_stamp()
+    if preprocess is None:
+        raise InputError(f"{store.preprocess_dir}: missing or unfinished; run `openhype preprocess SCENE "
+                         f"{store.root}` first")
+    inputs = {"preprocess": preprocess.digest}
+    return stamp_key(autoencoder_settings(config), inputs), inputs
+
+
+def train_run_autoencoder(store: RunStore, config: AutoencoderConfig, progress: bool = True,
+                          force: bool = False) -> dict[str, Any]:
+    """Train (or reuse) the run's auto-encoder; returns a summary (images, masks, best loss and epoch,
+    seconds per epoch, reused)."""
+    key, inputs = autoencoder_key(store, config)
+    current = store.autoencoder_stamp()
+    if not force and current is not None and current.key == key:
+        return {**current.info, "reused": True}
+    mask_data = store.mask_data(splits=("train",))
+    hierarchies = [ImageHierarchy(record.features, record.tree.parent) for record in mask_data.train if len(record)]
+    result = train_autoencoder(hierarchies, config, progress=progress)
+    latents = compute_mask_latents(result.model, [r.name for r in mask_data.train],
+                                   [r.features for r in mask_data.train])
+    summary = {"images": len(hierarchies), "masks": len(latents.latents), "best_loss": min(result.epoch_losses),
+               "best_epoch": result.best_epoch, "seconds_per_epoch": result.seconds_per_epoch}
+    metadata = {"encoder": mask_data.encoder_name, "epoch_losses": result.epoch_losses, **summary}
+    store.save_autoencoder(result.model, metadata, latents, key, inputs, summary)
+    return {**summary, "reused": False}

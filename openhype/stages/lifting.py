@@ -1,0 +1,56 @@
+"""Lifted per-Gaussian features: each Gaussian's weighted mean of the train targets it contributes to.
+
+Convention: what is lifted is the field's final supervision (`openhype.stages.supervision.FeatureSupervision`):
+every train pixel's target (its smallest covering mask's, after the consensus of views), with weight 1
+where a mask covers the pixel and 0 where none does, at each train view's full resolution. The weights of
+the mean are the renderer's own alpha * T (`representations.base.GaussianField.lift`): one backward pass of
+the rasteriser per train view, no new dependency. A Gaussian that no supervised pixel sees gets the zero
+vector (the origin: the root of every hierarchy) and is counted as unseen. `gaussian_features` is the one
+place that picks what a field answers per Gaussian (`query.gaussian_features`: lifted or learned) for the
+export, `query --gaussians`, the viewer and the 3D metric.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import torch
+
+from openhype.core.errors import InputError
+from openhype.stages.supervision import FeatureSupervision
+from representations.base import Camera, GaussianField, SceneField, has_gaussians
+
+
+def target_views(supervision: FeatureSupervision, cameras: dict[str, Camera]
+                 ) -> Iterator[tuple[Camera, torch.Tensor, torch.Tensor]]:
+    """(camera, targets (H, W, D), weight (H, W)) of every supervised train frame, in frame-name order."""
+    for name in sorted(supervision.index_maps):
+        index = supervision.index_maps[name]
+        supervised = index >= 0
+        values = supervision.targets[index.clamp_min(0)]
+        yield cameras[name], values, supervised.to(values.dtype)
+
+
+def lift_targets(field: GaussianField, supervision: FeatureSupervision, cameras: dict[str, Camera]) -> dict[str, Any]:
+    """Lift the supervision's targets onto the field's Gaussians and keep them in the field
+    (`set_lifted_features`); returns what it did: seconds, Gaussians, unseen (no supervised pixel sees them)."""
+    started = time.perf_counter()
+    features, weight = field.lift(target_views(supervision.to(field.device), cameras))
+    field.set_lifted_features(features, weight)
+    return {"seconds": time.perf_counter() - started, "gaussians": int(len(weight)),
+            "unseen": int((weight <= 0).sum())}
+
+
+def gaussian_features(field: SceneField, source: str, where: str) -> torch.Tensor:
+    """(N, D) what `field` answers per Gaussian: its lifted features or its learned ones (`source`); `InputError`
+    naming `where` (the field's folder) when the field has no Gaussians or was never lifted."""
+    if not has_gaussians(field):
+        raise InputError(f"{where}: this field has no Gaussians (per-Gaussian features need a field kind with "
+                         "them, e.g. splat)")
+    try:
+        return field.per_gaussian_features(source)
+    except ValueError as error:
+        raise InputError(f"{where}: {error}; train it again with --force, or --set "
+                         "query.gaussian_features=learned") from None

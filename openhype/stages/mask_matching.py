@@ -1,0 +1,130 @@
+"""Which masks of different views show the same 3D region: masks matched through the field's depth.
+
+Convention: a view is its `Camera`, its rendered depth `(H, W)` (camera z, 0 where nothing is hit; see
+`representations.base`) and its masks `(M, H, W)` bool (nested masks allowed). Masks are numbered
+globally, view by view in the order given (the order of `openhype.core.latents.MaskLatents` rows when the
+views are the train records). Mask m of view u and mask n of view v match when, of the pixels of each
+that the other view sees (back-projected by its own depth, projected into the other view, and within
+`depth_tolerance` of that view's depth there), at least `min_overlap` fall inside the other mask, and
+each is the other's best such mask in that view. Nesting is what the symmetric test handles: a part and
+the object that contains it overlap fully one way only.
+Every pixel with depth is a sample, and every view pair costs two (M_u, P) x (P, M_v) products: pass views
+at a reduced resolution to bound the work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from openhype.core.progress import progress_bar
+from representations.base import Camera
+
+MIN_VISIBLE_SAMPLES = 8  # a mask with fewer samples seen by the other view is not matched there
+
+
+@dataclasses.dataclass
+class ViewGeometry:
+    """What matching needs of one view: camera, depth (H, W) and masks (M, H, W) bool."""
+
+    camera: Camera
+    depth: torch.Tensor
+    masks: torch.Tensor
+
+
+@dataclasses.dataclass
+class _Samples:
+    """A view's samples (its pixels with depth): world points (P, 3) and the (M, P) float mask membership."""
+
+    points: torch.Tensor
+    membership: torch.Tensor
+
+
+def _samples(view: ViewGeometry) -> _Samples:
+    depth = view.depth.reshape(-1)
+    pixels = torch.nonzero(depth > 0)[:, 0]
+    points = view.camera.points_at_depth(depth[pixels].double(), pixels)
+    membership = view.masks.reshape(len(view.masks), -1)[:, pixels].float()
+    return _Samples(points, membership)
+
+
+def _seen_by(points: torch.Tensor, view: ViewGeometry, depth_tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which of `points` (P, 3) `view` sees (P,) bool, and the flat pixel each lands on (P_seen,)."""
+    camera = view.camera
+    world_to_camera = camera.world_to_camera.double()
+    local = points @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
+    z = local[:, 2]
+    in_front = z > 1e-9
+    safe_z = torch.where(in_front, z, torch.ones_like(z))
+    cols = torch.floor(local[:, 0] / safe_z * camera.fx + camera.cx)
+    rows = torch.floor(local[:, 1] / safe_z * camera.fy + camera.cy)
+    inside = in_front & (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
+    pixel = (rows.clamp(0, camera.height - 1) * camera.width + cols.clamp(0, camera.width - 1)).long()
+    surface = view.depth.reshape(-1)[pixel].double()
+    seen = inside & (surface > 0) & ((surface - z).abs() <= depth_tolerance * z)
+    return seen, pixel[seen]
+
+
+def _coverage(source: _Samples, target: ViewGeometry, depth_tolerance: float) -> torch.Tensor:
+    """(M_s, M_t) share of each source mask's seen samples inside each target mask; 0 for a source mask of
+    which the target view sees fewer than `MIN_VISIBLE_SAMPLES` samples."""
+    seen, pixel = _seen_by(source.points, target, depth_tolerance)
+    membership = source.membership[:, seen]
+    inside = target.masks.reshape(len(target.masks), -1)[:, pixel].float()
+    counts = membership.sum(1)
+    coverage = (membership @ inside.T) / counts.clamp_min(1)[:, None]
+    return coverage * (counts >= MIN_VISIBLE_SAMPLES)[:, None]
+
+
+def match_masks(views: list[ViewGeometry], min_overlap: float = 0.5, depth_tolerance: float = 0.05,
+                progress: bool = False) -> np.ndarray:
+    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring)."""
+    offsets = np.cumsum([0] + [len(view.masks) for view in views])
+    samples = [_samples(view) for view in views]
+    edges = []
+    pairs = [(u, v) for u in range(len(views)) for v in range(u + 1, len(views))]
+    for u, v in progress_bar(pairs, desc="match masks", unit="pair", enabled=progress):
+        if len(views[u].masks) == 0 or len(views[v].masks) == 0:
+            continue
+        score = torch.minimum(_coverage(samples[u], views[v], depth_tolerance),
+                              _coverage(samples[v], views[u], depth_tolerance).T)  # (M_u, M_v)
+        best_in_v, best_in_u = score.argmax(1), score.argmax(0)
+        rows = torch.arange(len(score))
+        mutual = (best_in_u[best_in_v] == rows) & (score[rows, best_in_v] >= min_overlap)
+        for m in rows[mutual].tolist():
+            edges.append((offsets[u] + m, offsets[v] + int(best_in_v[m])))
+    return np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+
+
+MEDIAN_ITERATIONS = 20  # Weiszfeld steps; the direction moves less than 1e-4 rad after ~10 on the demo
+MEDIAN_FLOOR = 1e-3  # chordal distance below which a target counts as at the median (Weiszfeld's weight cap)
+
+
+def consensus_targets(targets: torch.Tensor, edges: np.ndarray, average: str = "mean") -> torch.Tensor:
+    """(K, D) targets -> (K, D): each target's direction replaced by the average unit direction of itself
+    and the targets it matches (`edges` (E, 2)), its norm kept. `average` is "mean" (the normalised sum)
+    or "median" (the geometric median of the unit vectors, by Weiszfeld's iteration from the mean: robust
+    to a minority of views whose targets point elsewhere). A target without matches is unchanged; an
+    average that cancels to (near) zero keeps the target's own direction."""
+    if average not in ("mean", "median"):
+        raise ValueError(f"average: {average!r} is not mean or median")
+    units = torch.nn.functional.normalize(targets.double(), dim=-1)
+    # every (member, mask) pair of each mask's set: itself and its matches, both ways
+    loops = torch.arange(len(units))
+    pairs = torch.from_numpy(np.asarray(edges, dtype=np.int64).reshape(-1, 2))
+    member = torch.cat([loops, pairs[:, 1], pairs[:, 0]])
+    owner = torch.cat([loops, pairs[:, 0], pairs[:, 1]])
+
+    def weighted_direction(weights: torch.Tensor) -> torch.Tensor:
+        sums = torch.zeros_like(units).index_add_(0, owner, weights[:, None] * units[member])
+        length = sums.norm(dim=-1, keepdim=True)
+        return torch.where(length > 1e-6, sums / length.clamp_min(1e-12), units)
+
+    direction = weighted_direction(torch.ones(len(member), dtype=units.dtype))
+    if average == "median":
+        for _ in range(MEDIAN_ITERATIONS):
+            distance = (units[member] - direction[owner]).norm(dim=-1)
+            direction = weighted_direction(1.0 / distance.clamp_min(MEDIAN_FLOOR))
+    return (direction * targets.double().norm(dim=-1, keepdim=True)).to(targets.dtype)

@@ -1,0 +1,204 @@
+"""Scene loaders: nerfstudio, COLMAP (text and binary), synthetic; bad input through the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+from PIL import Image
+
+from openhype.cli import main
+from openhype.core.config import SynthConfig
+from openhype.core.data import load_scene
+from openhype.core.data.nerfstudio import _default_split
+from openhype.core.errors import InputError
+from openhype.stages.synth import generate_scene
+
+TINY = SynthConfig(seed=1, train_views=6, test_views=3, width=64, height=48, surface_points=1500)
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("data") / "scene"
+    generate_scene(out, TINY, progress=False)
+    return out
+
+
+@pytest.fixture
+def copy(source, tmp_path) -> Path:
+    target = tmp_path / "scene"
+    shutil.copytree(source, target)
+    return target
+
+
+def _edit_transforms(scene: Path, edit) -> None:
+    path = scene / "transforms.json"
+    meta = json.loads(path.read_text())
+    edit(meta)
+    path.write_text(json.dumps(meta))
+
+
+def _scene_info_fails(scene: Path, tmp_path: Path, capsys, names: str) -> str:
+    out = tmp_path / "summary.json"
+    assert main(["scene-info", str(scene), "--out", str(out)]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1 and names in message, message
+    assert not out.exists() and not list(tmp_path.glob(".summary*"))
+    return message
+
+
+def test_scene_info_succeeds_on_a_good_scene(source, tmp_path, capsys):
+    out = tmp_path / "summary.json"
+    assert main(["scene-info", str(source), "--out", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["source"] == "synthetic" and summary["frames"] == {"train": 6, "test": 3}
+    assert "legs of the red chair" in summary["parts"]
+
+
+def test_missing_image(copy, tmp_path, capsys):
+    (copy / "images" / "frame_00002.png").unlink()
+    message = _scene_info_fails(copy, tmp_path, capsys, "frame_00002.png")
+    assert "not found" in message
+
+
+def test_truncated_png(copy, tmp_path, capsys):
+    path = copy / "images" / "frame_00004.png"
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    _scene_info_fails(copy, tmp_path, capsys, "frame_00004.png")
+
+
+def test_truncated_jpeg_is_caught_when_the_scene_loads(copy, tmp_path, capsys):
+    # JPEG has no checksums to verify: only a full decode finds the missing end
+    png = copy / "images" / "frame_00003.png"
+    from PIL import Image
+
+    jpeg = copy / "images" / "frame_00003.jpg"
+    Image.open(png).convert("RGB").save(jpeg, quality=95)
+    data = jpeg.read_bytes()
+    jpeg.write_bytes(data[: len(data) // 2])
+    def to_jpeg(meta):
+        for key in ("frames", "train_filenames", "val_filenames", "test_filenames"):
+            for index, entry in enumerate(meta.get(key, [])):
+                if key == "frames" and entry["file_path"] == "images/frame_00003.png":
+                    entry["file_path"] = "images/frame_00003.jpg"
+                elif entry == "images/frame_00003.png":
+                    meta[key][index] = "images/frame_00003.jpg"
+
+    _edit_transforms(copy, to_jpeg)
+    message = _scene_info_fails(copy, tmp_path, capsys, "frame_00003.jpg")
+    assert "truncated" in message
+
+
+def test_a_split_naming_no_frame_and_a_missing_image_outside_the_splits_are_errors(copy, tmp_path, capsys):
+    _edit_transforms(copy, lambda meta: meta["train_filenames"].append("images/typo.png"))
+    assert "images/typo.png" in _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
+    _edit_transforms(copy, lambda meta: meta["train_filenames"].remove("images/typo.png")
+                     or meta["train_filenames"].remove("images/frame_00001.png"))
+    (copy / "images" / "frame_00001.png").unlink()
+    assert "no split" in _scene_info_fails(copy, tmp_path, capsys, "frame_00001.png")
+
+
+def test_transforms_without_intrinsics(copy, tmp_path, capsys):
+    _edit_transforms(copy, lambda meta: meta.pop("fl_x"))
+    message = _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
+    assert "fl_x" in message
+
+
+def test_non_rigid_pose(copy, tmp_path, capsys):
+    def stretch(meta):
+        matrix = np.asarray(meta["frames"][3]["transform_matrix"])
+        matrix[:3, 0] *= 1.5
+        meta["frames"][3]["transform_matrix"] = matrix.tolist()
+
+    _edit_transforms(copy, stretch)
+    message = _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
+    assert "frame 3" in message and "rigid" in message
+
+
+def test_empty_colmap_folder(tmp_path, capsys):
+    scene = tmp_path / "capture"
+    (scene / "sparse" / "0").mkdir(parents=True)
+    (scene / "images").mkdir()
+    message = _scene_info_fails(scene, tmp_path, capsys, str(scene / "sparse" / "0"))
+    assert "empty COLMAP folder" in message
+
+
+def test_exit_code_through_the_console_script(copy, tmp_path):
+    (copy / "images" / "frame_00001.png").unlink()
+    out = tmp_path / "summary.json"
+    result = subprocess.run([sys.executable, "-m", "openhype.cli", "scene-info", str(copy), "--out", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert "frame_00001.png" in result.stderr and "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_colmap_binary_model_matches_transforms(source, tmp_path):
+    scene = tmp_path / "binary"
+    shutil.copytree(source / "images", scene / "images")
+    (scene / "sparse" / "0").mkdir(parents=True)
+    pycolmap.Reconstruction(str(source / "sparse" / "0")).write_binary(str(scene / "sparse" / "0"))
+    assert (scene / "sparse" / "0" / "cameras.bin").is_file()
+    binary = load_scene(scene)
+    reference = load_scene(source / "transforms.json")
+    assert binary.source == "colmap" and reference.source == "nerfstudio"
+    for frame in reference.frames:
+        other = binary.frame(frame.name)
+        assert (frame.camera.camera_to_world - other.camera.camera_to_world).abs().max().item() < 1e-5
+        assert abs(frame.camera.fx - other.camera.fx) < 1e-5
+    # COLMAP has no split: the every-8th hold-out by name.
+    assert [f.name for f in binary.split("test")] == ["frame_00000", "frame_00008"]
+    assert binary.points.shape == reference.points.shape
+
+
+def test_nerfstudio_default_split_and_per_frame_intrinsics(copy):
+    def edit(meta):
+        for key in ("train_filenames", "val_filenames", "test_filenames"):
+            meta.pop(key)
+        meta["frames"][0]["fl_x"] = 60.0
+
+    _edit_transforms(copy, edit)
+    (copy / "scene.json").unlink()  # now a plain nerfstudio folder
+    scene = load_scene(copy)
+    assert scene.source == "nerfstudio" and scene.synthetic is None
+    assert [f.split for f in scene.frames] == _default_split(9)
+    assert scene.frames[0].camera.fx == 60.0 and scene.frames[1].camera.fx != 60.0
+    assert _default_split(20).count("test") == 2 and _default_split(20)[0] == "train"
+
+
+def test_opengl_poses_become_opencv(source):
+    scene = load_scene(source)
+    meta = json.loads((source / "transforms.json").read_text())
+    gl = np.asarray(meta["frames"][0]["transform_matrix"])
+    cv = scene.frames[0].camera.camera_to_world.numpy()
+    assert np.allclose(cv[:3, 0], gl[:3, 0], atol=1e-6)
+    assert np.allclose(cv[:3, 1:3], -gl[:3, 1:3], atol=1e-6)
+    # Camera z (forward) points at the furniture, which stands near the room centre.
+    centre = cv[:3, 3]
+    assert np.dot(cv[:3, 2], np.array([0.0, 0.0, 0.6]) - centre) > 0
+
+
+def test_image_size_mismatch_and_distortion(copy):
+    Image.new("RGB", (32, 24)).save(copy / "images" / "frame_00005.png")
+    with pytest.raises(InputError, match="frame_00005.png: image is 32x24"):
+        load_scene(copy)
+    scene = load_scene(copy, check_images=False)
+    with pytest.raises(InputError, match="frame_00005.png"):
+        scene.load_image(scene.frame("frame_00005"))
+    _edit_transforms(copy, lambda meta: meta.update(k1=0.1))
+    with pytest.raises(InputError, match="distortion"):
+        load_scene(copy, check_images=False)
+
+
+def test_missing_scene_path(tmp_path):
+    with pytest.raises(InputError, match="scene not found"):
+        load_scene(tmp_path / "nowhere")
+    with pytest.raises(InputError, match="no scene found"):
+        load_scene(tmp_path)

@@ -1,0 +1,263 @@
+"""`openhype view` in a real browser: Debian's chromium, headless, driven by Playwright.
+
+Each test starts the viewer on a free local port on the tiny run, opens the page, works its GUI with the
+keyboard and the mouse as a user would, and reads back both what the server holds (its GUI handles and
+the Gaussian colours it sent) and what the browser drew (screenshots).
+"""
+
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from benchmarks.probes.browser import (
+    chromium_page,
+    control,
+    set_slider,
+    settled_screenshot,
+    type_into,
+    wait_until,
+)
+from openhype.cli import main
+from openhype.core.config_loader import load_config
+from openhype.core.run_store import RunStore
+from openhype.outputs.viewer.app import TYPING_PAUSE_S, load_viewer
+from openhype.outputs.viewer.splats import coloured, scaled
+from openhype.query.gaussians import gaussian_relevancies
+from tests.conftest import smoke_overrides
+
+ROOT = Path(__file__).resolve().parents[4]
+MAP_WIDTH = 40  # the current view's map: small, so the background decoding stays short in tests
+VIEWPORT = (900, 600)  # software WebGL draws every pixel on the CPU
+
+
+@pytest.fixture(scope="module")
+def splat_run(tiny_run, tmp_path_factory) -> Path:
+    """A copy of the tiny run whose auto-encoder trained 100 epochs (3 s) and whose splat trained 10 steps, at
+    the default settings. On the shared run's 5-epoch auto-encoder every Gaussian's geodesic decodes nearly
+    alike at every step (its lifted features: colours at steps 2 and 18 differ by more than 8/255 on 0.1% of
+    the Gaussians), so the Granularity slider would have nothing to show; with 100 epochs they differ on
+    99.8% (lifted) and 99.6% (learned features)."""
+    run = tmp_path_factory.mktemp("viewer") / "run"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["train-ae", str(run), "--epochs", "100", "--force", "--quiet"]) == 0
+    assert main(["train", str(run), "--field", "splat", "--steps", "10", "--force", "--quiet",
+                 *smoke_overrides("splat")]) == 0
+    return run
+
+
+@pytest.fixture
+def viewer(splat_run):
+    lines = []
+    viewer = load_viewer(RunStore(splat_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+                         log=lines.append)
+    viewer.lines = lines
+    yield viewer
+    viewer.stop()
+
+
+def _canvas_shot(page) -> np.ndarray:
+    """(h, w, 3) int16: the drawn scene below the toast and left of the GUI panel."""
+    shot = settled_screenshot(page)
+    return shot[160:, : int(shot.shape[1] * 0.6)].astype(np.int16)
+
+
+def _sent_colours(viewer) -> np.ndarray:
+    return np.array(viewer.splats.rgbs, copy=True)
+
+
+@pytest.mark.browser
+def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
+    rgb = _sent_colours(viewer)
+    np.testing.assert_allclose(rgb / 255.0, viewer.scores.rgbs, atol=1 / 255 + 1e-6)  # no prompt yet: RGB
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        type_into(page, "Prompt", "red chair")
+        assert wait_until(lambda: viewer.prompt.value == "red chair")
+        assert viewer.wait_idle(30)
+        prompted = _sent_colours(viewer)
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["red chair"])[0].numpy()
+        np.testing.assert_allclose(prompted / 255.0, coloured(viewer.scores.rgbs, relevancy, "both"),
+                                   atol=1 / 255 + 1e-6)
+        # "both" paints the Gaussians in the upper half of the relevancy range: those changed, the rest did not
+        upper = scaled(relevancy) > 0.75
+        changed = np.abs(prompted.astype(int) - rgb).max(axis=1) > 2
+        assert upper.any() and changed[upper].mean() > 0.9 and not changed[scaled(relevancy) < 0.5].any()
+        assert "red chair" in viewer.status.content
+
+        control(page, "Aggregate").click()
+        assert wait_until(lambda: viewer.aggregate.value is False)
+        shots, colours = {}, {}
+        for step in (2, 18):
+            set_slider(page, "Granularity", step)
+            assert wait_until(lambda step=step: viewer.granularity.value == step), viewer.granularity.value
+            assert viewer.wait_idle(30)
+            colours[step] = _sent_colours(viewer)
+            shots[step] = _canvas_shot(page)
+            expected = coloured(viewer.scores.rgbs, gaussian_relevancies(viewer.engine, viewer.scores.view,
+                                                                         ["red chair"], step)[0].numpy(), "both")
+            assert np.abs(colours[step] / 255.0 - expected).max() <= 1 / 255 + 1e-6
+        assert not np.array_equal(colours[2], colours[18])
+        changed = np.abs(shots[2] - shots[18]).max(axis=2) > 8
+        assert changed.mean() > 0.02, f"only {changed.mean():.2%} of the scene's pixels changed"
+    seconds = [s for kind, s, _ in viewer.timings if kind == "colours"]
+    assert seconds and max(seconds) < 1.0, seconds
+    assert any("recoloured" in line for line in viewer.lines)
+
+
+@pytest.mark.browser
+def test_the_first_minute_camera_slider_keys_granularity_note_and_typing(viewer, splat_run):
+    start = RunStore(splat_run).scene().split("test")[0].camera.camera_to_world.double().numpy()
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        client = next(iter(viewer.server.get_clients().values()))
+        # the browser starts at test camera 0's pose, looking along its axis
+        assert wait_until(lambda: np.allclose(client.camera.position, start[:3, 3], atol=1e-3))
+        look = np.asarray(client.camera.look_at) - np.asarray(client.camera.position)
+        assert np.dot(look / np.linalg.norm(look), start[:3, 2]) > 0.999
+
+        # Granularity is grey while Aggregate is ticked, and the page says how to enable it
+        assert viewer.granularity.disabled and viewer.granularity_note.visible
+        page.get_by_text("untick", exact=False).wait_for()
+        control(page, "Aggregate").click()
+        assert wait_until(lambda: viewer.aggregate.value is False and not viewer.granularity_note.visible)
+        page.get_by_text("untick", exact=False).wait_for(state="detached")
+
+        # arrow keys on the focused slider move the slider, not the camera
+        before = np.array(client.camera.position, copy=True)
+        thumb = control(page, "Granularity", "[role=slider]")
+        thumb.focus()
+        for _ in range(2):
+            thumb.press("ArrowRight")
+        assert wait_until(lambda: viewer.granularity.value == 3), viewer.granularity.value
+        time.sleep(1.0)  # a held arrow would fly the camera every frame meanwhile
+        assert np.allclose(client.camera.position, before, atol=1e-6), (client.camera.position, before)
+
+        # a prompt typed key by key is scored once, when typing pauses
+        assert viewer.wait_idle(30)
+        done = len([1 for kind, _, _ in viewer.timings if kind == "colours"])
+        box = control(page, "Prompt")
+        box.click()
+        box.press_sequentially("legs", delay=60)
+        assert wait_until(lambda: viewer.prompt.value == "legs")
+        time.sleep(1.0)
+        assert viewer.wait_idle(30)
+        scored = [seconds for kind, seconds, _ in viewer.timings if kind == "colours"][done:]
+        assert len(scored) == 1 and "legs" in viewer.status.content, (scored, viewer.status.content)
+        # Enter scores at once, without the pause
+        box.press("End")
+        box.press_sequentially(" of the table", delay=60)
+        box.press("Enter")
+        assert wait_until(lambda: "legs of the table" in viewer.status.content, timeout=10), viewer.status.content
+        assert viewer.wait_idle(30)
+        last = [seconds for kind, seconds, _ in viewer.timings if kind == "colours"][-1]
+        assert last < TYPING_PAUSE_S, last  # from the key to the colours: it did not wait for a pause
+
+
+@pytest.mark.browser
+def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(viewer):
+    steps = load_config().query.steps
+    with chromium_page(viewer.url, *VIEWPORT) as page:
+        assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+        type_into(page, "Prompt", "table")
+        box = control(page, "Show")
+        box.click()
+        page.get_by_role("option", name="relevancy", exact=True).click()
+        assert wait_until(lambda: viewer.show.value == "relevancy")
+        assert viewer.wait_idle(30)
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["table"])[0].numpy()
+        expected = coloured(viewer.scores.rgbs, relevancy, "relevancy")
+        assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
+
+        viewport = page.viewport_size
+        page.mouse.click(viewport["width"] * 0.3, viewport["height"] * 0.55)
+        assert wait_until(lambda: viewer.last_hierarchy is not None, timeout=30)
+        hierarchy = viewer.last_hierarchy
+        assert [s.step for s in hierarchy] == list(range(1, steps + 1))
+        assert [s.radius for s in hierarchy] == sorted((s.radius for s in hierarchy), reverse=True)
+        assert "step 1 = finest" in viewer.hierarchy.content and hierarchy[0].top[0][0] in viewer.hierarchy.content
+        page.get_by_text("step 1 = finest").wait_for(timeout=30_000)  # the browser shows it too
+        assert viewer.wait_idle(60)
+        assert any(kind == "map" for kind, _, _ in viewer.timings)  # the current view's map was made
+        assert viewer.view_image.image.shape[1] == MAP_WIDTH
+
+
+@pytest.mark.browser
+def test_the_nerf_viewer_renders_the_browser_camera_on_the_server(tiny_run):
+    viewer = load_viewer(RunStore(tiny_run), load_config(), "nerf", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+                         log=lambda line: None)
+    try:
+        assert viewer.splats is None
+        with chromium_page(viewer.url, *VIEWPORT) as page:
+            type_into(page, "Prompt", "red chair")
+            assert wait_until(lambda: any(kind == "map" for kind, _, _ in viewer.timings), timeout=45)
+            assert viewer.wait_idle(45)
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+            assert shot[200:, :500].std() > 5  # the background image arrived: not a blank canvas
+    finally:
+        viewer.stop()
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_the_view_command_prints_its_url_serves_the_page_and_stops_on_ctrl_c(run_copy):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen([sys.executable, "-m", "openhype.cli", "view", str(run_copy), "--port", "0",
+                                "--field", "splat"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=env, cwd=ROOT)
+    try:
+        url, deadline = None, time.monotonic() + 50
+        printed = []
+        while url is None and time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line:
+                break
+            printed.append(line)
+            if line.startswith("view: ") and " at http://" in line:
+                url = line.split(" at ")[1].split()[0]
+        assert url, "".join(printed)
+        assert any("a prompt change costs" in line for line in printed)
+        with urllib.request.urlopen(url, timeout=10) as response:
+            assert response.status == 200 and b"<html" in response.read().lower()
+        process.send_signal(signal.SIGINT)
+        rest, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, rest
+        assert "view: stopped" in rest
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_bad_view_input_exits_2_with_one_line(tiny_run, run_copy, tmp_path, capsys):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(tiny_run), "--port", str(port)]) == 2
+        err = capsys.readouterr().err
+        assert "in use" in err and str(port) in err and len(err.strip().splitlines()) == 1
+    shutil.rmtree(run_copy / "field" / "nerf")
+    cases = [(["view", str(run_copy), "--field", "nerf", "--port", str(_free_port())], "no trained field"),
+             (["view", str(tmp_path / "missing"), "--port", str(_free_port())], "no such run directory"),
+             (["view", str(tiny_run), "--port", "70000"], "not a port number"),
+             (["view", str(tiny_run), "--map-width", "4"], "--map-width")]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err

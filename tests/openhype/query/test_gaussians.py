@@ -1,0 +1,96 @@
+"""Text queries on the Gaussians (no rendering) and the 3D metric on a synthetic scene."""
+
+import numpy as np
+import pytest
+import torch
+from plyfile import PlyData
+
+from hyperbolic import lorentz
+from openhype.cli import main
+from openhype.core.config_loader import load_config
+from openhype.core.run_store import RunStore
+from openhype.outputs.evaluation3d import evaluate_3d, gaussian_membership, ground_truth_points
+from openhype.query.engine import engine_for
+from openhype.query.gaussians import decode_gaussians, gaussian_relevancies, selected
+
+
+@pytest.fixture(scope="module")
+def trained_engine(tiny_run, tmp_path_factory):
+    """The tiny run with an auto-encoder trained long enough to decode its own latents well."""
+    import shutil
+
+    run = tmp_path_factory.mktemp("gaussians") / "run"
+    shutil.copytree(tiny_run, run)
+    assert main(["train-ae", str(run), "--epochs", "300", "--force", "--quiet"]) == 0
+    store = RunStore(run)
+    return store, engine_for(store, load_config().query)
+
+
+def test_hand_set_features_select_exactly_the_gaussians_of_the_prompt(trained_engine):
+    store, engine = trained_engine
+    model = store.autoencoder()
+    prompts = ["red chair", "floor"]
+    with torch.no_grad():
+        texts = torch.from_numpy(np.asarray(engine.encode_text(prompts))).float()
+        targets = lorentz.to_boundary(lorentz.logmap0(model.encode(texts), c=model.curvature), c=model.curvature)
+    owner = torch.tensor([0] * 30 + [1] * 50)[torch.randperm(80, generator=torch.Generator().manual_seed(0))]
+    features = targets[owner]  # every Gaussian carries one of the two prompts' latents
+    view = decode_gaussians(engine, features)
+    relevancy = gaussian_relevancies(engine, view, prompts)
+    for index in range(len(prompts)):
+        assert torch.equal(selected(relevancy[index], 0.4), owner == index)
+    every_step = engine.step_relevancies(view.decoded, prompts)[:, :, 0, :]  # (M, N, T), finest first
+    for step in (1, 7, engine.config.steps):
+        torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, step=step), every_step[..., step - 1])
+
+
+def test_query_gaussians_writes_a_3dgs_ply_with_the_relevancy(tiny_run, tmp_path, capsys):
+    out = tmp_path / "chair.ply"
+    assert main(["query", str(tiny_run), "red chair", "--field", "splat", "--gaussians", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "Gaussians" in printed and " s (decoding" in printed
+    vertex = PlyData.read(str(out))["vertex"]
+    names = [p.name for p in vertex.properties]
+    count = len(RunStore(tiny_run).load_field("splat").to_gaussians())
+    assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+    assert "opacity" in names and "f_hyp_31" in names and names[-1] == "relevancy" and len(vertex.data) == count
+    assert np.isfinite(np.asarray(vertex["relevancy"])).all()
+    kept = tmp_path / "kept.ply"
+    assert main(["query", str(tiny_run), "red chair", "--field", "splat", "--gaussians", str(kept), "--select",
+                 "--threshold", "0.5", "--step", "3"]) == 0
+    relevancy = np.asarray(vertex["relevancy"])
+    assert 0 < len(PlyData.read(str(kept))["vertex"].data) < count or relevancy.max() == relevancy.min()
+
+
+def test_bad_gaussian_queries_exit_2(tiny_run, tmp_path, capsys):
+    out = tmp_path / "x.ply"
+    assert main(["query", str(tiny_run), "chair", "--field", "nerf", "--gaussians", str(out)]) == 2
+    assert "splat" in capsys.readouterr().err
+    assert main(["query", str(tiny_run), "chair", "--field", "splat", "--gaussians", str(out), "--step", "99"]) == 2
+    assert "--step" in capsys.readouterr().err
+    assert main(["query", str(tiny_run), "chair", "--select"]) == 2
+    assert main(["query", str(tiny_run), "chair", "--gaussians", str(tmp_path / "x.txt")]) == 2
+    assert not out.exists()
+
+
+def test_the_labelled_surface_puts_each_part_anchor_on_its_part(tiny_scene):
+    from openhype.core.data import load_scene
+
+    scene = load_scene(tiny_scene)
+    surface = ground_truth_points(scene, stride=1)
+    anchors = [(part.id, part.anchor) for part in scene.synthetic.parts if part.anchor is not None]
+    means = np.array([anchor for _, anchor in anchors])
+    _, part_ids = gaussian_membership(means, surface, cut=0.2)
+    # an anchor is a point on its part's visible surface (synth's scene.json, found from the meshes); the
+    # tiny scene's 6 views at 48x36 do not see every part, so a few anchors have no surface of theirs near
+    agree = np.mean([found == part for found, (part, _) in zip(part_ids, anchors)])
+    assert agree >= 0.85
+
+
+def test_the_3d_metric_scores_every_prompt_of_the_scene(tiny_run):
+    store = RunStore(tiny_run)
+    scored = evaluate_3d(store, load_config(), "splat")
+    info = store.scene().synthetic
+    assert len(scored["prompts"]) == len(info.objects) + len(info.parts)
+    assert all(0 <= p["iou"] <= 100 for p in scored["prompts"]) and scored["gaussians_on_the_surface"] > 0
+    assert set(scored["summary"]) == {"overall", "object", "part"}

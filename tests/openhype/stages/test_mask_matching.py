@@ -1,0 +1,118 @@
+"""Masks matched across views through depth, and the consensus of their targets (`openhype.stages.mask_matching`)."""
+
+import numpy as np
+import pytest
+import torch
+
+from openhype.cli import main
+from openhype.core.run_store import RunStore
+from openhype.stages.mask_matching import ViewGeometry, consensus_targets, match_masks
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """Preprocessed (ground-truth masks) views at 96x72: the tiny run's 48x36 masks of 20-30 pixels are
+    too small to tell a group from the one part of it another view sees."""
+    root = tmp_path_factory.mktemp("matching")
+    assert main(["synth", str(root / "scene"), "--train-views", "5", "--test-views", "1", "--width", "96",
+                 "--height", "72", "--set", "synth.surface_points=1500", "--quiet"]) == 0
+    assert main(["preprocess", str(root / "scene"), str(root / "run"), "--quiet"]) == 0
+    return root / "run"
+
+
+def ground_truth_views(store: RunStore) -> tuple[list[ViewGeometry], list[tuple[str, int]]]:
+    """The train views of a synthetic run with the ray-cast depth, and each mask's (level, region id)."""
+    scene, records = store.scene(), store.mask_data(splits=("train",)).train
+    views, regions = [], []
+    for record in records:
+        frame = scene.frame(record.name)
+        depth = torch.from_numpy(scene.synthetic.load_depth(frame))
+        depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
+        views.append(ViewGeometry(frame.camera, depth, torch.from_numpy(record.masks)))
+        regions += [(level, int(region)) for level, region in zip(record.levels, record.region_ids)]
+    return views, regions
+
+
+def test_masks_of_one_region_match_across_views_and_nested_masks_do_not(small_run):
+    views, regions = ground_truth_views(RunStore(small_run))
+    edges = match_masks(views)
+    assert len(edges) > 0 and (edges[:, 0] < edges[:, 1]).all()
+    same = np.array([regions[a] == regions[b] for a, b in edges])
+    assert same.mean() >= 0.9  # a part never matches the object around it, only the same part elsewhere
+    offsets = np.cumsum([0] + [len(view.masks) for view in views])
+    view_of = np.searchsorted(offsets, edges, side="right") - 1
+    assert (view_of[:, 0] != view_of[:, 1]).all()  # never two masks of one view
+
+
+def test_a_view_that_does_not_see_a_region_matches_nothing(tiny_run):
+    views, _ = ground_truth_views(RunStore(tiny_run))
+    far = views[1]
+    behind = ViewGeometry(far.camera, torch.where(far.depth > 0, far.depth * 3.0, far.depth), far.masks)
+    edges = match_masks([views[0], behind])  # every surface of the second view lies far behind the first's
+    assert len(edges) == 0
+
+
+def test_depth_tolerance_and_overlap_are_what_decide():
+    # two views of one flat wall at z = 2 from the same pose: the same pixel is the same point
+    camera = _camera()
+    depth = torch.full((camera.height, camera.width), 2.0)
+    left = torch.zeros(camera.height, camera.width, dtype=torch.bool)
+    left[:, :10] = True
+    shifted = torch.zeros_like(left)
+    shifted[:, 4:14] = True  # 6 of its 10 columns are the first mask's
+    first = ViewGeometry(camera, depth, left[None])
+    assert len(match_masks([first, ViewGeometry(camera, depth, shifted[None])], min_overlap=0.5)) == 1
+    assert len(match_masks([first, ViewGeometry(camera, depth, shifted[None])], min_overlap=0.7)) == 0
+    nearer = ViewGeometry(camera, depth * 0.9, left[None])  # 10% off: not the same surface at 5%
+    assert len(match_masks([first, nearer], depth_tolerance=0.05)) == 0
+    assert len(match_masks([first, nearer], depth_tolerance=0.15)) == 1
+
+
+def _camera():
+    from representations.base import Camera
+
+    return Camera(20.0, 20.0, 10.0, 8.0, 20, 16, torch.eye(4))
+
+
+def test_consensus_averages_directions_keeps_norms_and_leaves_unmatched_targets():
+    targets = torch.tensor([[11.0, 0.0], [0.0, 11.0], [5.0, 0.0], [0.0, 0.0], [-3.0, 0.0]])
+    edges = np.array([[0, 1], [3, 4]])
+    result = consensus_targets(targets, edges)
+    expected = float(11.0 / np.sqrt(2.0))
+    torch.testing.assert_close(result[0], torch.tensor([expected, expected]))
+    torch.testing.assert_close(result[1], torch.tensor([expected, expected]))
+    torch.testing.assert_close(result[2], targets[2])  # no match: unchanged
+    assert torch.isfinite(result).all() and float(result[3].norm()) == 0.0  # a zero target stays zero
+    torch.testing.assert_close(result[4], targets[4])  # its only match is the zero vector
+
+
+def test_opposite_targets_that_cancel_keep_their_own_direction():
+    targets = torch.tensor([[2.0, 0.0], [-2.0, 0.0]], dtype=torch.float64)
+    result = consensus_targets(targets, np.array([[0, 1]]))
+    torch.testing.assert_close(result, targets)
+
+
+@pytest.mark.parametrize("edges", [np.zeros((0, 2), dtype=np.int64)])
+def test_no_matches_change_nothing(edges):
+    targets = torch.randn(4, 3)
+    torch.testing.assert_close(consensus_targets(targets, edges), targets)
+
+
+def test_the_median_consensus_ignores_a_minority_that_points_elsewhere():
+    generator = torch.Generator().manual_seed(0)
+    truth = torch.nn.functional.normalize(torch.randn(16, generator=generator, dtype=torch.float64), dim=0)
+    clean = torch.nn.functional.normalize(truth + 0.05 * torch.randn(12, 16, generator=generator,
+                                                                     dtype=torch.float64), dim=-1)
+    noisy = torch.nn.functional.normalize(torch.randn(5, 16, generator=generator, dtype=torch.float64), dim=-1)
+    targets = 11.0 * torch.cat([clean, noisy])
+    edges = np.array([(0, k) for k in range(1, len(targets))])  # target 0 matches every other view
+    mean, median = (consensus_targets(targets, edges, average)[0] for average in ("mean", "median"))
+    angle = lambda a: float(torch.acos((torch.nn.functional.normalize(a, dim=0) @ truth).clamp(-1, 1)))  # noqa: E731
+    assert angle(median) < 0.5 * angle(mean)
+    assert float(median.norm()) == pytest.approx(11.0)
+
+
+def test_the_median_of_identical_targets_is_that_target():
+    targets = torch.tensor([[3.0, 4.0], [3.0, 4.0], [6.0, 8.0]], dtype=torch.float64)
+    result = consensus_targets(targets, np.array([[0, 1], [1, 2]]), "median")
+    torch.testing.assert_close(result, targets)  # coincident directions: finite, unchanged

@@ -1,0 +1,104 @@
+"""compare on a tiny scene: both fields, an ablation, the 2D baseline, two seeds."""
+
+import json
+
+import pytest
+import torch
+
+from openhype.cli import main
+
+
+@pytest.mark.slow
+def test_compare_writes_one_row_per_field_and_variant(tmp_path):
+    scene, out = tmp_path / "scene", tmp_path / "out"
+    assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
+                 "--height", "30", "--set", "synth.surface_points=800"]) == 0
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,hyperbolic,clip",
+                 "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
+                 "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    names = [row["name"] for row in table["rows"]]
+    assert names == ["splat", "splat (max aggregation)", "splat (hyperbolic)", "splat (clip)", "nerf",
+                     "nerf (max aggregation)", "nerf (hyperbolic)", "nerf (clip)", "2D baseline",
+                     "2D baseline (max aggregation)"]
+    papers = {row["name"]: row["paper"] for row in table["rows"]}
+    # the default (extrapolated targets, tangent MSE) is none of the paper's rows; its aggregation is
+    assert papers["splat"] == "" and papers["splat (max aggregation)"] == "Max"
+    assert papers["nerf (hyperbolic)"] == "Hyperbolic" and papers["splat (clip)"] == "CLIP"
+    assert papers["2D baseline"].startswith("2D")
+    saved = torch.load(out / "seed-0" / "field" / "splat-clip" / "field.pt", weights_only=False)
+    assert saved["config"]["feature_dim"] == 384  # a clip field renders the encoder's width
+    assert table["seeds"] == 2 and all(len(v) == 2 for v in table["per_seed"].values())
+    splat = table["rows"][0]
+    assert 0 <= splat["part_miou"]["mean"] <= 100 and splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0
+    assert table["rows"][-2]["psnr"] is None  # the 2D baseline renders nothing
+    markdown = (out / "compare.md").read_text()
+    assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
+    # the table names the settings it was made under
+    assert table["settings"]["train.steps"] == 2 and table["settings"]["field.nerf.rays_per_batch"] == 128
+    assert "`train.steps=2`" in markdown and "`autoencoder.epochs=2`" in markdown
+    assert (out / "seed-0" / "field" / "nerf-hyperbolic" / "field.pt").exists()
+
+    # a second run with the same settings reuses every recorded unit; a lost record redoes only its unit
+    # (re-evaluating its field, which its stamp says is current)
+    fields = sorted((out / "seed-0" / "field").glob("*/field.pt")) + [out / "seed-1/field/nerf-hyperbolic/field.pt"]
+    written = {path: path.stat().st_mtime_ns for path in fields}  # the lost record's field is still current
+    (out / "seed-1" / "compare" / "nerf-hyperbolic.json").unlink()
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations", "max,hyperbolic,clip",
+                 "--seeds", "2", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2",
+                 "--set", "field.nerf.rays_per_batch=128", "--set", "field.nerf.compile=false"]) == 0
+    assert {path: path.stat().st_mtime_ns for path in fields} == written
+    again = json.loads((out / "compare.json").read_text())
+    assert [row["name"] for row in again["rows"]] == names
+    assert again["per_seed"]["splat"] == table["per_seed"]["splat"]
+    assert (out / "seed-1" / "compare" / "nerf-hyperbolic.json").exists()
+
+
+def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["compare", str(tmp_path), str(out), "--fields", "mesh"]) == 2
+    assert "mesh" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path), str(out), "--ablations", "dropout"]) == 2
+    assert not out.exists()
+
+
+def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
+    import dataclasses
+
+    from openhype.core.config import Config
+    from openhype.studies.compare import paper_row
+
+    config = Config()
+    paper_method = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic",
+                                                                         consensus="none"))
+    assert paper_row(paper_method, None) == "+ Extrap., Softmax"
+    merged = dataclasses.replace(config, train=dataclasses.replace(config.train, feature_loss="geodesic"))
+    assert paper_row(merged, None) == ""  # the paper's loss on merged targets is not the paper's method
+    assert paper_row(paper_method, None, "max") == "+ Extrap., Max"
+    assert paper_row(config, "extrapolated-geodesic") == "+ Extrap., Softmax"
+    assert paper_row(config, "hyp-tangent") == "Hyp. Tan." and paper_row(config, None) == ""
+
+
+def test_the_default_merges_the_views_features_the_ablations_their_targets_or_nothing(tmp_path):
+    scene, out = tmp_path / "scene", tmp_path / "out"
+    assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
+                 "--height", "30", "--set", "synth.surface_points=800", "--quiet"]) == 0
+    assert main(["compare", str(scene), str(out), "--fields", "splat,nerf", "--ablations",
+                 "extrapolated-tangent-mse,target-consensus",
+                 "--no-baseline", "--quiet", "--set", "train.steps=3", "--set", "train.consensus_at=0.4",
+                 "--set", "autoencoder.epochs=2", "--set", "field.nerf.rays_per_batch=128",
+                 "--set", "field.nerf.compile=false"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    assert [row["name"] for row in table["rows"]] == ["splat", "splat (extrapolated-tangent-mse)",
+                                                      "splat (target-consensus)", "nerf",
+                                                      "nerf (extrapolated-tangent-mse)", "nerf (target-consensus)"]
+    assert all(0 <= row["overall_miou"]["mean"] <= 100 for row in table["rows"])
+    for kind in ("splat", "nerf"):
+        fields = out / "seed-0" / "field"
+        merged = json.loads((fields / kind / "train.json").read_text())
+        assert merged["consensus"] == "matched" and merged["consensus_found"]["step"] == 1
+        assert merged["consensus_space"] == "features"
+        targets = json.loads((fields / f"{kind}-target-consensus" / "train.json").read_text())
+        assert targets["consensus_space"] == "targets" and targets["consensus_found"]["step"] == 1
+        per_view = json.loads((fields / f"{kind}-extrapolated-tangent-mse" / "train.json").read_text())
+        assert per_view["consensus"] == "none" and per_view["consensus_found"] is None
