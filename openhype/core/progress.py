@@ -2,7 +2,8 @@
 
 Convention: on a terminal the bar redraws up to ten times a second; when stderr is a file or a pipe (a
 log, CI) it writes one line every `LOG_INTERVAL_S` seconds at most, plus the last, so a log of a whole
-demo stays a few kilobytes. `enabled` False (the verbs' --quiet) draws nothing.
+demo stays a few kilobytes (callers set their postfix with `refresh=False`, which waits for the next
+redraw instead of forcing one). `enabled` False (the verbs' --quiet) draws nothing.
 """
 
 from __future__ import annotations

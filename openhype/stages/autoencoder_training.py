@@ -135,7 +135,7 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
         if epoch_loss < best_loss:
             best_loss, best_epoch = epoch_loss, epoch
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        bar.set_postfix(loss=f"{epoch_loss:.3f}", best=f"{best_loss:.3f}")
+        bar.set_postfix(loss=f"{epoch_loss:.3f}", best=f"{best_loss:.3f}", refresh=False)
     seconds_per_epoch = (time.perf_counter() - started) / max(1, config.epochs)
     if best_state is not None:
         model.load_state_dict(best_state)

@@ -185,7 +185,7 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
                 relative = f"{split}/{index:05d}.npz"
                 save_image_masks(folder / relative, record)
                 manifest["splits"][split].append({"name": record.name, "file": relative, "num_masks": len(record)})
-                bar.set_postfix(masks=len(record))
+                bar.set_postfix(masks=len(record), refresh=False)
                 bar.update()
         atomic.write_json(folder / MANIFEST, manifest)
         store.write_preprocess_stamp(folder, key, manifest)

@@ -159,7 +159,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             postfix = {"rgb": f"{history['rgb_loss'][-1]:.4f}"}
             if history["feature_loss"]:
                 postfix["feature"] = f"{history['feature_loss'][-1]:.3f}"
-            bar.set_postfix(postfix)
+            bar.set_postfix(postfix, refresh=False)
         done = step + 1
         if save_checkpoint is not None and (done % checkpoint_every == 0 or done == steps):
             checkpoint = {"step": done, "field": field.state_dict(), "optimizer": optimizer.state_dict(),

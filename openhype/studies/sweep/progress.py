@@ -74,7 +74,7 @@ class SweepProgress:
             estimate = "time left not known yet" if left is None else f"about {duration(left)} left"
         how = "recorded" if result.reused else f"{result.seconds:.1f} s"
         self.bar.update()
-        self.bar.set_postfix_str(estimate)
+        self.bar.set_postfix_str(estimate, refresh=False)
         self.write(f"sweep: {self.done}/{self.total} units done, {running} running, "
                    f"{self.total - self.done - running} queued, {estimate} ({task.what}: {how})")
 

@@ -12,8 +12,9 @@ def _drawn(monkeypatch, terminal: bool) -> str:
     monkeypatch.setattr(progress, "on_terminal", lambda: terminal)
     clock = iter(range(0, 10_000, 1))  # each update 0.25 s after the last: 500 updates over 125 s
     monkeypatch.setattr("tqdm.std.time", lambda: next(clock) * 0.25)
-    for _ in progress.progress_bar(range(500), desc="work", unit="step"):
-        pass
+    bar = progress.progress_bar(range(500), desc="work", unit="step")
+    for step in bar:
+        bar.set_postfix(loss=f"{step:.3f}", refresh=False)  # as the training loops set theirs
     return stream.getvalue()
 
 
