@@ -32,11 +32,11 @@ from typing import Any
 
 import numpy as np
 
+from openhype.core.data.scene import SPLITS
 from openhype.core.errors import InputError
 from openhype.core.mask_tree import MaskTree, smallest_covering_mask
 
 FORMAT_VERSION = 1
-SPLITS = ("train", "test")
 MANIFEST = "manifest.json"
 
 

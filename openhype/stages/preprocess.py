@@ -20,8 +20,9 @@ import numpy as np
 
 from openhype.core import atomic
 from openhype.core.config import PreprocessConfig
+from openhype.core.data.scene import SPLITS
 from openhype.core.errors import InputError
-from openhype.core.mask_data import FORMAT_VERSION, MANIFEST, SPLITS, ImageMasks, read_manifest, save_image_masks
+from openhype.core.mask_data import FORMAT_VERSION, MANIFEST, ImageMasks, read_manifest, save_image_masks
 from openhype.core.mask_tree import Hierarchy, build_hierarchy
 from openhype.core.run_store import RunStore
 from openhype.stages.encoders import CropEncoder, encoder_from_config, normalise_rows

@@ -20,13 +20,14 @@ def run(args: argparse.Namespace) -> None:
 
     from openhype.core import atomic
     from openhype.core.data import load_scene
+    from openhype.core.data.scene import SPLITS
 
     scene = load_scene(Path(args.scene))
     init = scene.scene_init()
     first = scene.frames[0].camera
     summary = {
         "root": str(scene.root), "source": scene.source,
-        "frames": {split: len(scene.split(split)) for split in ("train", "test")},
+        "frames": {split: len(scene.split(split)) for split in SPLITS},
         "first_camera": {"fx": first.fx, "fy": first.fy, "cx": first.cx, "cy": first.cy,
                          "width": first.width, "height": first.height},
         "points": 0 if scene.points is None else int(len(scene.points)),
