@@ -7,6 +7,7 @@ ground-truth masks (the smallest covering each pixel) with their region's target
 run's protocol; regions no train view shows keep the test mask's own target. The 3D ceiling gives every
 labelled surface point of the 3D metric (`openhype.outputs.evaluation3d.ground_truth_points`) its part's target (its
 object's where it has no part, the room's elsewhere) and scores those points as the metric scores Gaussians.
+The walk ceiling is the walk fidelity (`openhype.outputs.walk_fidelity`) of the rendered ceiling's pixels.
 Needs a synthetic scene with ground-truth masks (`preprocess.masks=gt`, the default).
 
 Usage: python benchmarks/bench_ceiling.py SCENE_OR_RUN [--out RUN]
@@ -31,6 +32,7 @@ from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation import ViewMaps, evaluate_views
 from openhype.outputs.evaluation3d import CUT_SHARE, ground_truth_points, scene_prompts, score_gaussians
+from openhype.outputs.walk_fidelity import walk_fidelity, walks_line
 from openhype.query.engine import engine_for
 from openhype.query.gaussians import decode_gaussians, gaussian_relevancies
 from openhype.studies.compare import prepare_run
@@ -54,23 +56,41 @@ def region_targets(store: RunStore) -> dict[tuple[str, int], torch.Tensor]:
     return dict(zip(order, targets))
 
 
-def rendered_ceiling(store: RunStore, config: Config, targets: dict) -> dict:
+def ceiling_maps(store: RunStore, targets: dict):
+    """frame -> (H, W, D) the perfect field's tangent map: each test pixel its smallest ground-truth mask's
+    region target."""
     records = {record.name: record for record in store.mask_data(splits=("test",)).test}
     model = store.autoencoder()
 
-    def source(frame) -> ViewMaps:
+    def tangent_map(frame) -> torch.Tensor:
         record = records[frame.name]
         height, width = record.mask_shape[1:]
         _, _, own = encode_masks(model, torch.from_numpy(record.features).float())
         table = torch.stack([targets.get((str(level), int(region)), own[k])
                              for k, (level, region) in enumerate(zip(record.levels, record.region_ids))])
         smallest = torch.from_numpy(record.smallest_covering())
-        tangent_map = torch.zeros(height, width, table.shape[1])
-        tangent_map[smallest >= 0] = table[smallest[smallest >= 0]]
-        return ViewMaps(tangent_map, None, 0.0)
+        filled = torch.zeros(height, width, table.shape[1])
+        filled[smallest >= 0] = table[smallest[smallest >= 0]]
+        return filled
 
-    return evaluate_views(store, config, "ceiling", source, (config.query.aggregation,), made_from={},
-                          extra={}, progress=True)[config.query.aggregation]
+    return tangent_map
+
+
+def rendered_ceiling(store: RunStore, config: Config, targets: dict) -> dict:
+    tangent_map = ceiling_maps(store, targets)
+    return evaluate_views(store, config, "ceiling", lambda frame: ViewMaps(tangent_map(frame), None, 0.0),
+                          (config.query.aggregation,), made_from={}, extra={}, progress=True)[config.query.aggregation]
+
+
+def walk_ceiling(store: RunStore, config: Config, targets: dict) -> dict:
+    """The walk fidelity of the perfect field's pixels (`openhype.outputs.walk_fidelity`)."""
+    tangent_map = ceiling_maps(store, targets)
+
+    def tangents_of(frame, pixels: torch.Tensor) -> torch.Tensor:
+        filled = tangent_map(frame)
+        return filled.reshape(-1, filled.shape[-1])[pixels]
+
+    return walk_fidelity(store.scene(), engine_for(store, config.query), tangents_of)
 
 
 def three_d_ceiling(store: RunStore, config: Config, targets: dict) -> dict:
@@ -114,6 +134,7 @@ def main() -> None:
     targets = region_targets(store)
     rendered = rendered_ceiling(store, config, targets)
     three_d = three_d_ceiling(store, config, targets)
+    walks = walk_ceiling(store, config, targets)
     summary, summary_3d = rendered["summary"], three_d["summary"]
     print(f"{store.root}: the ceiling under the protocol ({len(targets)} regions' mean-feature targets; "
           f"encoder {rendered['encoder']}; {time.perf_counter() - started:.0f} s)")
@@ -122,6 +143,7 @@ def main() -> None:
           f"{summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}, overall {summary['overall']['miou']:.1f}")
     print(f"  3D (the {three_d['points']} labelled surface points, each its region's target): object mIoU "
           f"{summary_3d['object']['miou']:.1f}, part mIoU {summary_3d['part']['miou']:.1f}")
+    print(f"  {walks_line(walks)}")
 
 
 if __name__ == "__main__":

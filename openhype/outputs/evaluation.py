@@ -30,6 +30,7 @@ from openhype.core.mask_data import ImageMasks
 from openhype.core.progress import progress_bar
 from openhype.core.run_store import BASELINE_2D, RunStore
 from openhype.outputs.protocol import Protocol, score_map, score_steps, summarise
+from openhype.outputs.walk_fidelity import walk_fidelity
 from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 from openhype.query.engine import DecodedView, QueryEngine, aggregate, engine_for, renders_language
 from openhype.stages.image_metrics import psnr
@@ -273,9 +274,29 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
                       "geodesic traversal of each Gaussian, relevancy composited" if source is not None else
                       "geodesic traversal of each pixel"}
     aggregations = tuple(aggregations or (config.query.aggregation,))
-    return evaluate_views(store, config, name, source or rendered_views(field, language), aggregations,
-                          train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
-                          progress=progress, views=views, engine=engine, one_off_timings=one_off)
+    results = evaluate_views(store, config, name, source or rendered_views(field, language), aggregations,
+                             train_s=train_info.get("train_s"), made_from={"field": stamp.digest}, extra=extra,
+                             progress=progress, views=views, engine=engine, one_off_timings=one_off)
+    if views is None and not language:  # the scene's own hierarchy: how the rendered pixels' walks follow it
+
+        @torch.no_grad()
+        def rendered(frame: Frame, pixels: torch.Tensor) -> torch.Tensor:
+            return field.render(frame.camera, pixels=pixels.to(engine.device)).feature
+
+        _add_walks(results, store.scene(), engine, rendered)
+    return results
+
+
+def _add_walks(results: dict[str, dict[str, Any]], scene: Scene, engine: QueryEngine,
+               tangents_of: Callable[[Frame, torch.Tensor], torch.Tensor]) -> None:
+    """Add the walk fidelity (`walk_fidelity`) to every aggregation's results, with its seconds."""
+    started = time.perf_counter()
+    walks = walk_fidelity(scene, engine, tangents_of)
+    if walks is None:
+        return
+    walks["seconds"] = time.perf_counter() - started
+    for mapping in results.values():
+        mapping["walks"] = walks
 
 
 def field_megabytes(field: SceneField) -> float:
@@ -316,6 +337,15 @@ def evaluate_baseline_2d(store: RunStore, config: Config, aggregations: tuple[st
         tangent_map = baseline_2d_tangent_map(store, records[frame.name])
         return ViewMaps(tangent_map, None, time.perf_counter() - started)
 
-    return evaluate_views(store, config, BASELINE_2D, source, tuple(aggregations or (config.query.aggregation,)),
-                          made_from={"preprocess": store.preprocess_stamp().digest}, extra={"field_megabytes": None},
-                          progress=progress, views=views)
+    results = evaluate_views(store, config, BASELINE_2D, source, tuple(aggregations or (config.query.aggregation,)),
+                             made_from={"preprocess": store.preprocess_stamp().digest},
+                             extra={"field_megabytes": None}, progress=progress, views=views)
+    if views is None:
+        engine = engine_for(store, config.query)
+
+        def masks_of(frame: Frame, pixels: torch.Tensor) -> torch.Tensor:
+            tangent_map = baseline_2d_tangent_map(store, records[frame.name])
+            return tangent_map.reshape(-1, tangent_map.shape[-1])[pixels]
+
+        _add_walks(results, store.scene(), engine, masks_of)
+    return results

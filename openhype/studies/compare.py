@@ -78,7 +78,9 @@ METRICS = ("object_miou", "object_acc", "part_miou", "part_acc", "overall_miou",
 # those of opacity > 0.1 (`openhype.outputs.evaluation3d`), and the seconds of the lift
 METRICS_3D = ("object_miou_3d", "part_miou_3d", "object_miou_3d_opaque", "part_miou_3d_opaque",
               "object_miou_3d_learned", "part_miou_3d_learned", "lift_s")
-ALL_METRICS = METRICS + METRICS_3D
+# the walk fidelity of the test views' labelled pixels (`openhype.outputs.walk_fidelity`), percent
+METRICS_WALKS = ("walk_steps_on_branch", "walk_clean", "walk_finest_is_part", "walk_coarsest_is_object")
+ALL_METRICS = METRICS + METRICS_3D + METRICS_WALKS
 
 
 def metrics_3d(store: RunStore, config: Config, name: str) -> dict[str, float | None]:
@@ -105,6 +107,8 @@ def row_metrics(results: dict[str, Any]) -> dict[str, float | None]:
         "psnr": results.get("psnr"), "train_s": results["timings"].get("train_s"),
         "query_ms_per_view": results["timings"].get("query_ms_per_view"),
         "field_megabytes": results.get("field_megabytes"),
+        **{f"walk_{key}": (results.get("walks") or {}).get(key)
+           for key in ("steps_on_branch", "clean", "finest_is_part", "coarsest_is_object")},
     }
 
 
@@ -308,24 +312,29 @@ def _settings_line(settings: dict[str, Any]) -> str:
     return "Settings other than the defaults: " + ", ".join(f"`{key}={value}`" for key, value in settings.items()) + "."
 
 
-HEADERS_3D = {"object_miou_3d": "3D object mIoU", "part_miou_3d": "3D part mIoU",
+EXTRA_HEADERS = {"object_miou_3d": "3D object mIoU", "part_miou_3d": "3D part mIoU",
               "object_miou_3d_opaque": "3D object, opacity > 0.1", "part_miou_3d_opaque": "3D part, opacity > 0.1",
               "object_miou_3d_learned": "3D object, learned features",
               "part_miou_3d_learned": "3D part, learned features",
-              "lift_s": "lift (s)"}
+              "lift_s": "lift (s)",
+              "walk_steps_on_branch": "walk steps on branch", "walk_clean": "clean walks",
+              "walk_finest_is_part": "walk: finest = part", "walk_coarsest_is_object": "walk: coarsest = object"}
 
 
 def compare_markdown(table: dict[str, Any]) -> str:
     """The comparison table as Markdown (mean ± std over seeds where there are several)."""
     headers = ["row", "paper's row", "object mIoU", "object acc", "part mIoU", "part acc", "overall mIoU",
                "overall acc", "test PSNR (dB)", "train (s)", "query (ms/view)", "field (MB)"]
-    shown = [metric for metric in METRICS_3D if any(row.get(metric) for row in table["rows"])]
-    headers += [HEADERS_3D[metric] for metric in shown]
+    shown = [metric for metric in METRICS_3D + METRICS_WALKS if any(row.get(metric) for row in table["rows"])]
+    headers += [EXTRA_HEADERS[metric] for metric in shown]
     lines = [f"# Comparison on `{table['scene']}`", "",
              f"Encoder: {table['encoder']}. Seeds of the encoder noise: {table['seeds']}. IoU and accuracy in "
              "percent; 'field (MB)' is the size of the trained field's parameters and buffers. The 3D columns "
              "(fields with Gaussians, synthetic scenes) score the Gaussians' lifted features (every Gaussian, and "
-             "those of opacity > 0.1) and their learned ones (`openhype.outputs.evaluation3d`).", "",
+             "those of opacity > 0.1) and their learned ones (`openhype.outputs.evaluation3d`). The walk columns "
+             "(synthetic scenes) are the share of the labelled test pixels' geodesic steps that name the pixel's "
+             "part or object, of clean part -> object walks, of walks whose finest step names the part and whose "
+             "coarsest names the object (`openhype.outputs.walk_fidelity`).", "",
              _settings_line(table.get("settings") or {}), "",
              "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for row in table["rows"]:

@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> None:
     store, config = open_run(args, flags)  # these flags choose how to score; they change no setting of the run
     kind = BASELINE_2D if args.field == BASELINE_2D else chosen_kind(args, config)
     from openhype.outputs.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
+    from openhype.outputs.walk_fidelity import walks_line
 
     views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
     suite = None
@@ -81,6 +82,8 @@ def run(args: argparse.Namespace) -> None:
     print(f"eval: {kind}, {summary['overall']['count']} prompts; "
           f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "
           f"part mIoU {summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}; {psnr}wrote {path}")
+    if results.get("walks"):
+        print(f"eval: {walks_line(results['walks'])}")
     if args.three_d:
         three_d, opaque = results["3d"]["summary"], results["3d"]["opaque"]
         print(f"eval: 3D ({results['3d']['features']} features of the Gaussians): object mIoU "

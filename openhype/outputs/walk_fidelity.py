@@ -1,0 +1,121 @@
+"""Walk fidelity: how often a point's geodesic walk names its own branch of the scene's hierarchy.
+
+Convention: the points are labelled pixels of a synthetic scene's test views: up to `PER_REGION` pixels
+drawn (seeded by `SEED` and the view) from each part region, and from each object's pixels outside its
+parts. A point's branch is its part (if it lies on one) and its object. Each walk is the one `query
+--pixel` prints (`walks.walk`'s sampling and per-step relevancy), scored against the scene's labels
+(`walks.scene_phrases`); step 1 is the finest (at the boundary), step T the coarsest (next to the origin).
+Per point, from the best label of every step:
+- `steps_on_branch`: the share of its steps whose best label is its part or its object;
+- `clean`: every step is on the branch and, fine to coarse, the walk never goes back from the object to
+  the part (part* object*: never down, never sideways);
+- `finest_is_part` (points on a part): step 1 names the part;
+- `coarsest_is_object`: step T names the object.
+Shares are percent over the points (steps_on_branch: over all their steps). Pixels on no object (the
+room) have no hierarchy: they are counted (`background`) and not scored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from openhype.outputs.walks import scene_phrases
+
+if TYPE_CHECKING:
+    from openhype.core.data import Frame, Scene
+    from openhype.query.engine import QueryEngine
+
+PER_REGION = 8  # pixels drawn per labelled region and view: ~200 points a view, a fraction of a second
+SEED = 0
+
+# (pixel indices (N,) long of a frame, row * width + column) -> the points' tangent features (N, D)
+TangentsOf = Callable[["Frame", torch.Tensor], torch.Tensor]
+
+
+def sample_points(object_ids: np.ndarray, part_ids: np.ndarray, per_region: int, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(pixel indices (N,), object ids (N,), part ids (N,), 0 where none; background pixel count) of up to
+    `per_region` pixels of every part region and of every object's pixels outside its parts, regions in id
+    order. `object_ids`, `part_ids`: (H, W) int, 0 = none."""
+    objects, parts = object_ids.reshape(-1), part_ids.reshape(-1)
+    chosen = []
+    for part in np.unique(parts[parts > 0]):
+        chosen.append(rng.permutation(np.flatnonzero(parts == part))[:per_region])
+    for entry in np.unique(objects[objects > 0]):
+        chosen.append(rng.permutation(np.flatnonzero((objects == entry) & (parts == 0)))[:per_region])
+    index = np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
+    return index.astype(np.int64), objects[index], parts[index], int((objects == 0).sum())
+
+
+def summarise_walks(best: np.ndarray, part: np.ndarray, whole: np.ndarray) -> dict[str, Any]:
+    """The shares of the module docstring from `best` (N, T) label index of every step (fine -> coarse),
+    `part` (N,) the label index of each point's part (-1: on no part) and `whole` (N,) of its object."""
+    points = len(best)
+    if points == 0:
+        return {"points": 0, "steps_on_branch": None, "clean": None, "finest_is_part": None,
+                "coarsest_is_object": None}
+    on_part = best == part[:, None]
+    on_object = best == whole[:, None]
+    on_branch = on_part | on_object
+    # clean: on the branch everywhere, and no part step after an object step
+    after_object = np.maximum.accumulate(on_object, axis=1)
+    clean = on_branch.all(axis=1) & ~(on_part & after_object & ~on_object).any(axis=1)
+    has_part = part >= 0
+    return {"points": points,
+            "steps_on_branch": 100.0 * float(on_branch.mean()),
+            "clean": 100.0 * float(clean.mean()),
+            "finest_is_part": 100.0 * float(on_part[has_part, 0].mean()) if has_part.any() else None,
+            "coarsest_is_object": 100.0 * float(on_object[:, -1].mean())}
+
+
+@torch.no_grad()
+def best_labels(engine: QueryEngine, tangents: torch.Tensor, phrases: list[str]) -> np.ndarray:
+    """(N, D) tangent features -> (N, T) index into `phrases` of the best phrase at every step, fine ->
+    coarse, with the per-step relevancy `walks.walk` uses."""
+    decoded = engine.decode_view(tangents.detach().float().to(engine.device)[:, None, :])
+    negatives = "stepwise" if engine.config.negatives == "aggregated" else None
+    relevancy = engine.step_relevancies(decoded, phrases, negatives)[:, :, 0, :]  # (M, N, T)
+    return relevancy.argmax(dim=0).cpu().numpy()
+
+
+def walk_fidelity(scene: Scene, engine: QueryEngine, tangents_of: TangentsOf, per_region: int = PER_REGION
+                  ) -> dict[str, Any] | None:
+    """The walk fidelity (module docstring) over the scene's test views, from the features `tangents_of`
+    gives at the sampled pixels; None for a scene without synthetic labels."""
+    if scene.synthetic is None:
+        return None
+    info = scene.synthetic
+    phrases = scene_phrases(scene)
+    index_of = {phrase: i for i, phrase in enumerate(phrases)}
+    best, part_labels, object_labels, background = [], [], [], 0
+    for view, frame in enumerate(scene.split("test")):
+        object_ids, part_ids = info.load_ids(frame)
+        pixels, objects, parts, room = sample_points(object_ids, part_ids, per_region,
+                                                     np.random.default_rng([SEED, view]))
+        background += room
+        if len(pixels) == 0:
+            continue
+        best.append(best_labels(engine, tangents_of(frame, torch.from_numpy(pixels)), phrases))
+        part_labels += [index_of[info.part(int(p)).label] if p else -1 for p in parts]
+        object_labels += [index_of[info.object(int(o)).label] for o in objects]
+    steps = engine.config.steps
+    summary = summarise_walks(np.concatenate(best) if best else np.zeros((0, steps), dtype=np.int64),
+                              np.asarray(part_labels, dtype=np.int64), np.asarray(object_labels, dtype=np.int64))
+    return {**summary, "background": background, "per_region": per_region, "steps": steps,
+            "phrases": len(phrases)}
+
+
+def _percent(value: float | None) -> str:
+    return "–" if value is None else f"{value:.1f}%"
+
+
+def walks_line(walks: dict[str, Any]) -> str:
+    """One line of a walk fidelity for the console."""
+    return (f"walks of {walks['points']} labelled pixels: {_percent(walks['steps_on_branch'])} of the steps on the "
+            f"pixel's branch, {_percent(walks['clean'])} clean (part -> object only); step 1 names the part "
+            f"{_percent(walks['finest_is_part'])}, step {walks['steps']} the object "
+            f"{_percent(walks['coarsest_is_object'])} ({walks['background']} room pixels have no hierarchy)")

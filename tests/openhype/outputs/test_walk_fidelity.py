@@ -1,0 +1,77 @@
+"""Walk fidelity: the shares of a hand-made set of walks, the sampling of labelled pixels, and `eval` on the
+tiny run (field and 2D baseline), whose walks are the ones `query --pixel` prints."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from openhype.cli import main
+from openhype.core.config_loader import load_config
+from openhype.core.run_store import RunStore
+from openhype.outputs.walk_fidelity import best_labels, sample_points, summarise_walks
+from openhype.outputs.walks import scene_phrases, walk
+from openhype.query.engine import engine_for
+
+PART, OBJECT, OTHER, OTHER_PART = 0, 1, 2, 3
+
+
+def test_the_shares_of_hand_made_walks():
+    best = np.array([
+        [PART, PART, OBJECT, OBJECT],   # clean: part then object
+        [PART, OBJECT, PART, OBJECT],   # on the branch, but back down to the part: not clean
+        [OTHER, PART, OBJECT, OTHER],   # two steps off the branch, finest and coarsest wrong
+        [OBJECT, OBJECT, OBJECT, OBJECT],  # a point on no part: clean when all object
+    ])
+    part = np.array([PART, PART, PART, -1])
+    whole = np.array([OBJECT] * 4)
+    shares = summarise_walks(best, part, whole)
+    assert shares["points"] == 4
+    assert shares["steps_on_branch"] == 100 * 14 / 16
+    assert shares["clean"] == 50.0
+    assert shares["finest_is_part"] == pytest.approx(100 * 2 / 3)  # over the three points on a part
+    assert shares["coarsest_is_object"] == 75.0
+    assert summarise_walks(np.zeros((0, 4), int), np.zeros(0, int), np.zeros(0, int))["clean"] is None
+    sideways = summarise_walks(np.array([[OTHER_PART, OBJECT]]), np.array([PART]), np.array([OBJECT]))
+    assert sideways["clean"] == 0.0 and sideways["finest_is_part"] == 0.0
+
+
+def test_the_sampling_takes_each_region_and_counts_the_room():
+    objects = np.zeros((6, 6), int)
+    parts = np.zeros((6, 6), int)
+    objects[:3, :] = 1  # object 1: its part 11 on row 0, the rest of it outside any part
+    parts[0, :] = 11
+    objects[3:, :2] = 2  # object 2 has no parts
+    pixels, object_ids, part_ids, room = sample_points(objects, parts, 4, np.random.default_rng(0))
+    assert room == int((objects == 0).sum())
+    assert sorted(part_ids.tolist()) == [0] * 8 + [11] * 4
+    assert (object_ids[part_ids == 11] == 1).all() and set(object_ids[part_ids == 0]) == {1, 2}
+    assert (objects.reshape(-1)[pixels] == object_ids).all() and (parts.reshape(-1)[pixels] == part_ids).all()
+    assert len(set(pixels.tolist())) == len(pixels)
+
+
+def test_eval_writes_the_walks_of_the_field_and_of_the_2d_baseline(run_copy, capsys):
+    for field in ("splat", "2d-baseline"):
+        assert main(["eval", str(run_copy), "--field", field, "--quiet"]) == 0
+        out = capsys.readouterr().out
+        results = json.loads((run_copy / "eval" / field / "results.json").read_text())
+        walks = results["walks"]
+        assert walks["points"] > 0 and walks["background"] > 0 and walks["steps"] == 20
+        for key in ("steps_on_branch", "clean", "finest_is_part", "coarsest_is_object"):
+            assert 0.0 <= walks[key] <= 100.0, (field, key, walks[key])
+        assert "walks of" in out and "clean" in out
+
+
+def test_a_sampled_pixel_walks_as_query_pixel_prints_it(tiny_run):
+    store = RunStore(tiny_run)
+    engine = engine_for(store, load_config().query)
+    field = store.load_field("splat")
+    frame = store.scene().split("test")[0]
+    phrases = scene_phrases(store.scene())
+    pixels = torch.tensor([5, 300, 900])
+    with torch.no_grad():
+        tangents = field.render(frame.camera, pixels=pixels).feature
+    best = best_labels(engine, tangents, phrases)
+    for row, tangent in zip(best, tangents):
+        assert [phrases[i] for i in row] == [step.top[0][0] for step in walk(engine, tangent, phrases)]
