@@ -25,6 +25,7 @@ VERBS: dict[str, str] = {
     "eval": "openhype.verbs.eval",
     "query": "openhype.verbs.query",
     "render": "openhype.verbs.render",
+    "segment": "openhype.verbs.segment",
     "export": "openhype.verbs.export",
     "view": "openhype.verbs.view",
     "compare": "openhype.verbs.compare",

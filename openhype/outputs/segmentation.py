@@ -1,0 +1,163 @@
+"""`openhype segment`: a run's Gaussians segmented into a labelled part -> object tree, written to a folder.
+
+Convention: OUT (default RUN/segments) receives `tree.json` ({"nodes": [{"id", "parent", "level" (0 =
+coarsest), "segment", "gaussians" (indices in the order of `openhype export`'s PLY), "labels": [[phrase,
+score], ...]}], with the cuts, the counts, and on synthetic scenes the metric of the tree and of the
+geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
+`segment_0`, `segment_1`; -1 where a Gaussian is in no segment) and `segments.png` (a test view's render
+beside its segments at each level, and the tree). The segmentation and the metric are
+`openhype.outputs.segments`'; each file is written atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from openhype.core import atomic
+from openhype.core.config import Config
+from openhype.core.errors import InputError
+from openhype.core.run_store import RunStore
+from openhype.outputs.evaluation3d import CUT_SHARE, OPAQUE, gaussian_membership, ground_truth_points
+from openhype.outputs.export import feature_comments, write_exported_ply
+from openhype.outputs.segments import (
+    SegmentLevels,
+    label_nodes,
+    level_cuts,
+    segment_by_features,
+    segment_by_geometry,
+    segment_metric,
+    tree_nodes,
+)
+from openhype.outputs.walks import scene_phrases
+from openhype.query.composited import cached_gaussian_view
+from openhype.query.engine import engine_for, renders_language
+from openhype.query.gaussians import gaussian_relevancies
+from openhype.stages.lifting import gaussian_features
+from representations.base import has_gaussians
+from representations.sh import SH_C0
+
+
+def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], out: Path) -> dict[str, Any]:
+    """Segment field `kind`'s Gaussians, label the segments with `phrases` (after the scene's own labels),
+    write OUT's three files; returns tree.json's content."""
+    from representations.splat.ply import splat_table
+
+    started = time.perf_counter()
+    atomic.check_writable(out)
+    engine = engine_for(store, config.query)
+    field = store.load_field(kind, engine.device)
+    if not has_gaussians(field):
+        raise InputError(f"--field {kind}: the {kind} field has no Gaussians to segment")
+    if renders_language(store, kind):
+        raise InputError(f"--field {kind}: the field renders encoder features (train.target=clip), not latents")
+    features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
+    gaussians = field.to_gaussians(features)
+    latents, mask_data = store.latents(), store.mask_data(splits=("train",))
+    cuts = level_cuts(latents.targets, [list(record.tree.parents) for record in mask_data.train],
+                      latents.offsets)
+    levels = segment_by_features(features, torch.sigmoid(gaussians.opacity_logits), cuts, OPAQUE)
+    nodes = tree_nodes(levels)
+    scene = store.scene()
+    phrases = scene_phrases(scene, phrases)
+    if phrases:
+        view = cached_gaussian_view(store, kind, field, engine)
+        label_nodes(nodes, gaussian_relevancies(engine, view, phrases).cpu(), phrases)
+    else:
+        for node in nodes:
+            node["labels"] = []
+    tree: dict[str, Any] = {
+        "nodes": nodes, "field": kind, "features": config.query.gaussian_features, "gaussians": len(gaussians),
+        "counted": int(levels.counted.sum()), "counted_rule": f"a feature and opacity > {OPAQUE}",
+        "cuts": {"level_0": cuts[0], "level_1": cuts[1],
+                 "rule": "cosine distance: median between sibling train masks' targets (level 0), between a "
+                         "mask's target and its parent's (level 1)"},
+        "segments": [int(s.max(initial=-1)) + 1 for s in levels.segments], "phrases": phrases}
+    if scene.synthetic is not None:
+        tree.update(_metrics(scene, gaussians, levels))
+    tree["seconds"] = time.perf_counter() - started
+    table = _ply_table(splat_table(gaussians), levels)
+    comments = {**feature_comments(store, kind, kind), "format": "3dgs",
+                "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}
+    write_exported_ply(out / "segments.ply", table, comments)
+    atomic.write_json(out / "tree.json", tree)
+    _write_picture(out / "segments.png", field, scene, levels, nodes)
+    return tree
+
+
+def _metrics(scene, gaussians, levels: SegmentLevels) -> dict[str, Any]:
+    surface = ground_truth_points(scene)
+    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface,
+                                               CUT_SHARE * scene.scene_init().scene_scale)
+    object_of_part = {part.id: part.object_id for part in scene.synthetic.parts}
+    colours = np.clip(gaussians.sh0.reshape(len(gaussians), 3).double().numpy() * SH_C0 + 0.5, 0, 1)
+    baseline = segment_by_geometry(gaussians.means.double().numpy(), colours, levels.counted,
+                                   [int(s.max(initial=-1)) + 1 for s in levels.segments])
+    return {"metric": segment_metric(levels, object_ids, part_ids, object_of_part),
+            "geometry_baseline": segment_metric(baseline, object_ids, part_ids, object_of_part)}
+
+
+def _ply_table(base: np.ndarray, levels: SegmentLevels) -> np.ndarray:
+    names = [f"segment_{level}" for level in range(len(levels.segments))]
+    table = np.empty(len(base), dtype=base.dtype.descr + [(name, "<i4") for name in names])
+    for name in base.dtype.names:
+        table[name] = base[name]
+    for name, segments in zip(names, levels.segments):
+        table[name] = segments.astype(np.int32)
+    return table
+
+
+def segment_colours(segments: np.ndarray) -> np.ndarray:
+    """(N,) segment ids -> (N, 3) colours in [0, 1]: a distinct hue per segment, grey for none (-1)."""
+    from matplotlib import colormaps
+
+    palette = colormaps["tab20"](np.arange(20))[:, :3]
+    colours = palette[np.maximum(segments, 0) % 20]
+    colours[segments < 0] = 0.5
+    return colours
+
+
+@torch.no_grad()
+def _write_picture(path: Path, field, scene, levels: SegmentLevels, nodes: list[dict[str, Any]]) -> None:
+    from matplotlib.patches import Rectangle
+
+    from openhype.outputs.pictures import _new_figure, figure_to_array, to_uint8, write_png
+
+    frame = scene.split("test")[0] if scene.split("test") else scene.frames[0]
+    rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
+    maps = []
+    for segments in levels.segments:
+        values = torch.from_numpy(segment_colours(segments)).float().to(field.learned_features().device)
+        colour, alpha = field.composite_values(frame.camera, values)
+        shown = colour.cpu().numpy() + (1 - alpha.cpu().numpy()[..., None]) * 0.15  # the background dark
+        maps.append(np.clip(shown, 0, 1))
+    figure = _new_figure(14, 4.2, 100)
+    grid = figure.add_gridspec(1, 4, width_ratios=[1, 1, 1, 1.3], left=0.01, right=0.99, top=0.86, bottom=0.02,
+                               wspace=0.05)
+    titles = ["render", "level 0 (objects)", "level 1 (parts)"]
+    for column, (picture, title) in enumerate(zip([rgb, *maps], titles)):
+        axis = figure.add_subplot(grid[0, column])
+        axis.imshow(to_uint8(picture))
+        axis.set_title(title, fontsize=8)
+        axis.set_axis_off()
+    axis = figure.add_subplot(grid[0, 3])
+    axis.set_axis_off()
+    lines = []
+    for node in sorted((n for n in nodes if n["level"] == 0), key=lambda n: -len(n["gaussians"]))[:12]:
+        lines.append((0, node))
+        children = sorted((n for n in nodes if n["parent"] == node["id"]), key=lambda n: -len(n["gaussians"]))
+        lines += [(1, child) for child in children[:3]]
+    for row, (depth, node) in enumerate(lines[:36]):
+        y = 1 - (row + 0.5) / 36
+        colour = segment_colours(np.array([node["segment"]]))[0]  # as its level's panel shows it
+        axis.add_patch(Rectangle((0.02 + 0.06 * depth, y - 0.01), 0.03, 0.02, color=colour, transform=axis.transAxes))
+        label = node["labels"][0][0] if node["labels"] else "(no phrase)"
+        axis.text(0.07 + 0.06 * depth, y, f"{label}  ({len(node['gaussians'])} Gaussians)", fontsize=6,
+                  va="center", transform=axis.transAxes)
+    axis.set_title("the tree (largest segments; best phrase)", fontsize=8)
+    figure.suptitle(f"segments of the Gaussians, test view {frame.name}: level 0 and level 1 (grey: none)", fontsize=8)
+    write_png(path, figure_to_array(figure))

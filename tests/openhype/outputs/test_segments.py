@@ -1,0 +1,115 @@
+"""`openhype segment`: the tree nests and partitions the Gaussians, the metric scores a known tree exactly,
+the cuts come from the train masks, and the verb writes tree.json, a 3DGS PLY with segment properties and a
+picture; bad input exits 2."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from plyfile import PlyData
+
+from openhype.cli import main
+from openhype.core.errors import InputError
+from openhype.outputs.segments import (
+    SegmentLevels,
+    level_cuts,
+    segment_by_features,
+    segment_metric,
+    tree_nodes,
+)
+
+
+def _blobs(rng, centres, count, spread):
+    return np.concatenate([centre + spread * rng.normal(size=(count, len(centre))) for centre in centres])
+
+
+def test_well_separated_directions_give_nested_objects_and_parts():
+    rng = np.random.default_rng(0)
+    # two objects (far apart directions), each with two parts (nearby directions)
+    axes = np.eye(8)
+    centres = [axes[0] * 10, (axes[0] + 0.3 * axes[2]) * 10, axes[1] * 10, (axes[1] + 0.3 * axes[3]) * 10]
+    features = torch.from_numpy(_blobs(rng, centres, 50, 0.05))
+    levels = segment_by_features(features, torch.ones(len(features)), [0.3, 0.02], opaque=0.1)
+    objects, parts = levels.segments
+    assert len(np.unique(objects)) == 2 and len(np.unique(parts)) == 4
+    for part in np.unique(parts):  # every part lies inside one object
+        assert len(np.unique(objects[parts == part])) == 1
+    truth_parts = np.repeat(np.arange(1, 5), 50)
+    truth_objects = np.repeat([1, 1, 2, 2], 50)
+    metric = segment_metric(levels, truth_objects, truth_parts, {1: 1, 2: 1, 3: 2, 4: 2})
+    assert metric["objects"] == {"count": 2, "miou": 100.0, "recall_at_0.5": 100.0}
+    assert metric["parts"]["recall_at_0.5"] == 100.0 and metric["parts_under_their_object"] == 100.0
+
+
+def test_uncounted_gaussians_are_in_no_segment_and_the_nodes_partition_the_rest():
+    rng = np.random.default_rng(1)
+    features = torch.from_numpy(rng.normal(size=(40, 6)))
+    features[:5] = 0.0  # never lifted
+    opacity = torch.full((40,), 0.5)
+    opacity[5:8] = 0.01  # transparent
+    levels = segment_by_features(features, opacity, [0.5, 0.1], opaque=0.1)
+    assert (np.stack(levels.segments)[:, :8] == -1).all() and levels.counted.sum() == 32
+    nodes = tree_nodes(levels)
+    for level in (0, 1):
+        members = sorted(g for n in nodes if n["level"] == level for g in n["gaussians"])
+        assert members == list(range(8, 40))
+    by_id = {n["id"]: n for n in nodes}
+    for node in nodes:
+        if node["level"] == 1:
+            assert set(node["gaussians"]) <= set(by_id[node["parent"]]["gaussians"])
+        else:
+            assert node["parent"] is None
+    with pytest.raises(InputError, match="lifted"):
+        segment_by_features(torch.zeros(3, 4), torch.ones(3), [0.5, 0.1], opaque=0.1)
+
+
+def test_a_part_split_across_objects_is_not_under_its_object():
+    objects = np.array([0, 0, 1, 1])
+    parts = np.array([0, 1, 2, 3])
+    levels = SegmentLevels([objects, parts], np.ones(4, bool), [None, None])
+    truth_objects = np.array([1, 1, 2, 2])
+    truth_parts = np.array([5, 6, 6, 7])  # part 6 of object 1 straddles both object segments
+    metric = segment_metric(levels, truth_objects, truth_parts, {5: 1, 6: 1, 7: 2})
+    assert metric["objects"]["recall_at_0.5"] == 100.0
+    assert metric["parts_under_their_object"] == pytest.approx(100 * 2 / 3)
+
+
+def test_the_cuts_are_the_median_sibling_and_parent_distances_of_the_train_masks():
+    targets = np.array([[1.0, 0, 0], [1.0, 0.1, 0], [1.0, -0.1, 0], [0, 1.0, 0]])
+    parents = [[[], [0], [0], []]]  # masks 1 and 2 are children of mask 0; mask 3 stands alone
+    sibling, parent = level_cuts(targets, parents, np.array([0, 4]))
+    unit = targets / np.linalg.norm(targets, axis=1, keepdims=True)
+    assert sibling == pytest.approx(1 - unit[1] @ unit[2])
+    assert parent == pytest.approx(1 - unit[1] @ unit[0])
+    with pytest.raises(InputError, match="no parent-child"):
+        level_cuts(targets, [[[], [], [], []]], np.array([0, 4]))
+
+
+def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, capsys):
+    out = tmp_path / "segments"
+    assert main(["segment", str(run_copy), "--field", "splat", "--out", str(out), "--phrases", "a chair"]) == 0
+    printed = capsys.readouterr().out
+    assert "level-0" in printed and "geometry-only baseline" in printed
+    tree = json.loads((out / "tree.json").read_text())
+    vertices = PlyData.read(str(out / "segments.ply"))["vertex"].data
+    assert len(vertices) == tree["gaussians"]
+    for level in (0, 1):
+        column = np.asarray(vertices[f"segment_{level}"])
+        assert column.dtype == np.int32
+        for node in (n for n in tree["nodes"] if n["level"] == level):
+            assert (column[node["gaussians"]] == node["segment"]).all()
+    assert all(node["labels"] and len(node["labels"][0]) == 2 for node in tree["nodes"])
+    assert "a chair" in tree["phrases"] and tree["metric"]["objects"]["count"] > 0
+    assert (out / "segments.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("extra, expected", [(["--field", "nerf"], "no Gaussians"),
+                                             (["--out", "{file}/segments"], "is a file, not a folder")])
+def test_bad_segment_requests_exit_2(run_copy, tmp_path, capsys, extra, expected):
+    (tmp_path / "file").write_text("")
+    extra = [arg.format(file=tmp_path / "file") for arg in extra]
+    assert main(["segment", str(run_copy), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expected in err, err
+    assert not (run_copy / "segments").exists()
