@@ -11,6 +11,8 @@ beside its segments at each level, and the tree). The segmentation and the metri
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -161,3 +163,36 @@ def _write_picture(path: Path, field, scene, levels: SegmentLevels, nodes: list[
     axis.set_title("the tree (largest segments; best phrase)", fontsize=8)
     figure.suptitle(f"segments of the Gaussians, test view {frame.name}: level 0 and level 1 (grey: none)", fontsize=8)
     write_png(path, figure_to_array(figure))
+
+
+@dataclasses.dataclass
+class LoadedSegments:
+    """A written tree read back: per level (N,) segment ids (-1: none), and the nodes by (level, segment)."""
+
+    levels: list[np.ndarray]
+    nodes: dict[tuple[int, int], dict[str, Any]]
+    path: Path
+
+
+def load_segments(folder: Path, gaussians: int) -> LoadedSegments | None:
+    """The tree of FOLDER/tree.json for a field of `gaussians` Gaussians; None when there is no tree or it
+    was made for a field of another size (then it is stale). A damaged file is bad input naming it."""
+    path = Path(folder) / "tree.json"
+    if not path.exists():
+        return None
+    try:
+        tree = json.loads(path.read_text())
+        nodes = {(int(n["level"]), int(n["segment"])): n for n in tree["nodes"]}
+        count = int(tree["gaussians"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise InputError(f"{path}: not a segment tree of `openhype segment` ({error}); run it again") from None
+    if count != gaussians:
+        return None
+    depth = 1 + max((level for level, _ in nodes), default=-1)
+    levels = [np.full(count, -1, dtype=np.int64) for _ in range(depth)]
+    for (level, segment), node in nodes.items():
+        members = np.asarray(node["gaussians"], dtype=np.int64)
+        if members.size and (members.min() < 0 or members.max() >= count):
+            raise InputError(f"{path}: node {node.get('id')} names Gaussians outside 0..{count - 1}")
+        levels[level][members] = segment
+    return LoadedSegments(levels, nodes, path)

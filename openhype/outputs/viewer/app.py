@@ -9,6 +9,8 @@ softmax aggregate over all steps instead of one step), `Show` (RGB | relevancy |
 phrases for the hierarchy, comma-separated), `Cameras` (the frustums on or off); while Aggregate is ticked,
 Granularity is greyed out and a note under it says how to enable it. A typed prompt is scored once typing
 pauses (`TYPING_PAUSE_S`), not at every keystroke. The browser starts at the first test camera's pose.
+Where `openhype segment` wrote RUN/segments/ for this field, `Segments` (off | level 0 | level 1 ...)
+colours the Gaussians by segment, and a click names the segment under it (its tree node's labels).
 The map of the current view (`map_width` wide, the camera of the client that moved last) and the
 hierarchy of a clicked pixel are computed by a background worker, so the GUI stays responsive;
 Gaussian recolouring has its own worker. `timings` records every update: ("colours", seconds from the
@@ -47,6 +49,7 @@ from openhype.query.composited import GaussianScorer, takes_gaussian_path
 if TYPE_CHECKING:
     from openhype.core.config import Config
     from openhype.core.run_store import RunStore
+    from openhype.outputs.segmentation import LoadedSegments
     from openhype.query.engine import QueryEngine
     from openhype.query.gaussians import GaussianView
     from representations.base import SceneField
@@ -117,10 +120,12 @@ class Viewer:
 
     def __init__(self, store: RunStore, kind: str, field: SceneField, engine: QueryEngine, *,
                  gaussians: tuple[SplatArrays, GaussianView] | None, host: str, port: int, prompt: str = "",
-                 map_width: int = 128, render_width: int = 192, log: Callable[[str], None] = print):
+                 map_width: int = 128, render_width: int = 192, log: Callable[[str], None] = print,
+                 segments: LoadedSegments | None = None):
         import viser
 
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
+        self.segments = segments if gaussians is not None else None  # `openhype segment`'s tree, if written
         # the Gaussian path (query.path=gaussians): the current view's map composited, nothing decoded per view
         self.scorer = GaussianScorer(engine, field, gaussians[1]) \
             if gaussians is not None and takes_gaussian_path(engine.config, field, kind) else None
@@ -130,6 +135,7 @@ class Viewer:
         self.encoder = PromptEncoder(engine)
         self.timings: list[tuple[str, float, float]] = []
         self.last_hierarchy: list | None = None
+        self.last_segment: tuple[int, int] | None = None
         self._view: BrowserView | None = None
         self._rendered: tuple[BrowserView, RenderedView] | None = None
         self._nerf_rgb: tuple[BrowserView, np.ndarray] | None = None
@@ -160,7 +166,8 @@ class Viewer:
         self.splats = None
         if gaussians is not None:
             arrays, view = gaussians
-            self.scores = GaussianScores(self.encoder, view, arrays.rgbs)
+            self.scores = GaussianScores(self.encoder, view, arrays.rgbs,
+                                         self.segments.levels if self.segments is not None else None)
             self.splats = self.server.scene.add_gaussian_splats(
                 "/gaussians", centers=arrays.centers, covariances=arrays.covariances, rgbs=arrays.rgbs,
                 opacities=arrays.opacities)
@@ -219,6 +226,12 @@ class Viewer:
         self.granularity_note = gui.add_markdown(GRANULARITY_NOTE)  # says why the slider is grey
         self.show = gui.add_dropdown("Show", options=SHOW_MODES, initial_value="both")
         self.phrases = gui.add_text("Phrases", initial_value="", hint="more phrases for the hierarchy, comma-separated")
+        self.segment_mode = None
+        if self.segments is not None:
+            options = ("off", *(f"level {level}" for level in range(len(self.segments.levels))))
+            self.segment_mode = gui.add_dropdown("Segments", options=options, initial_value="off",
+                                                 hint="colour the Gaussians by `openhype segment`'s tree (level 0 = "
+                                                      "objects); click a segment to name it")
         self.cameras = gui.add_checkbox("Cameras", initial_value=True,
                                         hint="the train (grey) and test (orange) cameras")
         self.granularity.disabled = True
@@ -233,8 +246,9 @@ class Viewer:
                 self.granularity_note.visible = self.aggregate.value
             self.refresh(typed=event.target is self.prompt)
 
-        for handle in (self.prompt, self.granularity, self.aggregate, self.show):
-            handle.on_update(changed)
+        for handle in (self.prompt, self.granularity, self.aggregate, self.show, self.segment_mode):
+            if handle is not None:
+                handle.on_update(changed)
         self.query_now.on_click(lambda _event: self.refresh())  # a job that does not wait replaces the typed one
         gui.add_html(f'<img alt="" width="1" height="1" src="{PIXEL}" onload="{html.escape(PAGE_SCRIPT)}">')
 
@@ -245,7 +259,9 @@ class Viewer:
 
     def selection(self) -> Selection:
         step = None if self.aggregate.value else int(self.granularity.value)
-        return Selection(str(self.prompt.value).strip(), step, str(self.show.value))
+        mode = "off" if self.segment_mode is None else str(self.segment_mode.value)
+        return Selection(str(self.prompt.value).strip(), step, str(self.show.value),
+                         None if mode == "off" else int(mode.split()[-1]))
 
     def refresh(self, typed: bool = False) -> None:
         """Recompute what the GUI shows for the current selection (in the background); `typed`: the prompt
@@ -282,6 +298,11 @@ class Viewer:
         seconds = time.perf_counter() - job.submitted
         self.timings.append(("colours", seconds, colouring.relevancy_s))
         selection = job.selection
+        if selection.segments is not None:
+            count = int(self.segments.levels[selection.segments].max(initial=-1)) + 1
+            self.status.content = (f"Segments of level {selection.segments}: {count} (grey: none); click one to "
+                                   "name it.")
+            return
         if colouring.relevancy is None:
             self.status.content = "Type a prompt." if not selection.prompt else "Showing RGB."
             return
@@ -353,6 +374,9 @@ class Viewer:
             with torch.no_grad():
                 out = self.field.render(camera, pixels=torch.tensor([row * camera.width + column]))
             tangent, depth = out.feature[0].cpu(), float(out.depth[0])
+        if selection.segments is not None:
+            self._name_segment(camera, column, row, selection.segments)
+            return
         extra = [selection.prompt, *split_phrases(str(self.phrases.value))]
         phrases = scene_phrases(self.scene, [p for p in extra if p])
         if not phrases:
@@ -369,6 +393,28 @@ class Viewer:
                                                 torch.tensor([depth]), torch.tensor([row * camera.width + column]))[0]))
         self.log(f"view: hierarchy of pixel ({column}, {row}) in {time.perf_counter() - job.submitted:.2f} s: "
                  f"{steps[0].top[0][0]} .. {steps[-1].top[0][0]}")
+
+    @torch.no_grad()
+    def _name_segment(self, camera: Any, column: int, row: int, level: int) -> None:
+        """Name the segment of `level` that covers pixel (column, row) most: its tree node's labels."""
+        segments = torch.from_numpy(self.segments.levels[level])
+        count = int(segments.max()) + 1
+        onehot = torch.zeros(len(segments), count + 1)
+        onehot[torch.arange(len(segments)), torch.where(segments < 0, count, segments)] = 1.0
+        device = self.field.learned_features().device
+        weights, _ = self.field.composite_values(camera, onehot.to(device))
+        segment = int(weights[row, column, :count].argmax()) if float(weights[row, column, :count].sum()) > 0 else -1
+        self.last_segment = (level, segment)
+        if segment < 0:
+            self.hierarchy.content = f"*No segment of level {level} at pixel ({column}, {row}).*"
+            return
+        node = self.segments.nodes[(level, segment)]
+        labels = "; ".join(f"{name} {score:.2f}" for name, score in node.get("labels", [])) or "(no phrase)"
+        parent = self.segments.nodes.get((level - 1, int(self.segments.levels[level - 1][node["gaussians"][0]])))
+        above = f"; inside **{parent['labels'][0][0]}**" if parent and parent.get("labels") else ""
+        self.hierarchy.content = (f"**Segment {segment} of level {level}** ({len(node['gaussians'])} Gaussians"
+                                  f"{above}): {labels}")
+        self.log(f"view: segment {segment} of level {level} at pixel ({column}, {row}): {labels}")
 
     def _failed(self, kind: str, error: BaseException) -> None:
         message = str(error) if isinstance(error, InputError) else f"{type(error).__name__}: {error}"
@@ -427,5 +473,12 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         made = "loaded the decoded geodesics from the run's cache" if view.cached else "decoded the geodesics"
         log(f"view: {made} of {len(arrays)} Gaussians in {view.seconds:.1f} s")
         gaussians = (arrays, view)
+    segments = None
+    if gaussians is not None:
+        from openhype.outputs.segmentation import load_segments
+
+        segments = load_segments(store.root / "segments", len(gaussians[0]))
+        if segments is not None:
+            log(f"view: the segments of {segments.path} (the Segments control)")
     return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,
-                  map_width=map_width, log=log)
+                  map_width=map_width, log=log, segments=segments)

@@ -32,6 +32,7 @@ class Selection:
     prompt: str
     step: int | None  # None: the aggregate over every step
     show: str
+    segments: int | None = None  # a level of `openhype segment`'s tree: the Gaussians coloured by segment
 
     def describe(self, steps: int) -> str:
         return "aggregate" if self.step is None else f"step {self.step}/{steps}"
@@ -63,11 +64,18 @@ class Colouring:
 class GaussianScores:
     """The decoded Gaussians and their RGB colours (N, 3): colours for any selection."""
 
-    def __init__(self, encoder: PromptEncoder, view: GaussianView, rgbs: np.ndarray):
+    def __init__(self, encoder: PromptEncoder, view: GaussianView, rgbs: np.ndarray,
+                 segment_levels: list[np.ndarray] | None = None):
         self.encoder, self.view, self.rgbs = encoder, view, rgbs
+        self.segment_levels = segment_levels
 
     def colours(self, selection: Selection) -> Colouring:
         started = time.perf_counter()
+        if selection.segments is not None and self.segment_levels is not None:
+            from openhype.outputs.segmentation import segment_colours
+
+            return Colouring(segment_colours(self.segment_levels[selection.segments]), None, 0.0,
+                             time.perf_counter() - started)
         relevancy = None
         if selection.prompt.strip() and selection.show != "RGB":
             self.encoder.prepare(selection.prompt)

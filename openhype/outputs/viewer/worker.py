@@ -4,7 +4,7 @@ Convention: GUI callbacks and camera messages `submit(kind, job)`; a job of a ki
 replaced (a slider dragged across ten values costs one update, not ten). Kinds run in the order given at
 construction (the first one first when several wait). A handler's exception is passed to `on_error` and
 the thread goes on. `settled(kind, seconds)` lets a handler wait for a burst of submissions (a camera
-being dragged) to end: False when a newer job of that kind arrived meanwhile.
+being dragged, a prompt being typed) to end: False as soon as a newer job of that kind arrives.
 """
 
 from __future__ import annotations
@@ -41,9 +41,16 @@ class LatestWorker:
             return kind in self._pending
 
     def settled(self, kind: str, seconds: float) -> bool:
-        """Sleep `seconds`; whether no newer job of `kind` arrived meanwhile."""
-        time.sleep(seconds)
-        return not self.pending(kind) and not self._stopped
+        """Wait up to `seconds` for a newer job of `kind`: False as soon as one arrives (so it runs at once,
+        not after the wait), True when none came."""
+        deadline = time.monotonic() + seconds
+        with self._condition:
+            while kind not in self._pending and not self._stopped:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return True
+                self._condition.wait(left)
+        return False
 
     def wait_idle(self, timeout: float) -> bool:
         """Block until nothing waits or runs (or `timeout` seconds); whether it is idle."""

@@ -56,6 +56,15 @@ def splat_run(tiny_run, tmp_path_factory) -> Path:
     return run
 
 
+@pytest.fixture(scope="module")
+def segmented_run(splat_run, tmp_path_factory) -> Path:
+    """A copy of `splat_run` with `openhype segment`'s tree (RUN/segments/)."""
+    run = tmp_path_factory.mktemp("segmented") / "run"
+    shutil.copytree(splat_run, run, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["segment", str(run), "--field", "splat"]) == 0
+    return run
+
+
 @pytest.fixture
 def viewer(splat_run):
     lines = []
@@ -261,3 +270,34 @@ def test_bad_view_input_exits_2_with_one_line(tiny_run, run_copy, tmp_path, caps
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.browser
+def test_the_segments_mode_colours_by_segment_and_a_click_names_one(segmented_run):
+    from openhype.outputs.segmentation import segment_colours
+
+    lines = []
+    viewer = load_viewer(RunStore(segmented_run), load_config(), "splat", host="127.0.0.1", port=0,
+                         map_width=MAP_WIDTH, log=lines.append)
+    try:
+        assert viewer.segments is not None and any("segments" in line for line in lines)
+        with chromium_page(viewer.url, *VIEWPORT) as page:
+            assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
+            control(page, "Segments").click()
+            page.get_by_role("option", name="level 1", exact=True).click()
+            assert wait_until(lambda: viewer.segment_mode.value == "level 1")
+            assert viewer.wait_idle(30)
+            expected = segment_colours(viewer.segments.levels[1])
+            assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
+            assert "Segments of level 1" in viewer.status.content
+            viewport = page.viewport_size
+            page.mouse.click(viewport["width"] * 0.3, viewport["height"] * 0.55)
+            assert wait_until(lambda: viewer.last_segment is not None, timeout=30)
+            level, segment = viewer.last_segment
+            assert level == 1 and "level 1" in viewer.hierarchy.content
+            if segment >= 0:  # the node's best phrase is shown, in the browser too
+                label = viewer.segments.nodes[(1, segment)]["labels"][0][0]
+                assert label in viewer.hierarchy.content
+                page.get_by_text(f"Segment {segment} of level 1", exact=False).wait_for(timeout=30_000)
+    finally:
+        viewer.stop()

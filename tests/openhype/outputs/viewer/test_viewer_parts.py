@@ -125,3 +125,28 @@ def test_the_worker_runs_only_the_newest_job_of_a_kind_and_survives_errors():
         assert worker.wait_idle(5) and done[-1] == ("a", 7)
     finally:
         worker.stop()
+
+
+def test_a_waiting_handler_gives_way_at_once_to_a_newer_job():
+    import threading
+    import time
+
+    answers, released = [], threading.Event()
+
+    def waits(job):
+        started = time.monotonic()
+        answers.append((job, worker.settled("a", 5.0) if job == "typed" else None, time.monotonic() - started))
+        released.set()
+
+    worker = LatestWorker("test", {"a": waits}, lambda kind, error: None)
+    try:
+        worker.submit("a", "typed")
+        time.sleep(0.2)  # the handler is waiting for typing to pause
+        worker.submit("a", "enter")
+        assert released.wait(2.0)
+        job, settled, seconds = answers[0]
+        assert job == "typed" and settled is False and seconds < 1.0  # not the whole 5 s
+        assert worker.wait_idle(10.0)
+        assert answers[1][0] == "enter"
+    finally:
+        worker.stop()
