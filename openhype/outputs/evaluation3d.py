@@ -8,7 +8,8 @@ relevancy (`openhype.query.gaussians`, the run's aggregation) is above the proto
 protocol's min-max normalisation; IoU over Gaussians, in percent. The features scored are the ones the
 export writes (`query.gaussian_features`, `openhype.stages.lifting.gaussian_features`). Which Gaussians count is
 part of the protocol: every Gaussian (`all`), and those of opacity above `OPAQUE` (`opaque`: OpenGaussian's
-3D protocol); the normalisation runs over the Gaussians that count.
+3D protocol); the normalisation runs over the Gaussians that count. `walks` is the walk fidelity of the
+opaque, lifted Gaussians (`walk_fidelity.gaussian_walk_fidelity`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from openhype.core.config import Config
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.outputs.protocol import summarise
+from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
 from openhype.query.composited import cached_gaussian_view
 from openhype.query.engine import engine_for, renders_language
 from openhype.query.gaussians import gaussian_relevancies, selected
@@ -123,7 +125,9 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     every = score_gaussians(relevancies, prompts, object_ids, part_ids, config.query.threshold)
     opaque_only = score_gaussians(relevancies[:, torch.from_numpy(opaque)], prompts, object_ids[opaque],
                                   part_ids[opaque], config.query.threshold)
-    return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())},
+    lifted = (features.norm(dim=-1) > 0).cpu().numpy()
+    walks = gaussian_walk_fidelity(scene, engine, features, object_ids, part_ids, opaque & lifted)
+    return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())}, "walks": walks,
             "gaussians": int(len(gaussians)), "gaussians_on_the_surface": int((object_ids >= 0).sum()),
             "features": config.query.gaussian_features, "query_s": seconds,
             "ground_truth": f"nearest of {len(surface.positions)} labelled surface points back-projected from "

@@ -12,7 +12,9 @@ Per point, from the best label of every step:
 - `finest_is_part` (points on a part): step 1 names the part;
 - `coarsest_is_object`: step T names the object.
 Shares are percent over the points (steps_on_branch: over all their steps). Pixels on no object (the
-room) have no hierarchy: they are counted (`background`) and not scored.
+room) have no hierarchy: they are counted (`background`) and not scored. `gaussian_walk_fidelity` does the
+same over a field's Gaussians (their per-Gaussian features, the 3D metric's object and part of each; up
+to `PER_REGION` x the views' count drawn per region, from the Gaussians the 3D metric counts).
 """
 
 from __future__ import annotations
@@ -113,9 +115,30 @@ def _percent(value: float | None) -> str:
     return "–" if value is None else f"{value:.1f}%"
 
 
-def walks_line(walks: dict[str, Any]) -> str:
-    """One line of a walk fidelity for the console."""
-    return (f"walks of {walks['points']} labelled pixels: {_percent(walks['steps_on_branch'])} of the steps on the "
-            f"pixel's branch, {_percent(walks['clean'])} clean (part -> object only); step 1 names the part "
+def walks_line(walks: dict[str, Any], points: str = "labelled pixels", background: str = "room pixels") -> str:
+    """One line of a walk fidelity for the console (`points`, `background`: what was walked, what was not)."""
+    return (f"walks of {walks['points']} {points}: {_percent(walks['steps_on_branch'])} of the steps on the "
+            f"point's branch, {_percent(walks['clean'])} clean (part -> object only); step 1 names the part "
             f"{_percent(walks['finest_is_part'])}, step {walks['steps']} the object "
-            f"{_percent(walks['coarsest_is_object'])} ({walks['background']} room pixels have no hierarchy)")
+            f"{_percent(walks['coarsest_is_object'])} ({walks['background']} {background} have no hierarchy)")
+
+
+def gaussian_walk_fidelity(scene: Scene, engine: QueryEngine, features: torch.Tensor, object_ids: np.ndarray,
+                           part_ids: np.ndarray, counted: np.ndarray, per_region: int = PER_REGION) -> dict[str, Any]:
+    """The walk fidelity of a field's Gaussians: `features` (N, D) their per-Gaussian features, `object_ids`,
+    `part_ids` (N,) the 3D metric's labels (0: the room, -1: a floater), `counted` (N,) bool the Gaussians
+    the metric counts. Up to `per_region` x the test views' count are drawn from each region."""
+    info = scene.synthetic
+    phrases = scene_phrases(scene)
+    index_of = {phrase: i for i, phrase in enumerate(phrases)}
+    draw = per_region * max(1, len(scene.split("test")))
+    objects = np.where(counted, object_ids, 0)
+    parts = np.where(counted & (object_ids > 0), np.maximum(part_ids, 0), 0)
+    chosen, _, _, _ = sample_points(np.maximum(objects, 0), parts, draw, np.random.default_rng(SEED))
+    best = best_labels(engine, features[torch.from_numpy(chosen)], phrases) if len(chosen) else \
+        np.zeros((0, engine.config.steps), dtype=np.int64)
+    part_labels = np.asarray([index_of[info.part(int(p)).label] if p else -1 for p in parts[chosen]], dtype=np.int64)
+    object_labels = np.asarray([index_of[info.object(int(o)).label] for o in objects[chosen]], dtype=np.int64)
+    background = int((counted & (object_ids <= 0)).sum())  # the room's Gaussians and floaters: no hierarchy
+    return {**summarise_walks(best, part_labels, object_labels), "background": background,
+            "per_region": draw, "steps": engine.config.steps, "phrases": len(phrases)}

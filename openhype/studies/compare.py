@@ -77,7 +77,7 @@ METRICS = ("object_miou", "object_acc", "part_miou", "part_acc", "overall_miou",
 # the 3D metric on a field's Gaussians (synthetic scenes): lifted and learned features, every Gaussian and
 # those of opacity > 0.1 (`openhype.outputs.evaluation3d`), and the seconds of the lift
 METRICS_3D = ("object_miou_3d", "part_miou_3d", "object_miou_3d_opaque", "part_miou_3d_opaque",
-              "object_miou_3d_learned", "part_miou_3d_learned", "lift_s")
+              "object_miou_3d_learned", "part_miou_3d_learned", "lift_s", "walk_steps_on_branch_3d")
 # the walk fidelity of the test views' labelled pixels (`openhype.outputs.walk_fidelity`), percent
 METRICS_WALKS = ("walk_steps_on_branch", "walk_clean", "walk_finest_is_part", "walk_coarsest_is_object")
 ALL_METRICS = METRICS + METRICS_3D + METRICS_WALKS
@@ -94,6 +94,8 @@ def metrics_3d(store: RunStore, config: Config, name: str) -> dict[str, float | 
             values[f"{group}_miou_3d{suffix}"] = results["summary"][group]["miou"]
             if not suffix:
                 values[f"{group}_miou_3d_opaque"] = results["opaque"]["summary"][group]["miou"]
+        if not suffix:
+            values["walk_steps_on_branch_3d"] = results["walks"]["steps_on_branch"]
     values["lift_s"] = (store.train_info(name).get("lift") or {}).get("seconds")
     return values
 
@@ -316,7 +318,7 @@ EXTRA_HEADERS = {"object_miou_3d": "3D object mIoU", "part_miou_3d": "3D part mI
               "object_miou_3d_opaque": "3D object, opacity > 0.1", "part_miou_3d_opaque": "3D part, opacity > 0.1",
               "object_miou_3d_learned": "3D object, learned features",
               "part_miou_3d_learned": "3D part, learned features",
-              "lift_s": "lift (s)",
+              "lift_s": "lift (s)", "walk_steps_on_branch_3d": "3D walk steps on branch",
               "walk_steps_on_branch": "walk steps on branch", "walk_clean": "clean walks",
               "walk_finest_is_part": "walk: finest = part", "walk_coarsest_is_object": "walk: coarsest = object"}
 

@@ -90,3 +90,4 @@ def run(args: argparse.Namespace) -> None:
               f"{three_d['object']['miou']:.1f}, part mIoU {three_d['part']['miou']:.1f} over "
               f"{results['3d']['gaussians']} Gaussians; {opaque['summary']['object']['miou']:.1f} / "
               f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1")
+        print(f"eval: 3D {walks_line(results['3d']['walks'], 'Gaussians on objects', 'room Gaussians and floaters')}")

@@ -75,3 +75,12 @@ def test_a_sampled_pixel_walks_as_query_pixel_prints_it(tiny_run):
     best = best_labels(engine, tangents, phrases)
     for row, tangent in zip(best, tangents):
         assert [phrases[i] for i in row] == [step.top[0][0] for step in walk(engine, tangent, phrases)]
+
+
+def test_eval_3d_walks_the_gaussians_on_objects(run_copy, capsys):
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--3d"]) == 0
+    walks = json.loads((run_copy / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
+    assert walks["points"] > 0 and walks["background"] > 0
+    for key in ("steps_on_branch", "clean", "coarsest_is_object"):
+        assert 0.0 <= walks[key] <= 100.0
+    assert "Gaussians on objects" in capsys.readouterr().out

@@ -179,6 +179,9 @@ def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(view
     with chromium_page(viewer.url, *VIEWPORT) as page:
         assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
         type_into(page, "Prompt", "table")
+        # viser sends every GUI change through one 50 ms slot that keeps the newest: a control changed
+        # within 50 ms of the last keystroke would drop it, so the test waits for the prompt to arrive
+        assert wait_until(lambda: viewer.prompt.value == "table")
         box = control(page, "Show")
         box.click()
         page.get_by_role("option", name="relevancy", exact=True).click()
