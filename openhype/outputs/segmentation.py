@@ -78,7 +78,8 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
         "cuts": {"level_0": cuts[0], "level_1": cuts[1],
                  "rule": "cosine distance: median between sibling train masks' targets (level 0), between a "
                          "mask's target and its parent's (level 1)"},
-        "segments": [int(s.max(initial=-1)) + 1 for s in levels.segments], "phrases": phrases}
+        "segments": [int(s.max(initial=-1)) + 1 for s in levels.segments], "phrases": phrases,
+        "made_from": {"field": store.current_field_stamp(kind).digest}}
     if scene.synthetic is not None:
         tree.update(_metrics(scene, gaussians, levels))
     tree["seconds"] = time.perf_counter() - started
@@ -174,9 +175,10 @@ class LoadedSegments:
     path: Path
 
 
-def load_segments(folder: Path, gaussians: int) -> LoadedSegments | None:
-    """The tree of FOLDER/tree.json for a field of `gaussians` Gaussians; None when there is no tree or it
-    was made for a field of another size (then it is stale). A damaged file is bad input naming it."""
+def load_segments(folder: Path, gaussians: int, field_digest: str | None = None) -> LoadedSegments | None:
+    """The tree of FOLDER/tree.json for a field of `gaussians` Gaussians (and, given, of that stamp digest);
+    None when there is no tree or it was made for another field (then it is stale). A damaged file is bad
+    input naming it."""
     path = Path(folder) / "tree.json"
     if not path.exists():
         return None
@@ -186,7 +188,8 @@ def load_segments(folder: Path, gaussians: int) -> LoadedSegments | None:
         count = int(tree["gaussians"])
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise InputError(f"{path}: not a segment tree of `openhype segment` ({error}); run it again") from None
-    if count != gaussians:
+    made_from = (tree.get("made_from") or {}).get("field") if isinstance(tree, dict) else None
+    if count != gaussians or (field_digest is not None and made_from not in (None, field_digest)):
         return None
     depth = 1 + max((level for level, _ in nodes), default=-1)
     levels = [np.full(count, -1, dtype=np.int64) for _ in range(depth)]

@@ -477,7 +477,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     if gaussians is not None:
         from openhype.outputs.segmentation import load_segments
 
-        segments = load_segments(store.root / "segments", len(gaussians[0]))
+        segments = load_segments(store.root / "segments", len(gaussians[0]), store.current_field_stamp(kind).digest)
         if segments is not None:
             log(f"view: the segments of {segments.path} (the Segments control)")
     return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,

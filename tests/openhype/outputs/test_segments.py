@@ -113,3 +113,24 @@ def test_bad_segment_requests_exit_2(run_copy, tmp_path, capsys, extra, expected
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and expected in err, err
     assert not (run_copy / "segments").exists()
+
+
+def test_a_written_tree_reads_back_and_a_damaged_or_stale_one_does_not(tmp_path):
+    from openhype.outputs.segmentation import load_segments
+
+    assert load_segments(tmp_path, 5) is None  # no tree yet
+    tree = {"gaussians": 5, "nodes": [{"id": 0, "parent": None, "level": 0, "segment": 0, "gaussians": [0, 1, 2]},
+                                      {"id": 1, "parent": 0, "level": 1, "segment": 0, "gaussians": [0, 1]}]}
+    (tmp_path / "tree.json").write_text(json.dumps(tree))
+    loaded = load_segments(tmp_path, 5)
+    assert loaded.levels[0].tolist() == [0, 0, 0, -1, -1] and loaded.levels[1].tolist() == [0, 0, -1, -1, -1]
+    assert load_segments(tmp_path, 6) is None  # made for another field: stale, not used
+    (tmp_path / "tree.json").write_text(json.dumps({**tree, "made_from": {"field": "abc"}}))
+    assert load_segments(tmp_path, 5, "abc") is not None and load_segments(tmp_path, 5, "other") is None
+    (tmp_path / "tree.json").write_text('{"gaussians": 5, "nodes": [{"level": 0}]')
+    with pytest.raises(InputError, match="tree.json"):
+        load_segments(tmp_path, 5)
+    tree["nodes"][0]["gaussians"] = [0, 9]
+    (tmp_path / "tree.json").write_text(json.dumps(tree))
+    with pytest.raises(InputError, match="outside 0..4"):
+        load_segments(tmp_path, 5)
