@@ -23,7 +23,7 @@ import torch
 from hyperbolic import lorentz
 from openhype.core.config_loader import config_from_dict
 from openhype.core.run_store import RunStore
-from openhype.outputs.walk_fidelity import PER_REGION, SEED, sample_points, summarise_walks
+from openhype.outputs.walk_fidelity import labelled_pixels, summarise_walks
 from openhype.outputs.walks import scene_phrases
 from openhype.query.engine import DecodedView, engine_for
 
@@ -67,18 +67,16 @@ def main() -> None:
     field = store.load_field(args.field, engine.device)
     best = {name: [] for name in samplings}
     part_labels, object_labels = [], []
-    for view, frame in enumerate(scene.split("test")):
-        object_ids, part_ids = info.load_ids(frame)
-        pixels, objects, parts, _ = sample_points(object_ids, part_ids, PER_REGION, np.random.default_rng([SEED, view]))
+    for frame, pixels, parts_of, objects_of, _ in labelled_pixels(scene, phrases):  # eval's sample
         if not len(pixels):
             continue
         with torch.no_grad():
             tangents = field.render(frame.camera, pixels=torch.from_numpy(pixels).to(engine.device)).feature
         for name, sampled in samplings.items():
             best[name].append(best_at_radii(engine, tangents, sampled, phrases))
-        part_labels += [index_of[info.part(int(p)).label] if p else -1 for p in parts]
-        object_labels += [index_of[info.object(int(o)).label] for o in objects]
-    part, whole = np.asarray(part_labels), np.asarray(object_labels)
+        part_labels.append(parts_of)
+        object_labels.append(objects_of)
+    part, whole = np.concatenate(part_labels), np.concatenate(object_labels)
     print(f"{store.root}, field {args.field}: {len(part)} labelled pixels, {len(phrases)} labels; train latent "
           f"radii (percentiles 1/5/50/95/99): {' / '.join(f'{v:.2f}' for v in percentiles)}")
     header = f"{'on branch':>10s} {'clean':>7s} {'step 1 = part':>14s} {'step T = object':>16s}"

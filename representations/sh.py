@@ -76,3 +76,8 @@ class _Contract(torch.autograd.Function):
 def rgb_to_sh0(rgb: torch.Tensor) -> torch.Tensor:
     """(N, 3) colour in [0, 1] -> (N, 3) DC coefficients."""
     return (rgb - 0.5) / SH_C0
+
+
+def sh0_to_rgb(sh0: torch.Tensor) -> torch.Tensor:
+    """(N, 3) DC coefficients -> (N, 3) view-independent colour, clamped to [0, 1] (`rgb_to_sh0` inverted)."""
+    return (0.5 + SH_C0 * sh0).clamp(0.0, 1.0)

@@ -99,17 +99,18 @@ def labelled_views(scene: Scene, folder: Path, label_format: str) -> list[Labell
             for name, labels in matched.items()]
 
 
-def suite_name(label_format: str, query: QueryConfig, folder: Path, recorded: str | None = None) -> str:
+def suite_name(label_format: str, query: QueryConfig, folder: Path,
+               recorded: Callable[[str], str | None] = lambda suite: None) -> str:
     """The name results on a label folder are stored under: format, protocol preset, negatives if not the
     default, the folder's name (e.g. `lerf-ovs-langsplat-teatime`, `scannetpp-openhype-negatives-none-
-    labels`). `recorded` is the label folder the results of that name were computed on, if any: when it
-    is another folder of the same name, a digest of this folder's path is added, so no folder's results
+    labels`). `recorded(name)` is the label folder the results of that name were computed on, if any: when
+    it is another folder of the same name, a digest of this folder's path is added, so no folder's results
     replace another's."""
     negatives = "" if query.negatives == "stepwise" else f"-negatives-{query.negatives}"
     here = str(Path(folder).resolve())
     name = re.sub(r"[^A-Za-z0-9._-]", "_", Path(here).name) or "labels"
     suite = f"{label_format}-{query.protocol}{negatives}-{name}"
-    if recorded is not None and recorded != here:
+    if recorded(suite) not in (None, here):
         suite += "-" + hashlib.sha256(here.encode()).hexdigest()[:8]
     return suite
 

@@ -23,7 +23,7 @@ from openhype.core.device import resolve_device
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from representations.base import ExportOptions
-from representations.ply import check_output_path, write_ply
+from representations.ply import check_output_path, with_columns, write_ply
 from representations.registry import export_field, field_kind
 
 
@@ -97,7 +97,6 @@ def write_relevancy_ply(out: str | Path, store: RunStore, gaussians, relevancy, 
     """A 3DGS PLY of the Gaussians `keep` (N,) bool selects, coloured by their relevancy (N,) to `prompt`
     (turbo, view-independent: f_dc from the colour, f_rest zero), with the INRIA properties, f_hyp_* and a
     float `relevancy` property; returns the number written."""
-    import numpy as np
     import torch
 
     from openhype.query.gaussians import heat_colours
@@ -115,11 +114,7 @@ def write_relevancy_ply(out: str | Path, store: RunStore, gaussians, relevancy, 
                        log_scales=gaussians.log_scales[index], opacity_logits=gaussians.opacity_logits[index],
                        sh0=rgb_to_sh0(colours[index])[:, None, :], shN=torch.zeros_like(gaussians.shN[index]),
                        features=gaussians.features[index])
-    base = splat_table(chosen)
-    table = np.empty(len(base), dtype=base.dtype.descr + [("relevancy", "<f4")])
-    for name in base.dtype.names:
-        table[name] = base[name]
-    table["relevancy"] = values[index.numpy()].astype(np.float32)
+    table = with_columns(splat_table(chosen), {"relevancy": values[index.numpy()].astype("<f4")})
     comments = {**feature_comments(store, "splat", "splat"), "format": "3dgs", "query": prompt,
                 "relevancy": what, "colour": "turbo colour map of the min-max scaled relevancy (f_dc; f_rest zero)"}
     write_exported_ply(out, table, comments)

@@ -41,7 +41,8 @@ from openhype.query.engine import engine_for, renders_language
 from openhype.query.gaussians import gaussian_relevancies
 from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians
-from representations.sh import SH_C0
+from representations.ply import with_columns
+from representations.sh import sh0_to_rgb
 
 
 def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], out: Path) -> dict[str, Any]:
@@ -50,7 +51,6 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     from representations.splat.ply import splat_table
 
     started = time.perf_counter()
-    atomic.check_writable(out)
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
     if not has_gaussians(field):
@@ -78,17 +78,18 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
         "cuts": {"level_0": cuts[0], "level_1": cuts[1],
                  "rule": "cosine distance: median between sibling train masks' targets (level 0), between a "
                          "mask's target and its parent's (level 1)"},
-        "segments": [int(s.max(initial=-1)) + 1 for s in levels.segments], "phrases": phrases,
+        "segments": levels.counts, "phrases": phrases,
         "made_from": {"field": store.current_field_stamp(kind).digest}}
     if scene.synthetic is not None:
         tree.update(_metrics(scene, gaussians, levels))
     tree["seconds"] = time.perf_counter() - started
-    table = _ply_table(splat_table(gaussians), levels)
+    table = with_columns(splat_table(gaussians), {f"segment_{level}": segments.astype("<i4")
+                                                  for level, segments in enumerate(levels.segments)})
     comments = {**feature_comments(store, kind, kind), "format": "3dgs",
                 "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}
     write_exported_ply(out / "segments.ply", table, comments)
     atomic.write_json(out / "tree.json", tree)
-    _write_picture(out / "segments.png", field, scene, levels, nodes)
+    _write_picture(out / "segments.png", field, engine.device, scene, levels, nodes)
     return tree
 
 
@@ -97,21 +98,10 @@ def _metrics(scene, gaussians, levels: SegmentLevels) -> dict[str, Any]:
     object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface,
                                                CUT_SHARE * scene.scene_init().scene_scale)
     object_of_part = {part.id: part.object_id for part in scene.synthetic.parts}
-    colours = np.clip(gaussians.sh0.reshape(len(gaussians), 3).double().numpy() * SH_C0 + 0.5, 0, 1)
-    baseline = segment_by_geometry(gaussians.means.double().numpy(), colours, levels.counted,
-                                   [int(s.max(initial=-1)) + 1 for s in levels.segments])
+    colours = sh0_to_rgb(gaussians.sh0[:, 0, :].double()).numpy()
+    baseline = segment_by_geometry(gaussians.means.double().numpy(), colours, levels.counted, levels.counts)
     return {"metric": segment_metric(levels, object_ids, part_ids, object_of_part),
             "geometry_baseline": segment_metric(baseline, object_ids, part_ids, object_of_part)}
-
-
-def _ply_table(base: np.ndarray, levels: SegmentLevels) -> np.ndarray:
-    names = [f"segment_{level}" for level in range(len(levels.segments))]
-    table = np.empty(len(base), dtype=base.dtype.descr + [(name, "<i4") for name in names])
-    for name in base.dtype.names:
-        table[name] = base[name]
-    for name, segments in zip(names, levels.segments):
-        table[name] = segments.astype(np.int32)
-    return table
 
 
 def segment_colours(segments: np.ndarray) -> np.ndarray:
@@ -125,7 +115,8 @@ def segment_colours(segments: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def _write_picture(path: Path, field, scene, levels: SegmentLevels, nodes: list[dict[str, Any]]) -> None:
+def _write_picture(path: Path, field, device: torch.device, scene, levels: SegmentLevels,
+                   nodes: list[dict[str, Any]]) -> None:
     from matplotlib.patches import Rectangle
 
     from openhype.outputs.pictures import _new_figure, figure_to_array, to_uint8, write_png
@@ -134,7 +125,7 @@ def _write_picture(path: Path, field, scene, levels: SegmentLevels, nodes: list[
     rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
     maps = []
     for segments in levels.segments:
-        values = torch.from_numpy(segment_colours(segments)).float().to(field.learned_features().device)
+        values = torch.from_numpy(segment_colours(segments)).float().to(device)
         colour, alpha = field.composite_values(frame.camera, values)
         shown = colour.cpu().numpy() + (1 - alpha.cpu().numpy()[..., None]) * 0.15  # the background dark
         maps.append(np.clip(shown, 0, 1))
@@ -188,7 +179,7 @@ def load_segments(folder: Path, gaussians: int, field_digest: str | None = None)
         count = int(tree["gaussians"])
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise InputError(f"{path}: not a segment tree of `openhype segment` ({error}); run it again") from None
-    made_from = (tree.get("made_from") or {}).get("field") if isinstance(tree, dict) else None
+    made_from = (tree.get("made_from") or {}).get("field")
     if count != gaussians or (field_digest is not None and made_from not in (None, field_digest)):
         return None
     depth = 1 + max((level for level, _ in nodes), default=-1)

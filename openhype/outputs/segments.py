@@ -44,6 +44,11 @@ class SegmentLevels:
     counted: np.ndarray
     cuts: list[float | None]
 
+    @property
+    def counts(self) -> list[int]:
+        """The number of segments of each level."""
+        return [int(segments.max(initial=-1)) + 1 for segments in self.segments]
+
 
 def level_cuts(targets: np.ndarray, parents_of: list[list[list[int]]], offsets: np.ndarray) -> list[float]:
     """[sibling cut, child-parent cut]: the median cosine distances between the targets (M, D) of sibling
@@ -131,7 +136,7 @@ def tree_nodes(levels: SegmentLevels) -> list[dict[str, Any]]:
     ids: list[dict[int, int]] = []
     for level, segments in enumerate(levels.segments):
         ids.append({})
-        for segment in range(int(segments.max(initial=-1)) + 1):
+        for segment in range(levels.counts[level]):
             members = np.flatnonzero(segments == segment)
             parent = None
             if level > 0:
@@ -185,4 +190,4 @@ def segment_metric(levels: SegmentLevels, object_ids: np.ndarray, part_ids: np.n
 
     return {"objects": summary(objects), "parts": summary(parts),
             "parts_under_their_object": 100 * float(np.mean(under)) if under else None,
-            "segments": [int(s.max(initial=-1)) + 1 for s in levels.segments]}
+            "segments": levels.counts}

@@ -19,7 +19,7 @@ to `PER_REGION` x the views' count drawn per region, from the Gaussians the 3D m
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -84,31 +84,52 @@ def best_labels(engine: QueryEngine, tangents: torch.Tensor, phrases: list[str])
     return relevancy.argmax(dim=0).cpu().numpy()
 
 
+def label_indices(info, phrases: list[str], objects: np.ndarray, parts: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(part label (N,), -1 on no part; object label (N,)) as indices into `phrases` of points with these
+    synthetic `objects` and `parts` ids (N,) (0: none)."""
+    index_of = {phrase: i for i, phrase in enumerate(phrases)}
+    return (np.asarray([index_of[info.part(int(p)).label] if p else -1 for p in parts], dtype=np.int64),
+            np.asarray([index_of[info.object(int(o)).label] for o in objects], dtype=np.int64))
+
+
+def labelled_pixels(scene: Scene, phrases: list[str], per_region: int = PER_REGION
+                    ) -> Iterator[tuple[Frame, np.ndarray, np.ndarray, np.ndarray, int]]:
+    """Per test view: (frame, the sampled pixel indices (N,), their part and object labels (indices into
+    `phrases`, `label_indices`), the view's room pixel count), drawn as the module docstring says."""
+    info = scene.synthetic
+    for view, frame in enumerate(scene.split("test")):
+        object_ids, part_ids = info.load_ids(frame)
+        pixels, objects, parts, room = sample_points(object_ids, part_ids, per_region,
+                                                     np.random.default_rng([SEED, view]))
+        yield (frame, pixels, *label_indices(info, phrases, objects, parts), room)
+
+
+def _summary(best: list[np.ndarray], parts: list[np.ndarray], objects: list[np.ndarray], steps: int
+             ) -> dict[str, Any]:
+    """`summarise_walks` of walks gathered in pieces (possibly none)."""
+    if not best:
+        return summarise_walks(np.zeros((0, steps), dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    return summarise_walks(np.concatenate(best), np.concatenate(parts), np.concatenate(objects))
+
+
 def walk_fidelity(scene: Scene, engine: QueryEngine, tangents_of: TangentsOf, per_region: int = PER_REGION
                   ) -> dict[str, Any] | None:
     """The walk fidelity (module docstring) over the scene's test views, from the features `tangents_of`
     gives at the sampled pixels; None for a scene without synthetic labels."""
     if scene.synthetic is None:
         return None
-    info = scene.synthetic
     phrases = scene_phrases(scene)
-    index_of = {phrase: i for i, phrase in enumerate(phrases)}
-    best, part_labels, object_labels, background = [], [], [], 0
-    for view, frame in enumerate(scene.split("test")):
-        object_ids, part_ids = info.load_ids(frame)
-        pixels, objects, parts, room = sample_points(object_ids, part_ids, per_region,
-                                                     np.random.default_rng([SEED, view]))
+    best, parts, objects, background = [], [], [], 0
+    for frame, pixels, part_labels, object_labels, room in labelled_pixels(scene, phrases, per_region):
         background += room
-        if len(pixels) == 0:
-            continue
-        best.append(best_labels(engine, tangents_of(frame, torch.from_numpy(pixels)), phrases))
-        part_labels += [index_of[info.part(int(p)).label] if p else -1 for p in parts]
-        object_labels += [index_of[info.object(int(o)).label] for o in objects]
+        if len(pixels):
+            best.append(best_labels(engine, tangents_of(frame, torch.from_numpy(pixels)), phrases))
+            parts.append(part_labels)
+            objects.append(object_labels)
     steps = engine.config.steps
-    summary = summarise_walks(np.concatenate(best) if best else np.zeros((0, steps), dtype=np.int64),
-                              np.asarray(part_labels, dtype=np.int64), np.asarray(object_labels, dtype=np.int64))
-    return {**summary, "background": background, "per_region": per_region, "steps": steps,
-            "phrases": len(phrases)}
+    return {**_summary(best, parts, objects, steps), "background": background, "per_region": per_region,
+            "steps": steps, "phrases": len(phrases)}
 
 
 def _percent(value: float | None) -> str:
@@ -128,17 +149,16 @@ def gaussian_walk_fidelity(scene: Scene, engine: QueryEngine, features: torch.Te
     """The walk fidelity of a field's Gaussians: `features` (N, D) their per-Gaussian features, `object_ids`,
     `part_ids` (N,) the 3D metric's labels (0: the room, -1: a floater), `counted` (N,) bool the Gaussians
     the metric counts. Up to `per_region` x the test views' count are drawn from each region."""
-    info = scene.synthetic
     phrases = scene_phrases(scene)
-    index_of = {phrase: i for i, phrase in enumerate(phrases)}
     draw = per_region * max(1, len(scene.split("test")))
     objects = np.where(counted, object_ids, 0)
     parts = np.where(counted & (object_ids > 0), np.maximum(part_ids, 0), 0)
     chosen, _, _, _ = sample_points(np.maximum(objects, 0), parts, draw, np.random.default_rng(SEED))
-    best = best_labels(engine, features[torch.from_numpy(chosen)], phrases) if len(chosen) else \
-        np.zeros((0, engine.config.steps), dtype=np.int64)
-    part_labels = np.asarray([index_of[info.part(int(p)).label] if p else -1 for p in parts[chosen]], dtype=np.int64)
-    object_labels = np.asarray([index_of[info.object(int(o)).label] for o in objects[chosen]], dtype=np.int64)
+    best, part_labels, object_labels = [], [], []
+    if len(chosen):
+        parts_of, objects_of = label_indices(scene.synthetic, phrases, objects[chosen], parts[chosen])
+        best = [best_labels(engine, features[torch.from_numpy(chosen)], phrases)]
+        part_labels, object_labels = [parts_of], [objects_of]
     background = int((counted & (object_ids <= 0)).sum())  # the room's Gaussians and floaters: no hierarchy
-    return {**summarise_walks(best, part_labels, object_labels), "background": background,
+    return {**_summary(best, part_labels, object_labels, engine.config.steps), "background": background,
             "per_region": draw, "steps": engine.config.steps, "phrases": len(phrases)}

@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> None:
     views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
     suite = None
     if args.labels:
-        suite = suite_name(args.format, config.query, Path(args.labels))
-        suite = suite_name(args.format, config.query, Path(args.labels), store.results_label_folder(kind, suite))
+        suite = suite_name(args.format, config.query, Path(args.labels),
+                           lambda name: store.results_label_folder(kind, name))
     from openhype.core.atomic import check_writable
 
     check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring

@@ -299,7 +299,7 @@ class Viewer:
         self.timings.append(("colours", seconds, colouring.relevancy_s))
         selection = job.selection
         if selection.segments is not None:
-            count = int(self.segments.levels[selection.segments].max(initial=-1)) + 1
+            count = int(self.segments.levels[selection.segments].max(initial=-1)) + 1  # ids are 0 .. K-1
             self.status.content = (f"Segments of level {selection.segments}: {count} (grey: none); click one to "
                                    "name it.")
             return
@@ -401,8 +401,7 @@ class Viewer:
         count = int(segments.max()) + 1
         onehot = torch.zeros(len(segments), count + 1)
         onehot[torch.arange(len(segments)), torch.where(segments < 0, count, segments)] = 1.0
-        device = self.field.learned_features().device
-        weights, _ = self.field.composite_values(camera, onehot.to(device))
+        weights, _ = self.field.composite_values(camera, onehot.to(self.engine.device))
         segment = int(weights[row, column, :count].argmax()) if float(weights[row, column, :count].sum()) > 0 else -1
         self.last_segment = (level, segment)
         if segment < 0:

@@ -2,8 +2,8 @@
 
 Convention: viser takes centres (N, 3), world covariances (N, 3, 3) = R diag(s^2) R^T (R from the unit
 quaternion wxyz, s = exp(log_scales)), colours (N, 3) and opacities (N, 1) in [0, 1]. The RGB colour is
-the view-independent SH DC term, 0.5 + C0 * f_dc clamped to [0, 1] (viser draws no higher SH bands).
-Relevancy colours are turbo of the min-max scaled relevancy (`gaussian_query.heat_colours`); `both`
+the view-independent SH DC term (`representations.sh.sh0_to_rgb`; viser draws no higher SH bands).
+Relevancy colours are turbo of the min-max scaled relevancy (`query.gaussians.heat_colours`); `both`
 blends them over the RGB colour weighted by the evaluation protocol's normalisation (min-max, x2 - 1,
 clipped to [0, 1]), so the more relevant half glows in heat colours and the rest keeps its own colour.
 The same three modes colour a 2D view.
@@ -18,9 +18,9 @@ import torch
 
 from openhype.core.scaling import min_max
 from openhype.query.gaussians import heat_colours
+from representations.sh import sh0_to_rgb
 from representations.splat.gaussians import Gaussians
 
-SH_C0 = 0.28209479177387814
 SHOW_MODES = ("RGB", "relevancy", "both")
 
 
@@ -53,7 +53,7 @@ def splat_arrays(gaussians: Gaussians) -> SplatArrays:
     rotation = rotation_matrices(gaussians.quats)
     variance = torch.exp(2.0 * gaussians.log_scales.double())  # (N, 3)
     covariances = rotation @ torch.diag_embed(variance) @ rotation.transpose(1, 2)
-    rgbs = (0.5 + SH_C0 * gaussians.sh0[:, 0, :].double()).clamp(0.0, 1.0)
+    rgbs = sh0_to_rgb(gaussians.sh0[:, 0, :].double())
     opacities = torch.sigmoid(gaussians.opacity_logits.double())[:, None]
     return SplatArrays(gaussians.means.float().numpy(), covariances.float().numpy(), rgbs.float().numpy(),
                        opacities.float().numpy())

@@ -17,11 +17,12 @@ from openhype.outputs.viewer.cameras import (
     up_direction,
     vertical_fov,
 )
-from openhype.outputs.viewer.splats import SH_C0, coloured, rotation_matrices, splat_arrays
+from openhype.outputs.viewer.splats import coloured, rotation_matrices, splat_arrays
 from openhype.outputs.viewer.worker import LatestWorker
 from openhype.query.gaussians import heat_colours
 from openhype.stages.synth.cameras import look_at
 from representations.base import Camera
+from representations.sh import SH_C0
 from representations.splat.gaussians import Gaussians
 
 
