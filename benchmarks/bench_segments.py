@@ -1,10 +1,12 @@
-"""Does `openhype segment`'s dendrogram hold the scene's parts at any cut? Recall at every segment count.
+"""`openhype segment`'s tree against its dendrogram cut otherwise: the earlier part cut and every segment count.
 
 On a trained splat of a synthetic scene, the counted Gaussians' feature directions (as `openhype segment`
-takes them) are clustered by the segment verb's one dendrogram, which is cut into each of `--counts`
-segments; each cut is scored against the ground-truth objects and parts (`segments.segment_metric`, the
-3D metric's membership). The verb's own cuts, read from the train masks, are printed first. A count
-that recalls few parts shows the features do not separate them there, whatever rule picks the cut.
+takes them) are clustered by the segment verb's one dendrogram. Scored against the ground-truth objects
+and parts (`segments.segment_metric`, the 3D metric's membership): the verb's tree (level 0 cut at the
+sibling distance read from the train masks, each segment split into parts by k-means); the dendrogram cut
+at the sibling and at the child-parent distance (the part level before the k-means split); and the
+dendrogram cut into each of `--counts` segments, one level scored as both. A count that recalls few parts
+shows the dendrogram does not separate them there, whatever rule picks the cut.
 
 Usage: python benchmarks/bench_segments.py RUN [--field splat] [--counts 8,16,24,32,48,64]
 """
@@ -19,8 +21,8 @@ from openhype.core.config_loader import config_from_dict
 from openhype.core.errors import InputError, run_script
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation3d import OPAQUE
-from openhype.outputs.segmentation import gaussian_truth, run_cuts
-from openhype.outputs.segments import SegmentLevels, segment_by_features, segment_metric
+from openhype.outputs.segmentation import gaussian_truth, run_levels
+from openhype.outputs.segments import SegmentLevels, segment_by_features, segment_metric, split_segments
 from openhype.stages.lifting import gaussian_features
 
 
@@ -36,7 +38,7 @@ def counts_of(text: str) -> list[int]:
 
 def line(name: str, metric: dict) -> str:
     objects, parts = metric["objects"], metric["parts"]
-    return (f"{name:28s} objects recall@0.5 {objects['recall_at_0.5']:5.1f}% (mIoU {objects['miou']:4.1f})   "
+    return (f"{name:36s} objects recall@0.5 {objects['recall_at_0.5']:5.1f}% (mIoU {objects['miou']:4.1f})   "
             f"parts recall@0.5 {parts['recall_at_0.5']:5.1f}% (mIoU {parts['miou']:4.1f})")
 
 
@@ -57,15 +59,19 @@ def main() -> None:
     gaussians = field.to_gaussians(features)
     opacity = torch.sigmoid(gaussians.opacity_logits)
     object_ids, part_ids, object_of_part = gaussian_truth(scene, gaussians)
-    verb = segment_by_features(features, opacity, run_cuts(store), OPAQUE)
+    cuts, parts = run_levels(store)
+    cut = segment_by_features(features, opacity, cuts, OPAQUE, counts=counts)  # one dendrogram for every row
+    verb = SegmentLevels([cut.segments[0], split_segments(features, cut.segments[0], parts)], cut.counted,
+                         [cuts[0], None])
     print(f"{store.root}, field {args.field}: {int(verb.counted.sum())} counted Gaussians; "
           f"{len(object_of_part)} parts")
-    print(line(f"the verb's cuts ({verb.counts[0]} / {verb.counts[1]})", segment_metric(verb, object_ids, part_ids,
-                                                                                      object_of_part)))
-    swept = segment_by_features(features, opacity, None, OPAQUE, counts=counts)
-    for count, segments in zip(counts, swept.segments):
-        one_cut = SegmentLevels([segments, segments], swept.counted, [None, None])
-        print(line(f"{count} segments", segment_metric(one_cut, object_ids, part_ids, object_of_part)))
+    rows = [(f"the verb's tree ({verb.counts[0]} / {verb.counts[1]})", verb),
+            (f"part cut of the dendrogram ({cut.counts[0]} / {cut.counts[1]})",
+             SegmentLevels(cut.segments[:2], cut.counted, cut.cuts[:2]))]
+    rows += [(f"{count} segments", SegmentLevels([segments, segments], cut.counted, [None, None]))
+             for count, segments in zip(counts, cut.segments[2:])]
+    for name, levels in rows:
+        print(line(name, segment_metric(levels, object_ids, part_ids, object_of_part)))
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 
 Convention: OUT (default RUN/segments) receives `tree.json` ({"nodes": [{"id", "parent", "level" (0 =
 coarsest), "segment", "gaussians" (indices in the order of `openhype export`'s PLY), "labels": [[phrase,
-score], ...]}], with the cuts, the counts, and on synthetic scenes the metric of the tree and of the
-geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
+score], ...]}], with the level rules, the counts, and on synthetic scenes the metric of the tree and of
+the geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
 `segment_0`, `segment_1`; -1 where a Gaussian is in no segment) and `segments.png` (a test view's render
 beside its segments at each level, and the tree). The segmentation and the metric are
 `openhype.outputs.segments`'; each file is written atomically.
@@ -27,12 +27,14 @@ from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation3d import CUT_SHARE, OPAQUE, gaussian_membership, ground_truth_points
 from openhype.outputs.export import feature_comments, write_exported_ply
 from openhype.outputs.segments import (
+    PART_DIMS,
     SegmentLevels,
     label_nodes,
     level_cuts,
-    segment_by_features,
+    parts_per_parent,
     segment_by_geometry,
     segment_metric,
+    segment_tree,
     tree_nodes,
 )
 from openhype.outputs.walks import scene_phrases
@@ -59,8 +61,8 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
         raise InputError(f"--field {kind}: the field renders encoder features (train.target=clip), not latents")
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
     gaussians = field.to_gaussians(features)
-    cuts = run_cuts(store)
-    levels = segment_by_features(features, torch.sigmoid(gaussians.opacity_logits), cuts, OPAQUE)
+    cuts, parts = run_levels(store)
+    levels = segment_tree(features, torch.sigmoid(gaussians.opacity_logits), cuts[0], parts, OPAQUE)
     nodes = tree_nodes(levels)
     scene = store.scene()
     phrases = scene_phrases(scene, phrases)
@@ -73,9 +75,10 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     tree: dict[str, Any] = {
         "nodes": nodes, "field": kind, "features": config.query.gaussian_features, "gaussians": len(gaussians),
         "counted": int(levels.counted.sum()), "counted_rule": f"a feature and opacity > {OPAQUE}",
-        "cuts": {"level_0": cuts[0], "level_1": cuts[1],
-                 "rule": "cosine distance: median between sibling train masks' targets (level 0), between a "
-                         "mask's target and its parent's (level 1)"},
+        "cuts": {"level_0": cuts[0], "rule": "cosine distance: the median between sibling train masks' targets"},
+        "parts": {"per_segment": parts, "dims": PART_DIMS,
+                  "rule": "k-means of each level-0 segment's whitened feature directions into the median number "
+                          "of children of a train mask with children"},
         "segments": levels.counts, "phrases": phrases,
         "made_from": {"field": store.current_field_stamp(kind).digest}}
     if scene.synthetic is not None:
@@ -91,10 +94,12 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     return tree
 
 
-def run_cuts(store: RunStore) -> list[float]:
-    """The dendrogram heights of the run's levels (`segments.level_cuts` of its train masks' targets)."""
+def run_levels(store: RunStore) -> tuple[list[float], int]:
+    """What the run's train masks set: the dendrogram heights [sibling cut, child-parent cut]
+    (`segments.level_cuts` of their targets) and the parts per segment (`segments.parts_per_parent`)."""
     latents, mask_data = store.latents(), store.mask_data(splits=("train",))
-    return level_cuts(latents.targets, [list(record.tree.parents) for record in mask_data.train], latents.offsets)
+    parents_of = [list(record.tree.parents) for record in mask_data.train]
+    return level_cuts(latents.targets, parents_of, latents.offsets), parts_per_parent(parents_of)
 
 
 def gaussian_truth(scene, gaussians) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:

@@ -6,10 +6,13 @@ directions (the per-Gaussian features of `query.gaussian_features`, unit length)
 average-linkage dendrogram of cosine distances, built over a seeded sample of at most `SAMPLE` of them;
 every counted Gaussian joins the clusters of its nearest sampled one. Level 0 (the coarsest, objects) cuts
 the dendrogram at the median cosine distance between sibling train masks' targets (masks with one parent
-in a view's mask tree), level 1 (parts) at the median distance between a train mask's target and its
-parent's: both read from the run's own masks and auto-encoder, no prompt and no ground truth (or, for
-`benchmarks/bench_segments.py`, into given numbers of segments). Cuts of one dendrogram nest, so every
-level-1 segment lies inside one level-0 segment.
+in a view's mask tree). Level 1 (parts) splits every level-0 segment by k-means into as many parts as a
+train mask with children has (the median count), on its Gaussians' directions projected onto the
+segment's `PART_DIMS` leading principal directions, each scaled to unit spread: sibling parts differ in
+directions of small spread, which cosine distances drown in the few directions of the largest spread.
+Both rules read the run's own masks, no prompt and no ground truth, and every level-1 segment lies inside
+one level-0 segment. (`benchmarks/bench_segments.py` also cuts the dendrogram at the median distance
+between a mask's target and its parent's, the earlier part level, and into given numbers of segments.)
 Segment ids are per level, 0 .. K-1 in order of each segment's first Gaussian. A node's labels are the
 phrases (the scene's labels, or the user's) whose relevancy, averaged over its Gaussians, is highest.
 
@@ -23,6 +26,7 @@ into as many segments per level as the feature tree has.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from typing import Any
 
@@ -33,13 +37,15 @@ from openhype.core.errors import InputError
 
 SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
 SEED = 0
+PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
+RESTARTS = 10  # k-means runs from seeded k-means++ starts; the lowest within-cluster sum is kept
 
 
 @dataclasses.dataclass
 class SegmentLevels:
     """segments: per level (0 = coarsest) an (N,) int array, the segment of every Gaussian (-1: none);
-    counted (N,) bool; cuts: the dendrogram height of each level (cosine distance, or None when cut by
-    count)."""
+    counted (N,) bool; cuts: the dendrogram height of each level (cosine distance; None when cut by
+    count or split by k-means)."""
 
     segments: list[np.ndarray]
     counted: np.ndarray
@@ -73,23 +79,32 @@ def level_cuts(targets: np.ndarray, parents_of: list[list[list[int]]], offsets: 
     return [float(np.median(siblings)), float(np.median(parent))]
 
 
-def _dendrogram_levels(points: np.ndarray, metric: str, cuts: list[float] | None, counts: list[int] | None,
+def parts_per_parent(parents_of: list[list[list[int]]]) -> int:
+    """The median number of children of a train mask that has children (at least 2); `parents_of` as for
+    `level_cuts`."""
+    children = [collections.Counter(own[0] for own in parents if own) for parents in parents_of]
+    counts = [count for image in children for count in image.values()]
+    if not counts:
+        raise InputError("segment: the run's train masks form no parent-child trees (every mask stands alone), "
+                         "so there is no level to cut at")
+    return max(2, int(round(float(np.median(counts)))))
+
+
+def _dendrogram_levels(points: np.ndarray, metric: str, cuts: list[float], counts: list[int],
                        seed: int) -> list[np.ndarray]:
     """(M, F) points -> per level (M,) cluster ids: one average-linkage dendrogram over a sample, cut at
-    the heights `cuts` or into `counts` clusters; every point takes the clusters of its nearest sampled one."""
+    each of the heights `cuts`, then into each of `counts` clusters; every point takes the clusters of its
+    nearest sampled one."""
     from scipy.cluster.hierarchy import fcluster, linkage
     from scipy.spatial import cKDTree
 
     if len(points) < 2:
-        return [np.zeros(len(points), dtype=np.int64) for _ in (cuts or counts)]
+        return [np.zeros(len(points), dtype=np.int64) for _ in [*cuts, *counts]]
     sample = np.random.default_rng(seed).choice(len(points), size=min(SAMPLE, len(points)), replace=False)
     tree = linkage(points[sample], method="average", metric=metric)
     _, nearest = cKDTree(points[sample]).query(points, k=1)
-    levels = []
-    for value in (cuts if cuts is not None else counts):
-        labels = fcluster(tree, value, criterion="distance" if cuts is not None else "maxclust")
-        levels.append(_renumbered(labels[nearest]))
-    return levels
+    rules = [(cut, "distance") for cut in cuts] + [(count, "maxclust") for count in counts]
+    return [_renumbered(fcluster(tree, value, criterion=criterion)[nearest]) for value, criterion in rules]
 
 
 def _renumbered(labels: np.ndarray) -> np.ndarray:
@@ -110,10 +125,12 @@ def _spread(levels: list[np.ndarray], counted: np.ndarray, cuts: list[float | No
 
 def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: list[float] | None, opaque: float,
                         seed: int = SEED, counts: list[int] | None = None) -> SegmentLevels:
-    """The feature tree (module docstring) of Gaussians with `features` (N, D) and `opacity` (N,), its one
-    dendrogram cut at the heights `cuts`, or (`cuts` None) into `counts` segments per level."""
-    if (cuts is None) == (counts is None):
-        raise ValueError("give exactly one of cuts and counts")
+    """The feature tree (module docstring) of Gaussians with `features` (N, D) and `opacity` (N,): its one
+    dendrogram cut at the heights `cuts` (one level each), then into each of `counts` segments (one level
+    each, after those of the cuts)."""
+    cuts, counts = list(cuts or []), list(counts or [])
+    if not cuts and not counts:
+        raise ValueError("give cuts, counts or both")
     values = features.detach().double().cpu().numpy()
     norms = np.linalg.norm(values, axis=1)
     counted = (norms > 1e-9) & (opacity.detach().cpu().numpy() > opaque)
@@ -122,7 +139,75 @@ def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: lis
                          f"{opaque} (was the field lifted? `openhype train` lifts it)")
     directions = values[counted] / norms[counted, None]
     levels = _dendrogram_levels(directions, "cosine", cuts, counts, seed)
-    return _spread(levels, counted, list(cuts) if cuts is not None else [None] * len(levels))
+    return _spread(levels, counted, [*cuts, *[None] * len(counts)])
+
+
+def _kmeans(points: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """(M,) cluster ids of `points` (M, F) in at most `count` clusters: Lloyd's k-means from `RESTARTS`
+    seeded k-means++ starts, the lowest within-cluster sum of squares kept."""
+    rng = np.random.default_rng(seed)
+    best, best_sum = np.zeros(len(points), dtype=np.int64), np.inf
+    for _ in range(RESTARTS):
+        centres = points[rng.integers(len(points))][None]
+        for _ in range(1, count):
+            nearest = ((points[:, None] - centres[None]) ** 2).sum(-1).min(1)
+            if nearest.sum() <= 0:  # every point coincides with a centre: fewer clusters
+                break
+            centres = np.vstack([centres, points[rng.choice(len(points), p=nearest / nearest.sum())]])
+        labels = np.full(len(points), -1)
+        for _ in range(100):
+            distances = ((points[:, None] - centres[None]) ** 2).sum(-1)
+            new = distances.argmin(1)
+            if np.array_equal(new, labels):
+                break
+            labels = new
+            for cluster in range(len(centres)):  # an emptied cluster keeps its centre
+                if (labels == cluster).any():
+                    centres[cluster] = points[labels == cluster].mean(0)
+        total = distances.min(1).sum()
+        if total < best_sum:
+            best, best_sum = labels, total
+    return best
+
+
+def _whitened(directions: np.ndarray, dims: int) -> np.ndarray:
+    """(M, F) unit directions -> (M, min(dims, F)): projected onto their leading principal directions, each
+    scaled to unit standard deviation (directions of no spread stay 0)."""
+    centred = directions - directions.mean(0)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    projected = centred @ axes[:dims].T
+    spread = projected.std(0)
+    return projected / np.where(spread > 1e-12, spread, 1.0)
+
+
+def split_segments(features: torch.Tensor, segments: np.ndarray, parts: int, seed: int = SEED) -> np.ndarray:
+    """Level 1 (module docstring): every segment of `segments` (N,) (-1: none) split by k-means into `parts`
+    clusters of its Gaussians' `features` (N, D), whitened over `PART_DIMS` principal directions; (N,) ids
+    0 .. K-1 in order of each part's first Gaussian, -1 where `segments` is."""
+    values = features.detach().double().cpu().numpy()
+    directions = values / np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-12)
+    split = np.full(len(segments), -1, dtype=np.int64)
+    offset = 0
+    for segment in np.unique(segments[segments >= 0]):
+        members = np.flatnonzero(segments == segment)
+        labels = np.zeros(len(members), dtype=np.int64)
+        if len(members) > parts:
+            labels = _kmeans(_whitened(directions[members], PART_DIMS), parts, seed)
+        labels = _renumbered(labels)
+        split[members] = labels + offset
+        offset += int(labels.max()) + 1
+    counted = split >= 0
+    split[counted] = _renumbered(split[counted])
+    return split
+
+
+def segment_tree(features: torch.Tensor, opacity: torch.Tensor, object_cut: float, parts: int, opaque: float,
+                 seed: int = SEED) -> SegmentLevels:
+    """The two-level tree of the module docstring: the dendrogram cut at `object_cut` (level 0), each of its
+    segments split into `parts` (level 1)."""
+    objects = segment_by_features(features, opacity, [object_cut], opaque, seed)
+    parts_level = split_segments(features, objects.segments[0], parts, seed)
+    return SegmentLevels([objects.segments[0], parts_level], objects.counted, [object_cut, None])
 
 
 def segment_by_geometry(means: np.ndarray, colours: np.ndarray, counted: np.ndarray, counts: list[int],
@@ -131,7 +216,11 @@ def segment_by_geometry(means: np.ndarray, colours: np.ndarray, counted: np.ndar
     Gaussians clustered into `counts` segments per level."""
     points = np.concatenate([means, colours], axis=1)[counted].astype(np.float64)
     points = (points - points.mean(0)) / np.maximum(points.std(0), 1e-12)
-    return _spread(_dendrogram_levels(points, "euclidean", None, counts, seed), counted, [None] * len(counts))
+    return _spread(_dendrogram_levels(points, "euclidean", [], counts, seed), counted, [None] * len(counts))
+
+
+def _unit_rows(values: np.ndarray) -> np.ndarray:
+    return values / np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-12)
 
 
 def tree_nodes(levels: SegmentLevels) -> list[dict[str, Any]]:

@@ -1,7 +1,8 @@
 """Segment a trained splat's Gaussians into a labelled part -> object tree, with no prompt.
 
-The Gaussians' own features are clustered at two levels (objects, then parts inside them) by one
-dendrogram cut at heights read from the run's own train masks (see `openhype.outputs.segments`). Writes
+The Gaussians' own features are clustered at two levels: objects by a dendrogram cut at a height read
+from the run's own train masks, then parts inside each object, as many as the masks' trees give a parent
+(see `openhype.outputs.segments`). Writes
 OUT/tree.json (the nodes: level, parent, Gaussians in the export's order, best phrases), OUT/segments.ply
 (the export's 3DGS PLY with int properties segment_0 and segment_1) and OUT/segments.png (a test view and
 its segments at both levels, and the tree). Phrases are the scene's labels (synthetic scenes) and --phrases;
@@ -39,8 +40,8 @@ def run(args: argparse.Namespace) -> None:
 
     tree = segment_run(store, config, kind, split_phrases(args.phrases), out)
     print(f"segment: {tree['counted']} of {tree['gaussians']} Gaussians in {tree['segments'][0]} level-0 and "
-          f"{tree['segments'][1]} level-1 segments (cuts {tree['cuts']['level_0']:.3f} / "
-          f"{tree['cuts']['level_1']:.3f}) in {tree['seconds']:.1f} s; wrote {out / 'tree.json'}, "
+          f"{tree['segments'][1]} level-1 segments (cut {tree['cuts']['level_0']:.3f}, "
+          f"{tree['parts']['per_segment']} parts per segment) in {tree['seconds']:.1f} s; wrote {out / 'tree.json'}, "
           f"{out / 'segments.ply'} and {out / 'segments.png'}")
     for name, key in (("segments", "metric"), ("geometry-only baseline", "geometry_baseline")):
         if key in tree:

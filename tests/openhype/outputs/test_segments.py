@@ -14,8 +14,11 @@ from openhype.core.errors import InputError
 from openhype.outputs.segments import (
     SegmentLevels,
     level_cuts,
+    parts_per_parent,
     segment_by_features,
     segment_metric,
+    segment_tree,
+    split_segments,
     tree_nodes,
 )
 
@@ -53,8 +56,57 @@ def test_the_dendrogram_cut_by_count_gives_that_many_segments_and_the_same_tree(
     assert by_count.counts == [2, 4] and by_count.cuts == [None, None]
     for counted, cut in zip(by_count.segments, by_cut.segments):
         assert np.array_equal(counted, cut)  # the same dendrogram, cut at another rule
-    with pytest.raises(ValueError, match="exactly one"):
-        segment_by_features(features, opacity, [0.3], opaque=0.1, counts=[2])
+    both = segment_by_features(features, opacity, [0.3], opaque=0.1, counts=[4])  # the cuts' levels come first
+    assert both.cuts == [0.3, None] and np.array_equal(both.segments[0], by_cut.segments[0]) \
+        and np.array_equal(both.segments[1], by_count.segments[1])
+    with pytest.raises(ValueError, match="cuts, counts or both"):
+        segment_by_features(features, opacity, None, opaque=0.1)
+
+
+def test_parts_that_differ_where_the_spread_is_small_are_split_by_the_whitened_k_means_not_by_the_cut():
+    rng = np.random.default_rng(0)
+    axes = np.eye(8)
+    rows, objects, parts = [], [], []
+    for whole, (axis, side) in enumerate([(0, 2), (1, 3)], start=1):
+        for sign, part in ((-1, 2 * whole - 1), (1, 2 * whole)):
+            # the parts differ by 0.02 along `side`; every Gaussian also strays up to 0.6 along axis 5
+            count = 120
+            points = axes[axis] + sign * 0.02 * axes[side] + 0.002 * rng.normal(size=(count, 8))
+            points += rng.standard_t(2, size=(count, 1)).clip(-6, 6) * 0.1 * axes[5]
+            rows.append(10 * points)
+            objects += [whole] * count
+            parts += [part] * count
+    features = torch.from_numpy(np.concatenate(rows))
+    truth_objects, truth_parts = np.array(objects), np.array(parts)
+    opacity = torch.ones(len(features))
+    object_of_part = {1: 1, 2: 1, 3: 2, 4: 2}
+    tree = segment_tree(features, opacity, object_cut=0.3, parts=2, opaque=0.1)
+    metric = segment_metric(tree, truth_objects, truth_parts, object_of_part)
+    assert tree.counts == [2, 4] and tree.cuts == [0.3, None]
+    assert metric["objects"]["recall_at_0.5"] == 100.0 and metric["parts"]["recall_at_0.5"] == 100.0
+    assert metric["parts_under_their_object"] == 100.0
+    # cosine distances see the stray direction first: the dendrogram's cuts into 4 do not find the parts
+    cut = segment_by_features(features, opacity, None, opaque=0.1, counts=[2, 4])
+    assert segment_metric(cut, truth_objects, truth_parts, object_of_part)["parts"]["recall_at_0.5"] < 50.0
+
+
+def test_a_segment_no_larger_than_its_parts_stays_whole_and_coincident_gaussians_stay_one_part():
+    features = torch.tensor([[1.0, 0, 0]] * 5 + [[0, 1.0, 0]] * 2, dtype=torch.float64)
+    segments = np.array([0, 0, 0, 0, 0, 1, 1])
+    split = split_segments(features, segments, parts=2)
+    assert split.tolist() == [0, 0, 0, 0, 0, 1, 1]  # five coincident points: one part; two points: kept whole
+    segments[0] = -1
+    assert split_segments(features, segments, parts=3)[0] == -1
+
+
+def test_the_parts_per_segment_are_the_median_children_of_a_train_mask_with_children():
+    # image 0: mask 0 has children 1, 2, 3; image 1: mask 0 has children 1, 2 and mask 3 child 4
+    parents = [[[], [0], [0], [0]], [[], [0], [0], [], [3]]]
+    assert parts_per_parent(parents) == 2
+    assert parts_per_parent([[[], [0], [0], [0]]]) == 3
+    assert parts_per_parent([[[], [0]]]) == 2  # a lone child still splits its parent in two
+    with pytest.raises(InputError, match="no parent-child"):
+        parts_per_parent([[[], []]])
 
 
 def test_uncounted_gaussians_are_in_no_segment_and_the_nodes_partition_the_rest():
@@ -105,7 +157,7 @@ def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, cap
     out = tmp_path / "segments"
     assert main(["segment", str(run_copy), "--field", "splat", "--out", str(out), "--phrases", "a chair"]) == 0
     printed = capsys.readouterr().out
-    assert "level-0" in printed and "geometry-only baseline" in printed
+    assert "level-0" in printed and "parts per segment" in printed and "geometry-only baseline" in printed
     tree = json.loads((out / "tree.json").read_text())
     vertices = PlyData.read(str(out / "segments.ply"))["vertex"].data
     assert len(vertices) == tree["gaussians"]
@@ -116,6 +168,7 @@ def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, cap
             assert (column[node["gaussians"]] == node["segment"]).all()
     assert all(node["labels"] and len(node["labels"][0]) == 2 for node in tree["nodes"])
     assert "a chair" in tree["phrases"] and tree["metric"]["objects"]["count"] > 0
+    assert tree["parts"]["per_segment"] >= 2 and tree["segments"][1] >= tree["segments"][0]
     assert (out / "segments.png").stat().st_size > 10_000
 
 
