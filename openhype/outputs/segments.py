@@ -39,6 +39,7 @@ SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in me
 SEED = 0
 PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
 RESTARTS = 10  # k-means runs from seeded k-means++ starts; the lowest within-cluster sum is kept
+KMEANS_SAMPLE = 50_000  # Gaussians a segment's k-means fits on (the synthetic scenes' largest: 31,000)
 
 
 @dataclasses.dataclass
@@ -142,32 +143,48 @@ def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: lis
     return _spread(levels, counted, [*cuts, *[None] * len(counts)])
 
 
+def _nearest_centre(points: np.ndarray, centres: np.ndarray, chunk: int = 50_000) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) the nearest of `centres` (K, F) to each of `points` (M, F), and (M,) its squared distance; in
+    chunks of rows, so memory stays at chunk x K x F."""
+    nearest, distance = np.empty(len(points), dtype=np.int64), np.empty(len(points))
+    for start in range(0, len(points), chunk):
+        squared = ((points[start:start + chunk, None] - centres[None]) ** 2).sum(-1)
+        nearest[start:start + chunk] = squared.argmin(1)
+        distance[start:start + chunk] = squared.min(1)
+    return nearest, distance
+
+
 def _kmeans(points: np.ndarray, count: int, seed: int) -> np.ndarray:
     """(M,) cluster ids of `points` (M, F) in at most `count` clusters: Lloyd's k-means from `RESTARTS`
-    seeded k-means++ starts, the lowest within-cluster sum of squares kept."""
+    seeded greedy k-means++ starts (each centre the best of a few drawn, as scikit-learn seeds) over a
+    seeded sample of at most `KMEANS_SAMPLE` points, the lowest within-cluster sum of squares kept; every
+    point then joins its nearest centre."""
     rng = np.random.default_rng(seed)
-    best, best_sum = np.zeros(len(points), dtype=np.int64), np.inf
+    fitted = points if len(points) <= KMEANS_SAMPLE else points[rng.choice(len(points), KMEANS_SAMPLE, replace=False)]
+    best, best_sum = fitted[:1], np.inf
+    trials = 2 + int(np.log(count))  # greedy k-means++: candidates drawn per centre, the best one kept
     for _ in range(RESTARTS):
-        centres = points[rng.integers(len(points))][None]
+        centres = fitted[rng.integers(len(fitted))][None].copy()
+        _, nearest = _nearest_centre(fitted, centres)
         for _ in range(1, count):
-            nearest = ((points[:, None] - centres[None]) ** 2).sum(-1).min(1)
             if nearest.sum() <= 0:  # every point coincides with a centre: fewer clusters
                 break
-            centres = np.vstack([centres, points[rng.choice(len(points), p=nearest / nearest.sum())]])
-        labels = np.full(len(points), -1)
+            candidates = fitted[rng.choice(len(fitted), size=trials, p=nearest / nearest.sum())]
+            reduced = np.minimum(nearest[None], ((fitted[None] - candidates[:, None]) ** 2).sum(-1))
+            pick = int(reduced.sum(1).argmin())
+            centres, nearest = np.vstack([centres, candidates[pick]]), reduced[pick]
+        labels = np.full(len(fitted), -1)
         for _ in range(100):
-            distances = ((points[:, None] - centres[None]) ** 2).sum(-1)
-            new = distances.argmin(1)
+            new, distance = _nearest_centre(fitted, centres)
             if np.array_equal(new, labels):
                 break
             labels = new
             for cluster in range(len(centres)):  # an emptied cluster keeps its centre
                 if (labels == cluster).any():
-                    centres[cluster] = points[labels == cluster].mean(0)
-        total = distances.min(1).sum()
-        if total < best_sum:
-            best, best_sum = labels, total
-    return best
+                    centres[cluster] = fitted[labels == cluster].mean(0)
+        if distance.sum() < best_sum:
+            best, best_sum = centres.copy(), distance.sum()
+    return _nearest_centre(points, best)[0]
 
 
 def _whitened(directions: np.ndarray, dims: int) -> np.ndarray:

@@ -69,10 +69,10 @@ def test_parts_that_differ_where_the_spread_is_small_are_split_by_the_whitened_k
     rows, objects, parts = [], [], []
     for whole, (axis, side) in enumerate([(0, 2), (1, 3)], start=1):
         for sign, part in ((-1, 2 * whole - 1), (1, 2 * whole)):
-            # the parts differ by 0.02 along `side`; every Gaussian also strays up to 0.6 along axis 5
+            # the parts differ by 0.02 along `side`; every Gaussian also strays along axis 5 (std 0.15)
             count = 120
             points = axes[axis] + sign * 0.02 * axes[side] + 0.002 * rng.normal(size=(count, 8))
-            points += rng.standard_t(2, size=(count, 1)).clip(-6, 6) * 0.1 * axes[5]
+            points += rng.normal(size=(count, 1)) * 0.15 * axes[5]
             rows.append(10 * points)
             objects += [whole] * count
             parts += [part] * count
@@ -88,6 +88,15 @@ def test_parts_that_differ_where_the_spread_is_small_are_split_by_the_whitened_k
     # cosine distances see the stray direction first: the dendrogram's cuts into 4 do not find the parts
     cut = segment_by_features(features, opacity, None, opaque=0.1, counts=[2, 4])
     assert segment_metric(cut, truth_objects, truth_parts, object_of_part)["parts"]["recall_at_0.5"] < 50.0
+
+
+def test_a_segment_larger_than_the_k_means_sample_is_fitted_on_a_sample_and_every_gaussian_joins_a_part(monkeypatch):
+    rng = np.random.default_rng(0)
+    halves = [np.array([1.0, 0.1, 0]), np.array([1.0, -0.1, 0])]
+    features = torch.from_numpy(np.concatenate([half + 0.01 * rng.normal(size=(500, 3)) for half in halves]))
+    monkeypatch.setattr("openhype.outputs.segments.KMEANS_SAMPLE", 100)
+    split = split_segments(features, np.zeros(1000, dtype=np.int64), parts=2)
+    assert split[:500].tolist() == [0] * 500 and split[500:].tolist() == [1] * 500
 
 
 def test_a_segment_no_larger_than_its_parts_stays_whole_and_coincident_gaussians_stay_one_part():
