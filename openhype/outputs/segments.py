@@ -38,7 +38,7 @@ from openhype.core.errors import InputError
 SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
 SEED = 0
 PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
-RESTARTS = 10  # k-means runs from seeded k-means++ starts; the lowest within-cluster sum is kept
+RESTARTS = 10  # k-means runs from seeded greedy k-means++ starts; the lowest within-cluster sum is kept
 KMEANS_SAMPLE = 50_000  # Gaussians a segment's k-means fits on (the synthetic scenes' largest: 31,000)
 
 
@@ -58,11 +58,16 @@ class SegmentLevels:
         return [int(segments.max(initial=-1)) + 1 for segments in self.segments]
 
 
+def _unit_rows(values: np.ndarray) -> np.ndarray:
+    """(M, F) rows scaled to unit length (zero rows stay zero)."""
+    return values / np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-12)
+
+
 def level_cuts(targets: np.ndarray, parents_of: list[list[list[int]]], offsets: np.ndarray) -> list[float]:
     """[sibling cut, child-parent cut]: the median cosine distances between the targets (M, D) of sibling
     train masks and of a mask and its parent. `parents_of[image][mask]` lists a mask's parents (smallest
     first) in image `image`, whose masks are the rows offsets[image]:offsets[image + 1]."""
-    unit = targets / np.maximum(np.linalg.norm(targets, axis=1, keepdims=True), 1e-12)
+    unit = _unit_rows(targets)
     siblings, parent = [], []
     for image, parents in enumerate(parents_of):
         rows = unit[offsets[image]:offsets[image + 1]]
@@ -201,8 +206,7 @@ def split_segments(features: torch.Tensor, segments: np.ndarray, parts: int, see
     """Level 1 (module docstring): every segment of `segments` (N,) (-1: none) split by k-means into `parts`
     clusters of its Gaussians' `features` (N, D), whitened over `PART_DIMS` principal directions; (N,) ids
     0 .. K-1 in order of each part's first Gaussian, -1 where `segments` is."""
-    values = features.detach().double().cpu().numpy()
-    directions = values / np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-12)
+    directions = _unit_rows(features.detach().double().cpu().numpy())
     split = np.full(len(segments), -1, dtype=np.int64)
     offset = 0
     for segment in np.unique(segments[segments >= 0]):
@@ -234,10 +238,6 @@ def segment_by_geometry(means: np.ndarray, colours: np.ndarray, counted: np.ndar
     points = np.concatenate([means, colours], axis=1)[counted].astype(np.float64)
     points = (points - points.mean(0)) / np.maximum(points.std(0), 1e-12)
     return _spread(_dendrogram_levels(points, "euclidean", [], counts, seed), counted, [None] * len(counts))
-
-
-def _unit_rows(values: np.ndarray) -> np.ndarray:
-    return values / np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-12)
 
 
 def tree_nodes(levels: SegmentLevels) -> list[dict[str, Any]]:
