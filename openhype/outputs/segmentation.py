@@ -2,8 +2,9 @@
 
 Convention: OUT (default RUN/segments) receives `tree.json` ({"nodes": [{"id", "parent", "level" (0 =
 coarsest), "segment", "gaussians" (indices in the order of `openhype export`'s PLY), "labels": [[phrase,
-score], ...]}], with the level rules, the counts, and on synthetic scenes the metric of the tree and of
-the geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
+score], ...]}], with the level rules, the geodesic steps that name each level, the counts, and on
+synthetic scenes the metric of the tree, with the share of regions its labels name, and of the
+geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
 `segment_0`, `segment_1`; -1 where a Gaussian is in no segment) and `segments.png` (a test view's render
 beside its segments at each level, and the tree). The segmentation and the metric are
 `openhype.outputs.segments`'; each file is written atomically.
@@ -31,6 +32,8 @@ from openhype.outputs.segments import (
     SegmentLevels,
     label_nodes,
     level_cuts,
+    level_span,
+    naming_metric,
     parts_per_parent,
     segment_by_geometry,
     segment_metric,
@@ -66,9 +69,10 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     nodes = tree_nodes(levels)
     scene = store.scene()
     phrases = scene_phrases(scene, phrases)
+    spans = [level_span(level, len(levels.segments), engine.config.steps) for level in range(len(levels.segments))]
     if phrases:
         view = cached_gaussian_view(store, kind, field, engine)
-        label_nodes(nodes, gaussian_relevancies(engine, view, phrases).cpu(), phrases)
+        label_nodes(nodes, [gaussian_relevancies(engine, view, phrases, span=span).cpu() for span in spans], phrases)
     else:
         for node in nodes:
             node["labels"] = []
@@ -80,9 +84,10 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
                   "rule": "k-means of each level-0 segment's whitened feature directions into the median number "
                           "of children of a train mask with children"},
         "segments": levels.counts, "phrases": phrases,
+        "label_steps": {f"level_{level}": list(span) for level, span in enumerate(spans)},
         "made_from": {"field": store.current_field_stamp(kind).digest}}
     if scene.synthetic is not None:
-        tree.update(_metrics(scene, gaussians, levels))
+        tree.update(_metrics(scene, gaussians, levels, nodes))
     tree["seconds"] = time.perf_counter() - started
     table = with_columns(splat_table(gaussians), {f"segment_{level}": segments.astype("<i4")
                                                   for level, segments in enumerate(levels.segments)})
@@ -111,12 +116,15 @@ def gaussian_truth(scene, gaussians) -> tuple[np.ndarray, np.ndarray, dict[int, 
     return object_ids, part_ids, {part.id: part.object_id for part in scene.synthetic.parts}
 
 
-def _metrics(scene, gaussians, levels: SegmentLevels) -> dict[str, Any]:
+def _metrics(scene, gaussians, levels: SegmentLevels, nodes: list[dict[str, Any]]) -> dict[str, Any]:
     object_ids, part_ids, object_of_part = gaussian_truth(scene, gaussians)
     colours = sh0_to_rgb(gaussians.sh0[:, 0, :].double()).numpy()
     baseline = segment_by_geometry(gaussians.means.double().numpy(), colours, levels.counted, levels.counts)
-    return {"metric": segment_metric(levels, object_ids, part_ids, object_of_part),
-            "geometry_baseline": segment_metric(baseline, object_ids, part_ids, object_of_part)}
+    metric = segment_metric(levels, object_ids, part_ids, object_of_part)
+    names = [{o.id: o.label for o in scene.synthetic.objects}, {p.id: p.label for p in scene.synthetic.parts}]
+    objects_named, parts_named = naming_metric(levels, nodes, [object_ids, part_ids], names)
+    metric["named"] = {"objects": objects_named, "parts": parts_named}
+    return {"metric": metric, "geometry_baseline": segment_metric(baseline, object_ids, part_ids, object_of_part)}
 
 
 def segment_colours(segments: np.ndarray) -> np.ndarray:

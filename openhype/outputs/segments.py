@@ -14,12 +14,16 @@ Both rules read the run's own masks, no prompt and no ground truth, and every le
 one level-0 segment. (`benchmarks/bench_segments.py` also cuts the dendrogram at the median distance
 between a mask's target and its parent's, the earlier part level, and into given numbers of segments.)
 Segment ids are per level, 0 .. K-1 in order of each segment's first Gaussian. A node's labels are the
-phrases (the scene's labels, or the user's) whose relevancy, averaged over its Gaussians, is highest.
+phrases (the scene's labels, or the user's) whose relevancy, averaged over its Gaussians, is highest, the
+relevancy aggregated over its level's share of the geodesic (`level_span`: the steps split into as many
+equal spans as the tree has levels, level 0 the coarsest span): an object is named where a walk names
+objects, near the origin, a part near the boundary.
 
 The metric against the ground truth (synthetic scenes; each Gaussian's object and part are the 3D
 metric's, `evaluation3d.gaussian_membership`): for every ground-truth object the best IoU, over the
 counted Gaussians, of a level-0 segment, and for every part of a level-1 segment; recall at IoU 0.5; and
-the share of parts whose matched segment lies under their object's matched segment. The geometry-only
+the share of parts whose matched segment lies under their object's matched segment; and the share of
+objects and of parts whose matched segment's first label is their own (`naming_metric`). The geometry-only
 baseline clusters the same Gaussians by position and colour (standardised) with the same linkage, cut
 into as many segments per level as the feature tree has.
 """
@@ -259,13 +263,39 @@ def tree_nodes(levels: SegmentLevels) -> list[dict[str, Any]]:
     return nodes
 
 
-def label_nodes(nodes: list[dict[str, Any]], relevancies: torch.Tensor, phrases: list[str], top: int = 3) -> None:
-    """Give every node its `top` phrases by the mean relevancy (M phrases, N Gaussians) over its Gaussians."""
-    values = relevancies.detach().double().cpu().numpy()
+def level_span(level: int, levels: int, steps: int) -> tuple[int, int]:
+    """(first, last) geodesic steps (1 = finest .. `steps`) whose relevancy names the nodes of `level`
+    (0 = coarsest) of a tree of `levels` levels: the steps split into `levels` equal spans, the coarsest
+    span for level 0; at least one step each."""
+    bounds = np.linspace(0, steps, levels + 1).round().astype(int)  # span k covers steps bounds[k]+1 .. bounds[k+1]
+    span = levels - 1 - level  # spans count from the finest end
+    last = max(int(bounds[span + 1]), 1)
+    return min(int(bounds[span]) + 1, last), last
+
+
+def label_nodes(nodes: list[dict[str, Any]], relevancies: list[torch.Tensor], phrases: list[str], top: int = 3) -> None:
+    """Give every node its `top` phrases by the mean, over its Gaussians, of its level's relevancies
+    (`relevancies[level]`: M phrases x N Gaussians)."""
+    values = [relevancy.detach().double().cpu().numpy() for relevancy in relevancies]
     for node in nodes:
-        mean = values[:, node["gaussians"]].mean(axis=1)
+        mean = values[node["level"]][:, node["gaussians"]].mean(axis=1)
         order = np.argsort(-mean)[:top]
         node["labels"] = [[phrases[int(i)], float(mean[i])] for i in order]
+
+
+def naming_metric(levels: SegmentLevels, nodes: list[dict[str, Any]], truth: list[np.ndarray],
+                  names: list[dict[int, str]]) -> list[float | None]:
+    """Per level, the percent of ground-truth regions (ids `truth[level]` (N,), labels `names[level]`)
+    whose best-matching segment's first label is their own; None where a level has no region."""
+    by_segment = {(node["level"], node["segment"]): node for node in nodes}
+    shares = []
+    for level, (ids, labels) in enumerate(zip(truth, names)):
+        best = _best_ious(levels.segments[level], ids, levels.counted)
+        named = [bool(by_segment[(level, segment)]["labels"])
+                 and by_segment[(level, segment)]["labels"][0][0] == labels[region]
+                 for region, (segment, _) in best.items() if region in labels]
+        shares.append(100 * float(np.mean(named)) if named else None)
+    return shares
 
 
 def _best_ious(segments: np.ndarray, truth: np.ndarray, counted: np.ndarray) -> dict[int, tuple[int, float]]:

@@ -4,9 +4,10 @@ Convention: each Gaussian's feature parameter is a tangent vector at the origin 
 composites per pixel), so the traversal of `openhype.query.engine` runs on the Gaussians themselves: T points on
 each Gaussian's geodesic, decoded once (`GaussianView`), then any number of prompts are scored from that
 with the same relevancy and aggregation as a rendered view. Relevancies are (M, N) for M prompts and N
-Gaussians. `step` chooses one geodesic step instead of the aggregate: 1 is the finest (at the boundary), T
-the coarsest (next to the origin). The selection normalises like the evaluation protocol: min-max over
-the Gaussians, x2 - 1, clipped to [0, 1], kept when above the threshold.
+Gaussians. `step` chooses one geodesic step instead of the aggregate, `span` = (first, last) aggregates
+over those steps only: 1 is the finest (at the boundary), T the coarsest (next to the origin). The
+selection normalises like the evaluation protocol: min-max over the Gaussians, x2 - 1, clipped to [0, 1],
+kept when above the threshold.
 """
 
 from __future__ import annotations
@@ -52,19 +53,26 @@ def check_step(step: int | None, steps: int) -> None:
 
 @torch.no_grad()
 def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[str],
-                         step: int | None = None) -> torch.Tensor:
+                         step: int | None = None, span: tuple[int, int] | None = None) -> torch.Tensor:
     """(M, N) relevancy of each prompt on each Gaussian: aggregated over the geodesic (the config's
-    aggregation and negatives), or at geodesic `step` (1 = finest)."""
+    aggregation and negatives), over its steps `span` = (first, last) only, or at geodesic `step` (1 =
+    finest)."""
     if not prompts or any(not p.strip() for p in prompts):
         raise InputError("prompts: an empty prompt")
     check_step(step, engine.config.steps)
-    if step is None:
-        return engine.relevancies(view.decoded, prompts)[:, :, 0]
-    # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
     decoded = view.decoded
-    one_step = DecodedView(decoded.height, decoded.width, decoded.decoded[:, step - 1:step],
-                           decoded.canonical[:, step - 1:step], decoded.timings, decoded.index)
-    return engine.step_relevancies(one_step, prompts)[:, :, 0, 0]
+    if step is not None:
+        # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
+        one_step = DecodedView(decoded.height, decoded.width, decoded.decoded[:, step - 1:step],
+                               decoded.canonical[:, step - 1:step], decoded.timings, decoded.index)
+        return engine.step_relevancies(one_step, prompts)[:, :, 0, 0]
+    if span is not None:
+        first, last = span
+        check_step(first, engine.config.steps)
+        check_step(last, engine.config.steps)
+        decoded = DecodedView(decoded.height, decoded.width, decoded.decoded[:, first - 1:last],
+                              decoded.canonical[:, first - 1:last], decoded.timings, decoded.index)
+    return engine.relevancies(decoded, prompts)[:, :, 0]
 
 
 def normalised(relevancy: torch.Tensor) -> torch.Tensor:

@@ -51,3 +51,7 @@ def run(args: argparse.Namespace) -> None:
                   f"{metric['parts']['recall_at_0.5']:.1f}% (mIoU {metric['parts']['miou']:.1f}, "
                   f"{metric['parts']['count']}), parts under their object's segment "
                   f"{metric['parts_under_their_object']:.1f}%")
+    named = tree.get("metric", {}).get("named")
+    if named and None not in named.values():
+        print(f"segment: named by their own label (the matched segments' first phrase): objects "
+              f"{named['objects']:.1f}%, parts {named['parts']:.1f}%")

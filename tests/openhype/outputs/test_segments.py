@@ -13,7 +13,10 @@ from openhype.cli import main
 from openhype.core.errors import InputError
 from openhype.outputs.segments import (
     SegmentLevels,
+    label_nodes,
     level_cuts,
+    level_span,
+    naming_metric,
     parts_per_parent,
     segment_by_features,
     segment_metric,
@@ -118,6 +121,24 @@ def test_the_parts_per_segment_are_the_median_children_of_a_train_mask_with_chil
         parts_per_parent([[[], []]])
 
 
+def test_each_level_is_named_on_its_own_span_of_the_geodesic_and_the_names_are_scored():
+    assert [level_span(level, 2, 20) for level in (0, 1)] == [(11, 20), (1, 10)]  # objects coarse, parts fine
+    assert level_span(0, 1, 20) == (1, 20) and level_span(0, 3, 20) == (14, 20) and level_span(2, 3, 20) == (1, 7)
+    assert level_span(0, 2, 1) == level_span(1, 2, 1) == (1, 1)  # one step: every level uses it
+    levels = SegmentLevels([np.array([0, 0, 0, 0, -1]), np.array([0, 0, 1, 1, -1])],
+                           np.array([True] * 4 + [False]), [None, None])
+    nodes = tree_nodes(levels)
+    phrases = ["chair", "seat", "legs"]
+    coarse = torch.tensor([[0.9] * 5, [0.5] * 5, [0.4] * 5])  # the coarse span: the object's name wins
+    fine = torch.tensor([[0.6] * 5, [0.9, 0.9, 0.1, 0.1, 0], [0.1, 0.1, 0.8, 0.8, 0]])
+    label_nodes(nodes, [coarse, fine], phrases, top=2)
+    assert [node["labels"][0][0] for node in nodes] == ["chair", "seat", "legs"]
+    assert nodes[1]["labels"][1] == ["chair", pytest.approx(0.6)]
+    objects, parts = np.array([1, 1, 1, 1, 0]), np.array([1, 1, 2, 2, 0])
+    shares = naming_metric(levels, nodes, [objects, parts], [{1: "chair"}, {1: "seat", 2: "back"}])
+    assert shares == [100.0, 50.0]  # part 2 ("back") is matched by the segment named "legs"
+
+
 def test_uncounted_gaussians_are_in_no_segment_and_the_nodes_partition_the_rest():
     rng = np.random.default_rng(1)
     features = torch.from_numpy(rng.normal(size=(40, 6)))
@@ -176,6 +197,9 @@ def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, cap
         for node in (n for n in tree["nodes"] if n["level"] == level):
             assert (column[node["gaussians"]] == node["segment"]).all()
     assert all(node["labels"] and len(node["labels"][0]) == 2 for node in tree["nodes"])
+    steps = tree["label_steps"]
+    assert steps["level_1"][0] == 1 and steps["level_0"][0] == steps["level_1"][1] + 1  # fine span, then coarse
+    assert set(tree["metric"]["named"]) == {"objects", "parts"} and "named by their own label" in printed
     assert "a chair" in tree["phrases"] and tree["metric"]["objects"]["count"] > 0
     assert tree["parts"]["per_segment"] >= 2 and tree["segments"][1] >= tree["segments"][0]
     assert (out / "segments.png").stat().st_size > 10_000

@@ -8,6 +8,7 @@ from plyfile import PlyData
 from hyperbolic import lorentz
 from openhype.cli import main
 from openhype.core.config_loader import load_config
+from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation3d import evaluate_3d, gaussian_membership, ground_truth_points
 from openhype.query.engine import engine_for
@@ -42,6 +43,14 @@ def test_hand_set_features_select_exactly_the_gaussians_of_the_prompt(trained_en
     every_step = engine.step_relevancies(view.decoded, prompts)[:, :, 0, :]  # (M, N, T), finest first
     for step in (1, 7, engine.config.steps):
         torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, step=step), every_step[..., step - 1])
+    steps = engine.config.steps
+    torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, span=(1, steps)), relevancy)
+    torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, span=(7, 7)), every_step[..., 6])
+    coarse = gaussian_relevancies(engine, view, prompts, span=(steps // 2 + 1, steps))  # the config's softmax
+    weights = torch.softmax(every_step[..., steps // 2:], dim=-1)
+    torch.testing.assert_close(coarse, (weights * every_step[..., steps // 2:]).sum(-1))
+    with pytest.raises(InputError, match="--step 0"):
+        gaussian_relevancies(engine, view, prompts, span=(0, 3))
 
 
 def test_query_gaussians_writes_a_3dgs_ply_with_the_relevancy(tiny_run, tmp_path, capsys):
