@@ -115,3 +115,17 @@ def test_the_default_merges_the_views_features_the_ablations_their_targets_or_no
         assert targets["consensus_space"] == "targets" and targets["consensus_found"]["step"] == 1
         per_view = json.loads((fields / f"{kind}-extrapolated-tangent-mse" / "train.json").read_text())
         assert per_view["consensus"] == "none" and per_view["consensus_found"] is None
+
+
+def test_the_compare_verbs_help_lists_every_ablation_once():
+    import argparse
+
+    from openhype.studies.compare import ABLATIONS
+    from openhype.verbs.compare import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    text = next(action.help for action in parser._actions if action.dest == "ablations")
+    listed = text.split(":", 1)[1].split("(default")[0]
+    names = [name.strip() for name in listed.split(",")]
+    assert sorted(names) == sorted(ABLATIONS)  # the help is written by hand: the verb does not import the study
