@@ -179,7 +179,7 @@ def _kmeans(points: np.ndarray, count: int, seed: int) -> np.ndarray:
             if nearest.sum() <= 0:  # every point coincides with a centre: fewer clusters
                 break
             candidates = fitted[rng.choice(len(fitted), size=trials, p=nearest / nearest.sum())]
-            reduced = np.minimum(nearest[None], ((fitted[None] - candidates[:, None]) ** 2).sum(-1))
+            reduced = np.minimum(nearest[None], np.stack([_nearest_centre(fitted, c[None])[1] for c in candidates]))
             pick = int(reduced.sum(1).argmin())
             centres, nearest = np.vstack([centres, candidates[pick]]), reduced[pick]
         labels = np.full(len(fitted), -1)

@@ -60,19 +60,20 @@ def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[
     if not prompts or any(not p.strip() for p in prompts):
         raise InputError("prompts: an empty prompt")
     check_step(step, engine.config.steps)
-    decoded = view.decoded
     if step is not None:
         # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
-        one_step = DecodedView(decoded.height, decoded.width, decoded.decoded[:, step - 1:step],
-                               decoded.canonical[:, step - 1:step], decoded.timings, decoded.index)
-        return engine.step_relevancies(one_step, prompts)[:, :, 0, 0]
-    if span is not None:
-        first, last = span
-        check_step(first, engine.config.steps)
-        check_step(last, engine.config.steps)
-        decoded = DecodedView(decoded.height, decoded.width, decoded.decoded[:, first - 1:last],
-                              decoded.canonical[:, first - 1:last], decoded.timings, decoded.index)
-    return engine.relevancies(decoded, prompts)[:, :, 0]
+        return engine.step_relevancies(_steps(view.decoded, step, step), prompts)[:, :, 0, 0]
+    if span is None:
+        return engine.relevancies(view.decoded, prompts)[:, :, 0]
+    for end in span:
+        check_step(end, engine.config.steps)
+    return engine.relevancies(_steps(view.decoded, *span), prompts)[:, :, 0]
+
+
+def _steps(decoded: DecodedView, first: int, last: int) -> DecodedView:
+    """The geodesic steps first .. last (1 = finest) of a decoded view."""
+    return DecodedView(decoded.height, decoded.width, decoded.decoded[:, first - 1:last],
+                       decoded.canonical[:, first - 1:last], decoded.timings, decoded.index)
 
 
 def normalised(relevancy: torch.Tensor) -> torch.Tensor:
