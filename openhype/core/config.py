@@ -92,6 +92,10 @@ class AutoencoderConfig:
     # the train features (`autoencoder_training.denoised_copies`), inputs like a region's features averaged
     # over views, which the consensus of features encodes; 0 is the paper's auto-encoder
     denoised_rank: int = setting(0, minimum=0)
+    # the arithmetic training runs in: float32 amplifies the kernels' rounding (AVX2 against AVX-512, a
+    # thread count) into another latent layout; float64 trains to the same layout on every CPU
+    # (docs/results, "Figures that hold on any machine"); the stored model is float32 either way
+    precision: Literal["float32", "float64"] = "float64"
 
 
 class MappedSection:

@@ -149,7 +149,8 @@ def to_dict(config: Any) -> dict:
 # Settings added after artifacts were keyed by them: at these values they are left out of the keys
 # (`keyed_settings`), so what was made before they existed stays current.
 UNKEYED_DEFAULTS = {"preprocess": {"label_model": "iid"},
-                    "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0},
+                    "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0,
+                                    "precision": "float32"},
                     "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5}}
 _ABSENT = object()
 

@@ -4,7 +4,8 @@ Convention: one `ImageHierarchy` per image: `features (N, F)` language features 
 `parent_index (N,)` the immediate parent of each mask within the image (-1 for roots). A batch holds
 `images_per_batch` whole images; negatives never cross images (`hyperbolic.losses`). The optimiser and
 schedule are the authors' (AdamW + OneCycleLR stepped every batch); the state with the lowest epoch
-loss is kept. The same hierarchies, config and seed give the same weights on the same machine.
+loss is kept. Training runs in `autoencoder.precision` (float64 by default: in float32 the kernels'
+rounding grows into another latent layout) and the model is returned in float32.
 `train_run_autoencoder` is the stage over a run: it trains on RUN/preprocess's train masks and stores the
 model and every mask's latent and extrapolated target (RUN/autoencoder); when the stored auto-encoder's
 stamp says it was made from the same masks and settings, it is reused instead.
@@ -68,6 +69,9 @@ def collate(hierarchies: Sequence[ImageHierarchy]) -> tuple[torch.Tensor, torch.
     return torch.cat(features), torch.cat(parents), torch.cat(images)
 
 
+# `autoencoder.precision` -> the dtype training runs in
+PRECISIONS = {"float32": torch.float32, "float64": torch.float64}
+
 # `autoencoder.loss` -> the contrastive terms added to L_r
 LOSS_TERMS = {"distance_angle": ("distance", "angle"), "distance": ("distance",), "angle": ("angle",)}
 
@@ -124,9 +128,10 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
         hierarchies = [*hierarchies, *denoised_copies(hierarchies, config.denoised_rank)]
     spec = AutoencoderSpec(input_dim=input_dims.pop(), hidden_dims=tuple(config.hidden_dims),
                            latent_dim=config.latent_dim, curvature=config.curvature)
+    dtype = PRECISIONS[config.precision]
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
-        model = HyperbolicAutoencoder(spec)
+        model = HyperbolicAutoencoder(spec).to(dtype)  # drawn in float32, so both precisions start alike
     generator = torch.Generator().manual_seed(config.seed)
     batches_per_epoch = math.ceil(len(hierarchies) / config.images_per_batch)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -146,7 +151,9 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
         running = 0.0
         for start in range(0, len(order), config.images_per_batch):
             batch = [hierarchies[i] for i in order[start:start + config.images_per_batch]]
-            terms = autoencoder_loss(model, *collate(batch), temperature=config.temperature, loss=config.loss,
+            features, parent_index, image_index = collate(batch)
+            terms = autoencoder_loss(model, features.to(dtype), parent_index, image_index,
+                                     temperature=config.temperature, loss=config.loss,
                                      boundary_weight=config.boundary_weight)
             optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
@@ -162,7 +169,7 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
     seconds_per_epoch = (time.perf_counter() - started) / max(1, config.epochs)
     if best_state is not None:
         model.load_state_dict(best_state)
-    model.eval()
+    model.float().eval()
     return AutoencoderTrainingResult(model, epoch_losses, best_epoch, seconds_per_epoch)
 
 

@@ -74,6 +74,8 @@ def test_the_settings_added_later_leave_the_autoencoder_key_as_it_was_at_their_d
     assert autoencoder_settings(AutoencoderConfig(loss="angle"))["loss"] == "angle"
     assert autoencoder_settings(AutoencoderConfig(boundary_weight=1.0))["boundary_weight"] == 1.0
     assert autoencoder_settings(AutoencoderConfig(denoised_rank=32))["denoised_rank"] == 32
+    assert autoencoder_settings(default)["precision"] == "float64"  # the new default trains anew
+    assert "precision" not in autoencoder_settings(AutoencoderConfig(precision="float32"))
 
 
 def test_the_boundary_term_is_the_reconstruction_of_the_leaves_extrapolated_targets():
@@ -140,3 +142,46 @@ def test_training_with_denoised_copies_differs_from_without_and_stays_finite():
     denoised = train_autoencoder(hierarchies, dataclasses.replace(config, denoised_rank=4), progress=False)
     assert all(math.isfinite(loss) for loss in denoised.epoch_losses)
     assert denoised.epoch_losses != plain.epoch_losses
+
+
+# the CPU's kernels, as a machine of another kind has them: AVX2 only, and no SIMD at all (the same on
+# every x86 CPU, so the pair differs from the machine's own kernels wherever the test runs)
+KERNELS = {"own": {}, "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+                               "ONEDNN_MAX_CPU_ISA": "AVX2"},
+           "none": {"ATEN_CPU_CAPABILITY": "default", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
+                    "ONEDNN_MAX_CPU_ISA": "SSE41"}}
+# mean |difference| of the extrapolated targets (radius ~11) two kernels may leave: float64 training
+# leaves at most 1.7e-4 on the tiny run, float32 1.7e-3 to 1.8e-2 (AMD EPYC with AVX-512)
+KERNEL_TOLERANCE = 5e-4
+
+
+def _targets_under(kernels: str, tiny_run, tmp_path, precision: str):
+    """The tiny run's auto-encoder trained (300 epochs, 1 thread) by `openhype train-ae` in a subprocess
+    with `kernels`; its masks' extrapolated targets (M, D)."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    run = tmp_path / f"{precision}-{kernels}"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock", "field", "cache", "eval"))
+    env = {key: value for key, value in os.environ.items() if key not in KERNELS["none"]}
+    env.update({"OMP_NUM_THREADS": "1", **KERNELS[kernels]})
+    subprocess.run([sys.executable, "-m", "openhype.cli", "train-ae", str(run), "--epochs", "300", "--quiet",
+                    "--set", f"autoencoder.precision={precision}"], env=env, check=True, capture_output=True)
+    return np.load(run / "autoencoder" / "latents.npz")["targets"].astype(np.float64)
+
+
+@pytest.mark.slow
+def test_the_trained_autoencoder_does_not_hang_on_the_cpu_kernels(tiny_run, tmp_path):
+    import numpy as np
+
+    targets = {kernels: _targets_under(kernels, tiny_run, tmp_path, "float64") for kernels in KERNELS}
+    for first, second in [("own", "avx2"), ("own", "none"), ("avx2", "none")]:
+        gap = np.abs(targets[first] - targets[second]).mean()
+        assert gap <= KERNEL_TOLERANCE, (first, second, gap)
+    # the control: in float32 the same training parts beyond the tolerance, so the case is sensitive
+    own, none = (_targets_under(kernels, tiny_run, tmp_path, "float32") for kernels in ("own", "none"))
+    assert np.abs(own - none).mean() > KERNEL_TOLERANCE
