@@ -1,7 +1,8 @@
 """Comparative runs: every field (and selected ablations) on one scene, with shared preprocessing.
 
-Convention: `OUT/seed-S/` is one run directory per encoder noise seed S (its preprocessing and
-auto-encoder are shared by every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`. A
+Convention: `OUT/seed-S/` is one run directory per seed S, which draws every source of randomness
+(`seed_config_of`: label noise, auto-encoder, field; its preprocessing and auto-encoder are shared by
+every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`. A
 row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary and
 merged across views, tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D
 field). A training ablation fixes what the field is supervised with, by which loss and whether the views'
@@ -153,10 +154,17 @@ def _check(fields: list[str], ablations: list[str]) -> None:
         raise InputError(f"--ablations: unknown {', '.join(unknown)} (choose from {', '.join(ABLATIONS)})")
 
 
+# the settings `seed_config_of` draws with the seed: every source of randomness of a run
+SEEDED_KEYS = ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")
+
+
 def seed_config_of(config: Config, seed: int) -> Config:
-    """The config of encoder-noise seed `seed` (the label encoder's noise draw)."""
-    preprocess_config = dataclasses.replace(config.preprocess, label_noise_seed=seed)
-    return dataclasses.replace(config, preprocess=preprocess_config)
+    """The config of seed `seed`: every source of randomness drawn with it (`SEEDED_KEYS`: the label
+    encoder's noise, the auto-encoder's initialisation and batch order, the field's initialisation and
+    view order), so the spread over seeds is the method's, not one draw's. Seed 0 is the defaults."""
+    return dataclasses.replace(config, preprocess=dataclasses.replace(config.preprocess, label_noise_seed=seed),
+                               autoencoder=dataclasses.replace(config.autoencoder, seed=seed),
+                               train=dataclasses.replace(config.train, seed=seed))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,7 +344,8 @@ def compare_markdown(table: dict[str, Any]) -> str:
     shown = [metric for metric in METRICS_3D + METRICS_WALKS if any(row.get(metric) for row in table["rows"])]
     headers += [EXTRA_HEADERS[metric] for metric in shown]
     lines = [f"# Comparison on `{table['scene']}`", "",
-             f"Encoder: {table['encoder']}. Seeds of the encoder noise: {table['seeds']}. IoU and accuracy in "
+             f"Encoder: {table['encoder']}. Seeds (each draws the label noise, the auto-encoder and the field): "
+             f"{table['seeds']}. IoU and accuracy in "
              "percent; 'field (MB)' is the size of the trained field's parameters and buffers. The 3D columns "
              "(fields with Gaussians, synthetic scenes) score the Gaussians' lifted features (every Gaussian, and "
              "those of opacity > 0.1) and their learned ones (`openhype.outputs.evaluation3d`). The walk columns "

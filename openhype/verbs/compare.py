@@ -1,23 +1,22 @@
 """Compare fields (and ablations, and the 2D baseline) on one scene: OUT/compare.md and OUT/compare.json.
 
-The preprocessing and the auto-encoder are computed once per encoder-noise seed and shared by every
-row. Rows: each field with the configured method; --ablations adds supervision ablations, retrained per
-field (the paper's NeRF-supervision rows: clip = the field renders the mask's encoder feature, MSE, no
-traversal; hyp-tangent = the mask's own latent, tangent MSE; hyperbolic = own latent, geodesic loss;
-extrapolated-geodesic = the paper's method; and extrapolated-tangent-mse (every view's own targets),
-matched-consensus (the masks' features merged across the views through the field's depth, then
-encoded: the default), target-consensus (the targets merged instead), angle-norm, geodesic-at-radius,
-geodesic-loss (the default with the paper's geodesic loss in place of the tangent MSE), area-consensus
-(the default with the matched masks weighted by their pixels), full-res-matching (the default with the
-views matched at full resolution), gaussian-anchor (fields with Gaussians: each Gaussian's own feature
-anchored to the targets it covers)),
-pixel-path / gaussian-path (the same field queried by decoding every pixel, or on its Gaussians: decoded
-once, relevancy composited; the default, query.path=auto, takes the Gaussians of a field that has them)
-and max / mean / sum aggregation (same fields, other aggregation). Rows of fields with Gaussians on a
-synthetic scene also give the 3D metric of their lifted and learned per-Gaussian features. The 2D
-baseline applies the same masks, encoder and auto-encoder directly to the test views (no 3D field). Each
-row names the paper's row it corresponds to. --seeds N repeats everything with N noise seeds of the label
-encoder and reports mean ± std.
+The preprocessing and the auto-encoder are computed once per seed and shared by every row. Rows: each field
+with the configured method; --ablations adds supervision ablations, retrained per field (the paper's NeRF-
+supervision rows: clip = the field renders the mask's encoder feature, MSE, no traversal; hyp-tangent = the
+mask's own latent, tangent MSE; hyperbolic = own latent, geodesic loss; extrapolated-geodesic = the paper's
+method; and extrapolated-tangent-mse (every view's own targets), matched-consensus (the masks' features merged
+across the views through the field's depth, then encoded: the default), target-consensus (the targets merged
+instead), angle-norm, geodesic-at-radius, geodesic-loss (the default with the paper's geodesic loss in place
+of the tangent MSE), area-consensus (the default with the matched masks weighted by their pixels), full-res-
+matching (the default with the views matched at full resolution), gaussian-anchor (fields with Gaussians: each
+Gaussian's own feature anchored to the targets it covers)), pixel-path / gaussian-path (the same field queried
+by decoding every pixel, or on its Gaussians: decoded once, relevancy composited; the default,
+query.path=auto, takes the Gaussians of a field that has them) and max / mean / sum aggregation (same fields,
+other aggregation). Rows of fields with Gaussians on a synthetic scene also give the 3D metric of their lifted
+and learned per-Gaussian features. The 2D baseline applies the same masks, encoder and auto-encoder directly
+to the test views (no 3D field). Each row names the paper's row it corresponds to. --seeds N repeats
+everything with N seeds, each drawing every source of randomness (the label encoder's noise, the auto-encoder,
+the field), and reports mean ± std.
 """
 
 from __future__ import annotations
@@ -35,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "geodesic-at-radius, geodesic-loss, area-consensus, full-res-matching, "
                              "gaussian-anchor, pixel-path, gaussian-path, max, mean, sum (default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
-    parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="seeds, each drawing the label noise, the auto-encoder and the field (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set-grid", metavar="KEY=V1,V2,...", action="append", default=[], dest="grid",
                         help="sweep a config key over these values (repeatable; the grid is the product)")
     parser.add_argument("--preset", metavar="NAME", help=f"one of the paper's ablation tables: {', '.join(PRESETS)}")
-    parser.add_argument("--seeds", type=int, default=1, help="encoder noise seeds (default 1)")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="seeds, each drawing the label noise, the auto-encoder and the field (default 1)")
     parser.add_argument("--fields", default="splat", help="comma-separated field kinds (default splat)")
     parser.add_argument("--executor", default="local", metavar="local|ray",
                         help="local: one unit after another in this process (default); ray: on Ray")

@@ -26,12 +26,13 @@ from typing import Any
 from openhype.core.config import Config
 from openhype.core.config_loader import config_from_dict, parse_yaml
 from openhype.core.errors import InputError
+from openhype.studies.compare import SEEDED_KEYS
 from representations.registry import field_config_class, registered_fields
 
 # the sections a sweep may vary: what it preprocesses, auto-encodes, trains and queries
 SWEPT_SECTIONS = ("preprocess", "autoencoder", "field", "train", "query")
 NOT_SWEPT = {"field.kind": "choose the fields with --fields",
-             "preprocess.label_noise_seed": "set by --seeds (seed S draws with S)"}
+             **{key: "set by --seeds (seed S draws with S)" for key in SEEDED_KEYS}}
 LATENT_DIM = "autoencoder.latent_dim"
 MAX_UNITS = 1000  # a plan above this (days of work on a laptop) is refused unless --max-units raises it
 

@@ -4,7 +4,7 @@ Convention: settings whose preprocessing and auto-encoder settings are the same 
 stamps cover: `preprocess.relevant_settings`, `autoencoder_training.autoencoder_settings`) share one run
 directory per scene and seed: OUT/SCENE/seed-S when those settings are the base config's, else
 OUT/SCENE/SLUG/seed-S, SLUG naming the swept preprocess and autoencoder values of the directory's first
-setting (`grid.slug`, e.g. `autoencoder.latent_dim=16`). Seed S is the label encoder's noise seed
+setting (`grid.slug`, e.g. `autoencoder.latent_dim=16`). Seed S draws every source of randomness
 (`compare.seed_config_of`). In a run directory each (setting, field kind) is one `compare.Unit`,
 recorded as compare/sweep-KIND-SLUG.json (SLUG of all its swept values) and trained into field/KIND,
 or into field/KIND-SLUG when its swept field or train values are not the base config's: settings that

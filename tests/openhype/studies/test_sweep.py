@@ -217,7 +217,7 @@ def test_bad_input_stops_before_anything_is_written(tiny_scene, tmp_path, capsys
 def test_a_plan_of_a_million_units_is_refused_at_once_unless_asked(tiny_scene, tmp_path, capsys):
     out = tmp_path / "out"
     huge = ["--set-grid", "train.steps=" + ",".join(map(str, range(1, 1001))),
-            "--set-grid", "train.seed=" + ",".join(map(str, range(1000)))]
+            "--set-grid", "train.checkpoint_every=" + ",".join(map(str, range(1, 1001)))]
     start = time.monotonic()
     assert main(["sweep", str(tiny_scene), str(out), *huge]) == 2
     assert time.monotonic() - start < 5  # counted from the axes: no grid point is built
