@@ -129,3 +129,13 @@ def test_the_compare_verbs_help_lists_every_ablation_once():
     listed = text.split(":", 1)[1].split("(default")[0]
     names = [name.strip() for name in listed.split(",")]
     assert sorted(names) == sorted(ABLATIONS)  # the help is written by hand: the verb does not import the study
+
+
+def test_a_seed_draws_every_source_of_randomness_and_seed_0_is_the_defaults():
+    from openhype.core.config import Config
+    from openhype.studies.compare import SEEDED_KEYS, seed_config_of
+
+    assert seed_config_of(Config(), 0) == Config()
+    seeded = seed_config_of(Config(), 3)
+    assert [getattr(getattr(seeded, key.split(".")[0]), key.split(".")[1]) for key in SEEDED_KEYS] == [3, 3, 3]
+    assert SEEDED_KEYS == ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")

@@ -164,7 +164,8 @@ def test_the_grid_of_each_preset_and_where_its_units_go(tiny_scene, tmp_path):
     assert runs[2] == "tiny/preprocess.noisy_view_fraction=0.33+preprocess.noisy_view_sigma=0.2/seed-0"
     assert [len(chain.units) for chain in chains] == [4, 4, 2, 2, 2, 2]
     assert chains[0].tasks[0].unit is None and {t.unit.variant for t in chains[0].units} == {None}
-    assert chains[1].units[0].config.preprocess.label_noise_seed == 1
+    seeded = chains[1].units[0].config  # seed 1 draws every source of randomness with 1
+    assert (seeded.preprocess.label_noise_seed, seeded.autoencoder.seed, seeded.train.seed) == (1, 1, 1)
     # a swept training key trains its own field where it is not the base config's value
     losses = grid_settings(to_dict(base), grid_axes(None, ["train.feature_loss=tangent_mse,geodesic"]))
     (chain,) = plan_sweep([("tiny", tiny_scene)], losses, base, ["splat"], 1, tmp_path)
