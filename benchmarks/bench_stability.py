@@ -101,7 +101,8 @@ def run_variant(out: Path, scene: Path, name: str, environment: dict[str, str], 
 
 def stage_arrays(run: Path) -> dict[str, np.ndarray]:
     """Every stage's output of a demo run, as arrays: crop features, the auto-encoder's latents and
-    targets, the merged (consensus) targets, the splat's Gaussian centres and lifted features."""
+    targets, the merged (consensus) targets, the splat's Gaussian centres and lifted features, and the
+    lifted features composited on the first test view (comparable where the Gaussians' counts differ)."""
     import torch
 
     from openhype.core.run_store import RunStore
@@ -115,8 +116,11 @@ def stage_arrays(run: Path) -> dict[str, np.ndarray]:
     checkpoint = torch.load(store.checkpoint_file("splat"), map_location="cpu", weights_only=False)
     if "targets" in checkpoint:
         arrays["merged targets"] = checkpoint["targets"].numpy()
-    state = store.load_field("splat").state_dict()
+    field = store.load_field("splat")
+    state = field.state_dict()
     arrays["Gaussian centres"], arrays["lifted features"] = state["gaussians.means"].numpy(), state["lifted"].numpy()
+    camera = store.scene().split("test")[0].camera
+    arrays["lifted features rendered"] = field.composite_values(camera, state["lifted"])[0].numpy()
     return arrays
 
 
