@@ -146,20 +146,21 @@ def to_dict(config: Any) -> dict:
     return plain(config)
 
 
-# Settings added after artifacts were keyed by them: at these values they are left out of the keys
-# (`keyed_settings`), so what was made before they existed stays current.
-UNKEYED_DEFAULTS = {"preprocess": {"label_model": "iid"},
-                    "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0,
-                                    "precision": "float32"},
-                    "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5}}
+# Settings added after artifacts were keyed by them, each at the value that makes what was made before it
+# existed (the default, except `autoencoder.precision`, whose default changed to float64): at that value
+# a setting is left out of the keys (`keyed_settings`), so those artifacts stay current.
+EARLIER_VALUES = {"preprocess": {"label_model": "iid"},
+                  "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0,
+                                  "precision": "float32"},
+                  "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5}}
 _ABSENT = object()
 
 
 def keyed_settings(values: dict, section: str) -> dict:
     """A section's settings `values` (name -> plain value) as artifacts are keyed by them: those of
-    `UNKEYED_DEFAULTS[section]` that hold their default left out."""
-    defaults = UNKEYED_DEFAULTS.get(section, {})
-    return {key: value for key, value in values.items() if defaults.get(key, _ABSENT) != value}
+    `EARLIER_VALUES[section]` that hold their earlier value left out."""
+    earlier = EARLIER_VALUES.get(section, {})
+    return {key: value for key, value in values.items() if earlier.get(key, _ABSENT) != value}
 
 
 def keyed_dict(config: Config) -> dict:

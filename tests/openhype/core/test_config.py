@@ -171,17 +171,22 @@ def test_aliases_are_refused_at_once_naming_the_file(tmp_path, capsys):
     assert load_config(plain).train.steps == 7
 
 
-def test_settings_added_after_artifacts_were_keyed_are_left_out_of_the_keys_at_their_defaults():
+def test_settings_added_after_artifacts_were_keyed_are_left_out_of_the_keys_at_their_earlier_values():
     import dataclasses
 
     from openhype.core.config import Config
-    from openhype.core.config_loader import UNKEYED_DEFAULTS, keyed_dict, to_dict
+    from openhype.core.config_loader import EARLIER_VALUES, keyed_dict, to_dict
 
     config = Config()
     keyed, plain = keyed_dict(config), to_dict(config)
-    for section, defaults in UNKEYED_DEFAULTS.items():
-        for key, default in defaults.items():
-            assert plain[section][key] == default and key not in keyed[section]
+    for section, earlier in EARLIER_VALUES.items():
+        for key, value in earlier.items():
+            at_earlier = keyed_dict(dataclasses.replace(config, **{section: dataclasses.replace(
+                getattr(config, section), **{key: value})}))
+            assert key not in at_earlier[section], (section, key)
+            # at the default too, except where the default changed since (the auto-encoder's arithmetic)
+            assert (key in keyed[section]) == (plain[section][key] != value), (section, key)
+    assert keyed["autoencoder"]["precision"] == "float64"
     assert keyed["train"]["consensus_at"] == plain["train"]["consensus_at"]  # every other setting is keyed
     assert keyed["field"] == plain["field"]
     changed = dataclasses.replace(config, train=dataclasses.replace(config.train, consensus_weight="area",
