@@ -93,7 +93,7 @@ class AutoencoderConfig:
     # over views, which the consensus of features encodes; 0 is the paper's auto-encoder
     denoised_rank: int = setting(0, minimum=0)
     # the arithmetic training runs in: float32 amplifies the kernels' rounding (AVX2 against AVX-512, a
-    # thread count) into another latent layout; float64 trains to the same layout on every CPU
+    # thread count) into another latent layout; float64 trains to nearly the same one on every CPU
     # (docs/results, "Figures that hold on any machine"); the stored model is float32 either way
     precision: Literal["float32", "float64"] = "float64"
 

@@ -175,7 +175,7 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
 
 def autoencoder_settings(config: AutoencoderConfig) -> dict[str, Any]:
     """The settings the auto-encoder's stamp key covers: all of them, those added later (`loss`,
-    `boundary_weight`, `denoised_rank`) only away from the values that reproduce the earlier training, so
+    `boundary_weight`, `denoised_rank`, `precision`) only away from the values that reproduce the earlier training, so
     auto-encoders trained before they existed keep their stamps (`config_loader.EARLIER_VALUES`)."""
     return keyed_settings(to_dict(config), "autoencoder")
 

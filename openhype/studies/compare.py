@@ -161,7 +161,7 @@ SEEDED_KEYS = ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")
 def seed_config_of(config: Config, seed: int) -> Config:
     """The config of seed `seed`: every source of randomness drawn with it (`SEEDED_KEYS`: the label
     encoder's noise, the auto-encoder's initialisation and batch order, the field's initialisation and
-    view order), so the spread over seeds is the method's, not one draw's. Seed 0 is the defaults."""
+    view order), so the spread over seeds is the method's, not one draw's. Seed 0 sets them all to 0, the defaults."""
     return dataclasses.replace(config, preprocess=dataclasses.replace(config.preprocess, label_noise_seed=seed),
                                autoencoder=dataclasses.replace(config.autoencoder, seed=seed),
                                train=dataclasses.replace(config.train, seed=seed))
