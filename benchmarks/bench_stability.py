@@ -33,10 +33,11 @@ import numpy as np
 
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
+from openhype.studies.compare import SEEDED_KEYS
 
 AVX2_KERNELS = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
-# the seeds of every source of randomness in the pipeline (what `compare.seed_config_of` sets)
-SEED_KEYS = {"noise": "preprocess.label_noise_seed", "autoencoder": "autoencoder.seed", "field": "train.seed"}
+# each source of randomness by name: the seeds `compare.seed_config_of` sets, in `SEEDED_KEYS`' order
+SEED_KEYS = dict(zip(("noise", "autoencoder", "field"), SEEDED_KEYS, strict=True))
 METRICS = ("object", "part", "3d object", "3d part", "walks", "psnr")
 # a stage whose largest absolute difference exceeds this has parted (float32 rounding is ~1e-7 relative)
 PARTED = 1e-3

@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from benchmarks.bench_stability import AVX2_KERNELS
 from benchmarks.probes.trees import random_tree_hierarchies
 from hyperbolic import lorentz, losses
 from openhype.core.config import AutoencoderConfig
@@ -146,8 +147,7 @@ def test_training_with_denoised_copies_differs_from_without_and_stays_finite():
 
 # the CPU's kernels, as a machine of another kind has them: AVX2 only, and no SIMD at all (the same on
 # every x86 CPU, so the pair differs from the machine's own kernels wherever the test runs)
-KERNELS = {"own": {}, "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
-                               "ONEDNN_MAX_CPU_ISA": "AVX2"},
+KERNELS = {"own": {}, "avx2": AVX2_KERNELS,
            "none": {"ATEN_CPU_CAPABILITY": "default", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
                     "ONEDNN_MAX_CPU_ISA": "SSE41"}}
 # mean |difference| of the extrapolated targets (radius ~11) two kernels may leave: float64 training
@@ -167,7 +167,7 @@ def _targets_under(kernels: str, tiny_run, tmp_path, precision: str):
 
     run = tmp_path / f"{precision}-{kernels}"
     shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns(".lock", "field", "cache", "eval"))
-    env = {key: value for key, value in os.environ.items() if key not in KERNELS["none"]}
+    env = {key: value for key, value in os.environ.items() if key not in AVX2_KERNELS}
     env.update({"OMP_NUM_THREADS": "1", **KERNELS[kernels]})
     subprocess.run([sys.executable, "-m", "openhype.cli", "train-ae", str(run), "--epochs", "300", "--quiet",
                     "--set", f"autoencoder.precision={precision}"], env=env, check=True, capture_output=True)
