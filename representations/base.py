@@ -168,6 +168,11 @@ class SceneField(torch.nn.Module, abc.ABC):
         samples a ray batch, a splat renders coarse-to-fine. The loop resizes targets to match."""
         return camera, None
 
+    def render_rgb(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
+        """What a step of RGB-only training renders (`train.rgb_only`): `render` unless the field can leave
+        its feature channels out (its `feature` is then empty)."""
+        return self.render(camera, pixels)
+
     def before_backward(self, step: int, out: RenderOutput) -> None:
         """Called after `render` and before `loss.backward()` (e.g. to retain 2D-mean gradients)."""
 
@@ -207,6 +212,15 @@ class GaussianField(SceneField):
         """Render per-Gaussian values (N, C) as the field renders its features: (H, W, C) sum_i w_i(p) values_i
         and the opacity (H, W) (no grad)."""
 
+    def has_learned_features(self) -> bool:
+        """Whether the feature parameters were trained (False: trained on RGB only or brought in from a file;
+        `learned_features` then raises ValueError, and `render` composites the lifted features)."""
+        return True
+
+    def mark_features_untrained(self) -> None:
+        """Record (in the field's state) that its feature parameters were never trained."""
+        raise NotImplementedError(f"{type(self).__name__} cannot hold a field with untrained features")
+
     @abc.abstractmethod
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """(features (N, D), weight (N,)) of the last `set_lifted_features`, or None (never lifted)."""
@@ -238,13 +252,13 @@ class GaussianField(SceneField):
             stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
             contribution = self.splat_back(camera, stacked).double()
             sums = contribution if sums is None else sums + contribution
-        learned = self.learned_features()
         if sums is None:
-            return torch.zeros_like(learned), learned.new_zeros(self.num_gaussians)
+            return (torch.zeros(self.num_gaussians, self.feature_dim, device=self.device),
+                    torch.zeros(self.num_gaussians, device=self.device))
         total = sums[:, -1]
         seen = total > 0
         means = sums[:, :-1] / torch.where(seen, total, torch.ones_like(total))[:, None]
-        return torch.where(seen[:, None], means, torch.zeros_like(means)).to(learned.dtype), total.to(learned.dtype)
+        return torch.where(seen[:, None], means, torch.zeros_like(means)).float(), total.float()
 
 
 def has_gaussians(field: SceneField) -> bool:

@@ -79,13 +79,3 @@ def write_ply(target: str | Path | BinaryIO, table: np.ndarray, comments: dict[s
         data.write(str(target))
     else:
         data.write(target)
-
-
-def read_comments(ply: PlyData) -> dict[str, str]:
-    """The `openhype key=value` header comments of a read PLY."""
-    comments = {}
-    for line in ply.comments:
-        if line.startswith(COMMENT_PREFIX) and "=" in line:
-            key, value = line[len(COMMENT_PREFIX):].split("=", 1)
-            comments[key] = value
-    return comments

@@ -81,3 +81,13 @@ def rgb_to_sh0(rgb: torch.Tensor) -> torch.Tensor:
 def sh0_to_rgb(sh0: torch.Tensor) -> torch.Tensor:
     """(N, 3) DC coefficients -> (N, 3) view-independent colour, clamped to [0, 1] (`rgb_to_sh0` inverted)."""
     return (0.5 + SH_C0 * sh0).clamp(0.0, 1.0)
+
+
+def sh_rotation(rotation: torch.Tensor, degree: int) -> torch.Tensor:
+    """(K, K) M with sh_basis(R d) = sh_basis(d) M for every direction d, R the (3, 3) `rotation`: coefficients
+    c (K, C) of a colour seen along directions R d are M c along d (a rotated splat keeps its view-dependent
+    colour). Each band is closed under rotation, so M is exact; it is fitted in float64 on 256 directions."""
+    generator = torch.Generator().manual_seed(0)
+    directions = torch.randn(256, 3, generator=generator, dtype=torch.float64)
+    rotated = directions @ rotation.to(torch.float64).T
+    return torch.linalg.lstsq(sh_basis(directions, degree), sh_basis(rotated, degree)).solution

@@ -199,6 +199,10 @@ class TrainConfig:
     # loss, of a per-Gaussian anchor sum_i w_i |f_i - t|² / D over the supervised pixels, whose minimiser is
     # the lift (each Gaussian's weighted mean of the targets it covers); 0: off (the blend alone is fitted).
     gaussian_anchor: float = setting(0.0, minimum=0)
+    # Fields with Gaussians only: train colour and geometry alone (3 channels a step instead of 3 + D), then
+    # match the masks through the trained depth (the consensus) and lift the targets onto the Gaussians. The
+    # field then answers with its lifted features only (query.path=pixels and learned features refused).
+    rgb_only: bool = False
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)
     device: Device = "auto"  # auto: CUDA when available

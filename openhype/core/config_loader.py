@@ -152,7 +152,7 @@ def to_dict(config: Any) -> dict:
 EARLIER_VALUES = {"preprocess": {"label_model": "iid"},
                   "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0,
                                   "precision": "float32"},
-                  "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5}}
+                  "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5, "rgb_only": False}}
 _ABSENT = object()
 
 

@@ -49,6 +49,9 @@ def gaussian_features(field: SceneField, source: str, where: str) -> torch.Tenso
     if not has_gaussians(field):
         raise InputError(f"{where}: this field has no Gaussians (per-Gaussian features need a field kind with "
                          "them, e.g. splat)")
+    if source == "learned" and not field.has_learned_features():
+        raise InputError(f"{where}: its feature parameters were never trained (trained on RGB only, or brought in "
+                         "from a splat file); use query.gaussian_features=lifted")
     try:
         return field.per_gaussian_features(source)
     except ValueError as error:

@@ -39,7 +39,7 @@ from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr, ssim
 from openhype.stages.lifting import lift_targets
 from openhype.stages.supervision import FeatureSupervision, build_supervision, matched_targets, nearest_resized
-from representations.base import Camera, RenderOutput, SceneField, has_gaussians
+from representations.base import Camera, GaussianField, RenderOutput, SceneField, has_gaussians
 from representations.registry import build_field, kind_has_gaussians
 
 
@@ -134,7 +134,10 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             history["retarget"] = {"step": step, **found}
         frame = frames[int(torch.randint(len(frames), (1,), generator=generator))]
         camera, pixels = field.training_view(frame.camera, step, generator)
-        out = field.render(camera, pixels, feature_energy=True) if anchored else field.render(camera, pixels)
+        if supervision is None:  # RGB only: a field that can leaves its feature channels out
+            out = field.render_rgb(camera, pixels)
+        else:
+            out = field.render(camera, pixels, feature_energy=True) if anchored else field.render(camera, pixels)
         target_rgb = _select(_resized(images[frame.name], camera), pixels)
         loss = RGB_LOSSES[field.rgb_loss](out.rgb, target_rgb)
         history["rgb_loss"].append(float(loss.detach()))
@@ -196,6 +199,31 @@ def evaluate_psnr(field: SceneField, scene: Scene, split: str = "test") -> float
 
 
 # ------------------------------------------------------------------------------------- the stage
+def target_encoder(store: RunStore, config: Config) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Encoder features (M, F) -> the (M, D) targets `build_supervision` makes of them (the run's auto-encoder):
+    what the consensus in feature space encodes its merged features with."""
+
+    def encode(features: torch.Tensor) -> torch.Tensor:
+        _, tangents, targets = encode_masks(store.autoencoder().to(features.device), features)
+        return tangents if config.train.target == "latent" else targets
+
+    return encode
+
+
+def consensus_and_lift(store: RunStore, config: Config, field: GaussianField, supervision: FeatureSupervision,
+                       cameras: dict[str, Camera], progress: bool = True
+                       ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """The features of a splat whose features are not trained (`train.rgb_only`, an imported splat): the
+    consensus of the targets through its depth (`train.consensus`) and the lift of the result onto its
+    Gaussians. Returns what the consensus found (None without it) and what the lift did."""
+    found = None
+    if config.train.consensus == "matched":
+        targets, found = matched_targets(field, list(cameras.values()), store.mask_data(), supervision.targets,
+                                         config.train, progress, target_encoder(store, config))
+        supervision = dataclasses.replace(supervision, targets=targets.to(supervision.targets.device))
+    return found, lift_targets(field, supervision, cameras)
+
+
 def field_key(store: RunStore, config: Config, kind: str) -> tuple[str, dict[str, str]]:
     """The stamp key of field `kind` trained under `config` (all training settings but the step count,
     the checkpoint interval and the device), and its inputs (the auto-encoder's digest)."""
@@ -252,32 +280,37 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "
               "training from scratch", file=sys.stderr)
         resume = None
+    rgb_only = config.train.rgb_only
+    if rgb_only and not kind_has_gaussians(kind):
+        raise InputError(f"train.rgb_only: the {kind} field has no Gaussians to lift features onto (set it to false)")
+    if rgb_only and config.train.target == "clip":
+        raise InputError("train.rgb_only: train.target=clip is queried on rendered features; set train.rgb_only=false")
+    if config.train.gaussian_anchor > 0 and (rgb_only or not kind_has_gaussians(kind)):
+        raise InputError(f"train.gaussian_anchor: the {kind} field trains no features to anchor (set it to 0)")
     scene = store.scene()
     cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}  # train record order
     retarget = None
-    if config.train.consensus == "matched":
-
-        def encode(features: torch.Tensor) -> torch.Tensor:  # the table build_supervision makes of latents
-            _, tangents, targets = encode_masks(store.autoencoder().to(features.device), features)
-            return tangents if config.train.target == "latent" else targets
+    if config.train.consensus == "matched" and not rgb_only:
 
         def retarget(trained: SceneField) -> tuple[torch.Tensor, dict[str, Any]]:
             return matched_targets(trained, list(cameras.values()), mask_data, supervision.targets, config.train,
-                                   progress, encode)
+                                   progress, target_encoder(store, config))
 
-    if config.train.gaussian_anchor > 0 and not kind_has_gaussians(kind):
-        raise InputError(f"train.gaussian_anchor: the {kind} field has no Gaussians to anchor (set it to 0)")
-    history = train_field(field, scene, steps, seed=config.train.seed, supervision=supervision,
+    history = train_field(field, scene, steps, seed=config.train.seed, supervision=None if rgb_only else supervision,
                           progress=progress, resume=resume, checkpoint_every=config.train.checkpoint_every,
                           retarget=retarget, retarget_step=int(config.train.consensus_at * steps),
                           save_checkpoint=lambda checkpoint: store.save_checkpoint(name, {**checkpoint,
                                                                                           "fingerprint": key}),
                           gaussian_anchor=config.train.gaussian_anchor)
     lift = None
-    if has_gaussians(field):  # per-Gaussian features from the targets training ended with (openhype.stages.lifting)
+    if rgb_only:  # the consensus through the trained geometry, then the lift
+        field.mark_features_untrained()
+        history["retarget"], lift = consensus_and_lift(store, config, field, supervision, cameras, progress)
+    elif has_gaussians(field):  # per-Gaussian features from the targets training ended with
         final = dataclasses.replace(supervision, targets=history.pop("final_targets"))
         lift = lift_targets(field, final, cameras)
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),
+               "rgb_only": rgb_only,
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,
                "target": config.train.target, "feature_loss": config.train.feature_loss,

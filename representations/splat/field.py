@@ -5,7 +5,9 @@ Convention: parameters are the raw Gaussians of `gaussians.py` in a ParameterDic
 the D feature channels in one rasteriser pass, plus the alpha-normalised expected depth (0 where
 the opacity is 0) and the opacity. Background colour fills the transparent part of `rgb` only. It is a
 `GaussianField`: besides its learned feature parameters it keeps lifted per-Gaussian features (buffers
-`lifted` (N, D) and `lift_weight` (N,), empty until lifted) in its state.
+`lifted` (N, D) and `lift_weight` (N,), empty until lifted) in its state, and whether its feature parameters
+were trained at all (buffer `features_trained`: False for a splat trained on RGB only or brought in from a
+file, which renders its lifted features in their place).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class SplatField(GaussianField):
                                                              self.gaussians["means"].device)
         self.register_buffer("lifted", torch.zeros(0, config.feature_dim))
         self.register_buffer("lift_weight", torch.zeros(0))
+        self.register_buffer("features_trained", torch.tensor(True))
 
     @property
     def num_gaussians(self) -> int:
@@ -57,7 +60,17 @@ class SplatField(GaussianField):
         return Gaussians(**copied)
 
     def learned_features(self) -> torch.Tensor:
+        if not self.has_learned_features():
+            raise ValueError("its feature parameters were never trained (trained on RGB only, or brought in "
+                             "from a splat file): it answers with its lifted features")
         return self.gaussians["features"].detach()
+
+    def has_learned_features(self) -> bool:
+        return bool(self.features_trained)
+
+    def mark_features_untrained(self) -> None:
+        """Record that the feature parameters were never trained (RGB-only training, an imported splat)."""
+        self.features_trained.fill_(False)
 
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         if self.lifted.shape[0] != self.num_gaussians or self.num_gaussians == 0:
@@ -102,9 +115,13 @@ class SplatField(GaussianField):
             (weighted,) = torch.autograd.grad(image, colours, values.to(device, image.dtype))
         return weighted
 
-    def render(self, camera: Camera, pixels: torch.Tensor | None = None, *,
+    def render_rgb(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
+        return self.render(camera, pixels, features=False)
+
+    def render(self, camera: Camera, pixels: torch.Tensor | None = None, *, features: bool = True,
                feature_energy: bool = False) -> RenderOutput:
-        """With `feature_energy`, extras["feature_energy"] (H, W) (or (P,)) is sum_i w_i |f_i|² / D, the blend
+        """Without `features` only colour is composited (3 channels instead of 3 + D; `feature` is then
+        (H, W, 0)). With `feature_energy`, extras["feature_energy"] (H, W) (or (P,)) is sum_i w_i |f_i|² / D, the blend
         of the Gaussians' own squared feature norms: with the rendered feature F and opacity a it gives
         sum_i w_i |f_i - t|² / D = energy - 2 t.F / D + a |t|² / D, the per-Gaussian anchor of training."""
         if not isinstance(camera, Camera):
@@ -115,7 +132,10 @@ class SplatField(GaussianField):
         directions = g["means"] - c2w[:3, 3]
         coefficients = torch.cat([g["sh0"], g["shN"]], dim=1)
         rgb = sh_to_rgb(coefficients, directions, self.config.sh_degree)
-        parts = [rgb, g["features"]] + ([g["features"].pow(2).mean(-1, keepdim=True)] if feature_energy else [])
+        # a splat whose feature parameters were never trained renders its lifted features in their place
+        values = g["features"] if self.has_learned_features() or self.lifted_features() is None else self.lifted
+        parts = [rgb] + ([values] if features else []) + (
+            [values.pow(2).mean(-1, keepdim=True)] if feature_energy else [])
         channels = torch.cat(parts, dim=-1)
         image, alpha, depth, meta = rasterize(
             *self._activated(), channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
@@ -124,7 +144,7 @@ class SplatField(GaussianField):
         background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
         rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
         expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))
-        feature = image[..., 3:3 + self.feature_dim]
+        feature = image[..., 3:3 + (self.feature_dim if features else 0)]
         out = RenderOutput(rgb=rgb_image, feature=feature, depth=expected_depth, opacity=alpha,
                            extras={"meta": meta, "means2d": meta["means2d"], "radii": meta["radii"]})
         if feature_energy:
@@ -199,6 +219,7 @@ class SplatField(GaussianField):
         for name in ("lifted", "lift_weight"):  # fields saved before lifting existed hold none: never lifted
             value = state_dict.setdefault(name, getattr(self, name)[:0])
             setattr(self, name, torch.empty_like(value, device=getattr(self, name).device))
+        state_dict.setdefault("features_trained", torch.tensor(True))  # fields saved before RGB-only training
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed,
                                                              self.gaussians["means"].device)

@@ -1,4 +1,4 @@
-"""3DGS PLY export and import with per-Gaussian features.
+"""3DGS PLY export with per-Gaussian features (read back, like every splat file, by `formats.read_splat_file`).
 
 Convention (INRIA 3DGS, what splat viewers read): one `vertex` element, binary little-endian,
 float32 properties in this order: x, y, z, nx, ny, nz, f_dc_0..2, f_rest_0..(3(K-1)-1)
@@ -16,9 +16,8 @@ from typing import BinaryIO
 
 import numpy as np
 import torch
-from plyfile import PlyData
 
-from representations.ply import FEATURE_PREFIX, read_comments, vertex_table, write_ply
+from representations.ply import FEATURE_PREFIX, vertex_table, write_ply
 from representations.splat.gaussians import Gaussians
 
 
@@ -52,40 +51,3 @@ def write_splat_ply(target: str | Path | BinaryIO, gaussians: Gaussians,
         write_ply(target, splat_table(gaussians), comments)
     except ValueError as error:
         raise ValueError(f"Gaussians: {error}") from None
-
-
-def read_splat_ply(path: str | Path) -> tuple[Gaussians, dict[str, str]]:
-    """Read a file written by `write_splat_ply` (or a plain INRIA 3DGS PLY: no features then).
-
-    Returns the Gaussians and the `openhype` header comments as a dict of strings.
-    """
-    path = Path(path)
-    try:
-        ply = PlyData.read(str(path))
-        vertex = ply["vertex"]
-    except Exception as error:  # plyfile raises its own header/parse errors
-        raise ValueError(f"{path}: not a readable splat PLY ({error})") from None
-    names = [p.name for p in vertex.properties]
-    n_rest = sum(name.startswith("f_rest_") for name in names)
-    feature_dim = sum(name.startswith(FEATURE_PREFIX) for name in names)
-    degree = int(round((n_rest / 3 + 1) ** 0.5)) - 1
-    expected = property_names(degree, feature_dim)
-    missing = [name for name in expected if name not in names]
-    if missing or 3 * ((degree + 1) ** 2 - 1) != n_rest:
-        raise ValueError(f"{path}: not a 3DGS PLY (missing {missing[:3]}, {n_rest} f_rest properties)")
-
-    def column(*keys: str) -> torch.Tensor:
-        return torch.from_numpy(np.stack([np.asarray(vertex[k], dtype=np.float32) for k in keys], -1).copy())
-
-    n = len(vertex.data)
-    rest = column(*[f"f_rest_{i}" for i in range(n_rest)]) if n_rest else torch.zeros(n, 0)
-    gaussians = Gaussians(
-        means=column("x", "y", "z"),
-        quats=column(*[f"rot_{i}" for i in range(4)]),
-        log_scales=column("scale_0", "scale_1", "scale_2"),
-        opacity_logits=column("opacity")[:, 0],
-        sh0=column("f_dc_0", "f_dc_1", "f_dc_2")[:, None, :],
-        shN=rest.reshape(n, 3, -1).transpose(1, 2).contiguous(),
-        features=column(*[f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)]) if feature_dim else torch.zeros(n, 0),
-    )
-    return gaussians, read_comments(ply)

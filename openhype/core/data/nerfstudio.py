@@ -6,7 +6,8 @@ top level or per frame (a frame's value wins); `transform_matrix` is an OpenGL c
 `test_filenames` (else `val_filenames`); frames listed in neither are left out. Without those lists
 nerfstudio's default applies: ceil(90 %) of the frames, evenly spaced, train, the rest test.
 Lens distortion is not modelled: non-zero distortion coefficients are an error (undistort first).
-An optional `ply_file_path` gives points with colours.
+An optional `ply_file_path` gives points with colours. `read_dataparser_transforms` reads the
+`dataparser_transforms.json` a trained nerfstudio model keeps beside its config.yml.
 """
 
 from __future__ import annotations
@@ -43,6 +44,21 @@ def read_json(path: Path) -> dict:
     if not isinstance(data, dict):
         raise InputError(f"{path}: the top level must be an object")
     return data
+
+
+def read_dataparser_transforms(path: Path) -> tuple[np.ndarray, float]:
+    """nerfstudio's `dataparser_transforms.json`: the map from the capture's frame (transforms.json) to the
+    frame its model was trained and exported in, x -> scale (R x + t). Returns ((4, 4) [R | t], scale)."""
+    data = read_json(Path(path))
+    for key in ("transform", "scale"):
+        if key not in data:
+            raise InputError(f"{path}: no {key!r} (a nerfstudio dataparser_transforms.json holds 'transform' "
+                             "and 'scale')")
+    transform = check_rigid(data["transform"], f"{path}: transform")
+    scale = data["scale"]
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale <= 0:
+        raise InputError(f"{path}: scale must be a positive number, got {scale!r}")
+    return transform, float(scale)
 
 
 def _intrinsics(meta: dict, frame: dict, where: str) -> tuple[float, float, float, float, int, int]:

@@ -6,7 +6,8 @@ import torch
 from plyfile import PlyData
 
 from representations.splat.gaussians import Gaussians
-from representations.splat.ply import read_splat_ply, write_splat_ply
+from representations.splat.formats import read_splat_file
+from representations.splat.ply import write_splat_ply
 
 INRIA_DEGREE3 = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
                  + [f"f_rest_{i}" for i in range(45)]
@@ -26,7 +27,8 @@ def test_round_trip_is_exact_with_comments(tmp_path):
     gaussians = random_gaussians()
     path = tmp_path / "scene.ply"
     write_splat_ply(path, gaussians, comments={"curvature": 1.0, "feature_model": "label-minilm sigma=0.15"})
-    loaded, comments = read_splat_ply(path)
+    loaded, comments, kind = read_splat_file(path)
+    assert kind == "3dgs-ply"
     for name, value in gaussians.as_dict().items():
         assert torch.equal(getattr(loaded, name), value), name
     assert comments == {"curvature": "1.0", "feature_model": "label-minilm sigma=0.15"}
@@ -61,7 +63,7 @@ def test_reads_as_plain_3dgs_with_channel_major_rest(tmp_path):
 def test_lower_sh_degree_and_bad_input(tmp_path):
     gaussians = random_gaussians(degree=1, dim=2)
     write_splat_ply(tmp_path / "a.ply", gaussians)
-    loaded, _ = read_splat_ply(tmp_path / "a.ply")
+    loaded, _, _ = read_splat_file(tmp_path / "a.ply")
     assert loaded.sh_degree == 1 and torch.equal(loaded.shN, gaussians.shN)
     bad = random_gaussians()
     bad.means[0, 0] = float("nan")
@@ -71,5 +73,5 @@ def test_lower_sh_degree_and_bad_input(tmp_path):
     with pytest.raises(ValueError, match="comment"):
         write_splat_ply(tmp_path / "c.ply", gaussians, comments={"bad key": 1})
     (tmp_path / "d.ply").write_text("not a ply")
-    with pytest.raises(ValueError, match="not a readable"):
-        read_splat_ply(tmp_path / "d.ply")
+    with pytest.raises(ValueError, match="d.ply: not a PLY file"):
+        read_splat_file(tmp_path / "d.ply")

@@ -1,0 +1,195 @@
+"""Round trips of a run's splat through the formats other tools write, imported into fresh runs of its scene.
+
+The splat of RUN (a trained splat field) is written by gsplat's own exporter (`gsplat.exporter.export_splats`,
+an independent writer: the 3DGS PLY, antimatter15's .splat and SuperSplat's compressed PLY) and, as nerfstudio
+exports it, in a dataparser frame (x -> s (R x + t), the map kept in `dataparser_transforms.json`). Each file is
+brought into a copy of RUN without its field (`openhype train COPY --from FILE [--transforms JSON]`), evaluated
+(`openhype eval COPY --field splat --3d`) and set beside RUN's own field evaluated the same way: the import's
+seconds, the PSNR of its test renders against the original's (the loss of the format), test PSNR, object / part
+mIoU rendered and in 3D, the walks. The nerfstudio file is also imported without its transforms, which must be
+refused (the frame check's PSNR is printed). Everything goes to OUT/VARIANT; a variant already done is kept.
+
+Usage: python benchmarks/bench_import.py RUN OUT
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from openhype.core import atomic
+from openhype.core.errors import InputError, run_script
+
+FORMATS = {"3dgs-ply": ("ply", "splat.ply"), "compressed-ply": ("ply_compressed", "splat.compressed.ply"),
+           "splat": ("splat", "splat.splat")}
+# the dataparser map of the nerfstudio variant: a turn about every axis, a shift and a scale, as nerfstudio's
+# orientation, centring and scaling make
+NERFSTUDIO_EULER_DEGREES = (100.0, -20.0, 35.0)
+NERFSTUDIO_TRANSLATION = (0.3, -1.2, 0.5)
+NERFSTUDIO_SCALE = 0.37
+LEFT_OUT = ("field", "eval", "cache", "compare", "pictures", "segments", ".lock")
+
+
+def write_with_gsplat(gaussians: dict, path: Path, gsplat_format: str) -> None:
+    """`gaussians` (raw parameters as the field holds them) written by gsplat's exporter."""
+    from gsplat.exporter import export_splats
+
+    g = {name: value.detach().float().cpu() for name, value in gaussians.items()}
+    export_splats(g["means"], g["log_scales"], g["quats"], g["opacity_logits"], g["sh0"], g["shN"],
+                  format=gsplat_format, save_to=str(path))
+
+
+def write_nerfstudio_export(gaussians: dict, folder: Path, euler_degrees=NERFSTUDIO_EULER_DEGREES,
+                            translation=NERFSTUDIO_TRANSLATION, scale: float = NERFSTUDIO_SCALE) -> tuple[Path, Path]:
+    """The splat as nerfstudio exports it, in its dataparser frame x -> scale (R x + t) (rotations composed with
+    scipy's, the PLY by gsplat's exporter), and that frame's dataparser_transforms.json; their paths."""
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from representations.sh import sh_rotation
+
+    g = {name: value.detach().double().cpu() for name, value in gaussians.items()}
+    rotation = Rotation.from_euler("xyz", euler_degrees, degrees=True).as_matrix()
+    shift = np.asarray(translation, dtype=np.float64)
+    quats = g["quats"].numpy() / np.linalg.norm(g["quats"].numpy(), axis=1, keepdims=True)
+    turned = (Rotation.from_matrix(rotation) * Rotation.from_quat(quats[:, [1, 2, 3, 0]])).as_quat()[:, [3, 0, 1, 2]]
+    degree = round(math.sqrt(g["shN"].shape[1] + 1)) - 1
+    # the colour seen along d in the new frame is the old colour along R^T d
+    coefficients = torch.einsum("jk,nkc->njc", sh_rotation(torch.from_numpy(rotation).T, degree),
+                                torch.cat([g["sh0"], g["shN"]], dim=1))
+    moved = {"means": torch.from_numpy(scale * (g["means"].numpy() @ rotation.T + shift)),
+             "log_scales": g["log_scales"] + math.log(scale), "quats": torch.from_numpy(turned),
+             "opacity_logits": g["opacity_logits"], "sh0": coefficients[:, :1], "shN": coefficients[:, 1:]}
+    ply, transforms = folder / "nerfstudio-splat.ply", folder / "dataparser_transforms.json"
+    write_with_gsplat(moved, ply, "ply")
+    transforms.write_text(json.dumps({"transform": np.concatenate([rotation, shift[:, None]], 1).tolist(),
+                                      "scale": scale}, indent=2))
+    return ply, transforms
+
+
+def fresh_copy(run: Path, target: Path) -> Path:
+    """A copy of `run` without its field and what was made from it (the scene, preprocess and auto-encoder kept)."""
+    if not target.exists():
+        partial = target.with_name(target.name + ".partial")
+        shutil.rmtree(partial, ignore_errors=True)
+        shutil.copytree(run, partial, ignore=lambda folder, names: [n for n in names if n in LEFT_OUT]
+                        if Path(folder) == run else [])
+        partial.rename(target)
+    return target
+
+
+def openhype(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "openhype.cli", *args], stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True)
+
+
+def figures_of(run: Path) -> dict[str, float]:
+    results = json.loads((run / "eval" / "splat" / "results.json").read_text())
+    summary, three_d = results["summary"], results["3d"]["summary"]
+    return {"object": summary["object"]["miou"], "part": summary["part"]["miou"],
+            "3d object": three_d["object"]["miou"], "3d part": three_d["part"]["miou"],
+            "walks": results["walks"]["steps_on_branch"], "psnr": results["psnr"]}
+
+
+def evaluated(run: Path) -> dict[str, float]:
+    done = openhype("eval", str(run), "--field", "splat", "--3d", "--quiet")
+    if done.returncode != 0:
+        raise InputError(f"{run}: eval failed (exit {done.returncode}):\n{done.stdout[-3000:]}")
+    return figures_of(run)
+
+
+def render_agreement(original: Path, imported: Path) -> float:
+    """Mean PSNR (dB) of the imported field's test renders against the original field's."""
+    import torch
+
+    from openhype.core.run_store import RunStore
+    from openhype.stages.image_metrics import psnr
+
+    first, second = RunStore(original), RunStore(imported)
+    a, b = first.load_field("splat"), second.load_field("splat")
+    values = []
+    with torch.no_grad():
+        for frame in first.scene().split("test"):
+            values.append(psnr(b.render_rgb(frame.camera).rgb.clamp(0, 1), a.render_rgb(frame.camera).rgb.clamp(0, 1)))
+    return float(np.mean(values))
+
+
+def run_variant(run: Path, out: Path, name: str, splat_file: Path, transforms: Path | None) -> dict:
+    record_file = out / name / "import.json"
+    if record_file.exists():
+        return json.loads(record_file.read_text())
+    copy = fresh_copy(run, out / name / "run")
+    extra = [] if transforms is None else ["--transforms", str(transforms)]
+    started = time.perf_counter()
+    done = openhype("train", str(copy), "--from", str(splat_file), *extra, "--quiet", "--force")
+    seconds = time.perf_counter() - started
+    if done.returncode != 0:
+        raise InputError(f"{copy}: the import failed (exit {done.returncode}):\n{done.stdout[-3000:]}")
+    record = {"seconds": seconds, "megabytes": splat_file.stat().st_size / 1e6,
+              "gaussians": json.loads((copy / "field" / "splat" / "train.json").read_text())["imported"]["gaussians"],
+              "render_psnr": render_agreement(run, copy), **evaluated(copy)}
+    atomic.write_json(record_file, record)
+    return record
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", metavar="RUN", help="a run with a trained splat field")
+    parser.add_argument("out", metavar="OUT")
+    args = parser.parse_args()
+    run, out = Path(args.run).resolve(), Path(args.out)
+    from openhype.core.run_store import RunStore
+
+    field = RunStore(run).load_field("splat")  # refuses a run without a current splat field
+    gaussians = dict(field.gaussians.items())
+    files = out / "files"
+    files.mkdir(parents=True, exist_ok=True)
+    for gsplat_format, file_name in FORMATS.values():
+        if not (files / file_name).exists():
+            write_with_gsplat(gaussians, files / file_name, gsplat_format)
+    nerfstudio_ply, transforms = write_nerfstudio_export(gaussians, files)
+
+    original_file = out / "original" / "import.json"
+    if original_file.exists():
+        original = json.loads(original_file.read_text())
+    else:
+        original = {"gaussians": field.num_gaussians, **evaluated(_original_copy(run, out))}
+        atomic.write_json(original_file, original)
+    records = {name: run_variant(run, out, name, files / file_name, None)
+               for name, (_, file_name) in FORMATS.items()}
+    records["nerfstudio frame"] = run_variant(run, out, "nerfstudio-frame", nerfstudio_ply, transforms)
+    refused = openhype("train", str(fresh_copy(run, out / "wrong-frame" / "run")), "--from", str(nerfstudio_ply),
+                       "--quiet")
+
+    print(f"{run}: its splat ({original['gaussians']:,} Gaussians) through gsplat's exporter, imported into fresh "
+          "copies of the run (`openhype train COPY --from FILE`), evaluated with `openhype eval --3d`")
+    columns = ("object", "part", "3d object", "3d part", "walks", "psnr")
+    print(f"{'file':18s} {'MB':>6s} {'Gaussians':>9s} {'import s':>8s} {'vs original dB':>14s} "
+          + " ".join(f"{c:>9s}" for c in columns))
+    print(f"{'original (trained)':18s} {'':>6s} {original['gaussians']:9,d} {'':>8s} {'':>14s} "
+          + " ".join(f"{original[c]:9.2f}" for c in columns))
+    for name, record in records.items():
+        print(f"{name:18s} {record['megabytes']:6.1f} {record['gaussians']:9,d} {record['seconds']:8.1f} "
+              f"{record['render_psnr']:14.1f} " + " ".join(f"{record[c]:9.2f}" for c in columns))
+    last = refused.stdout.strip().splitlines()[-1] if refused.stdout.strip() else ""
+    print(f"\nthe nerfstudio file without --transforms: exit {refused.returncode}: {last}")
+
+
+def _original_copy(run: Path, out: Path) -> Path:
+    """A copy of RUN with its field (eval writes into it, RUN itself is left alone)."""
+    target = out / "original" / "run"
+    if not target.exists():
+        shutil.copytree(run, target, ignore=shutil.ignore_patterns("cache", ".lock"))
+    return target
+
+
+if __name__ == "__main__":
+    run_script(main)

@@ -1,0 +1,159 @@
+"""Bringing a splat trained elsewhere into a run: its Gaussians become the run's splat field, given the hierarchy
+by the consensus and the lift alone (no training).
+
+Convention: the file is any format `representations.splat.formats` reads (the 3DGS PLY of INRIA, gsplat and
+nerfstudio, SuperSplat's compressed PLY, antimatter15's .splat); its Gaussians are the geometry and colour,
+frozen. A nerfstudio splat lives in the frame its dataparser made (x -> scale (R x + t) of the capture's
+frame, kept in `dataparser_transforms.json`): given that file, the splat is moved back into the capture's
+frame (means, orientations, sizes and the SH bands). Before anything is lifted, the splat renders the train
+views and its PSNR against the train images is printed; a splat whose renders do not beat an empty image by
+`MIN_PSNR_GAIN` dB (another frame, other images) is refused with the file that fixes it. The field is
+saved as field/splat with `steps` 0 and an `imported` record (file, format, digest, Gaussians, PSNR).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from openhype.core.config import Config
+from openhype.core.config_loader import keyed_settings, to_dict
+from openhype.core.data.nerfstudio import read_dataparser_transforms
+from openhype.core.data.scene import Scene
+from openhype.core.device import resolve_device
+from openhype.core.errors import InputError
+from openhype.core.run_store import RunStore, stamp_key
+from openhype.stages.image_metrics import psnr
+from openhype.stages.supervision import build_supervision
+from openhype.stages.training import consensus_and_lift
+from representations.splat.field import SplatField
+from representations.splat.formats import read_splat_file
+from representations.splat.gaussians import Gaussians, similarity_transformed
+
+KIND = "splat"
+CHECK_VIEWS = 8  # train views the frame check renders (evenly spaced)
+CHECK_WIDTH = 320  # ... at most this wide
+# dB a splat's renders must beat an empty image by: a splat in the capture's frame gains 15-20 dB on the
+# synthetic scenes; one left in nerfstudio's frame gains under 1 (measured in docs/results, "Your own splat")
+MIN_PSNR_GAIN = 5.0
+TRAIN_KEYS = ("consensus", "consensus_space", "consensus_average", "consensus_weight", "consensus_match_scale",
+              "consensus_overlap", "consensus_depth_tolerance", "target")  # the settings the features come from
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of the file's bytes (read in blocks)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as stream:
+        for block in iter(lambda: stream.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def in_capture_frame(gaussians: Gaussians, transforms: Path) -> Gaussians:
+    """`gaussians` exported in nerfstudio's frame, moved into the capture's (the dataparser map inverted)."""
+    transform, scale = read_dataparser_transforms(transforms)
+    rotation = torch.from_numpy(transform[:3, :3])
+    translation = torch.from_numpy(transform[:3, 3])
+    # x = R^T (x_ns / scale - t)
+    return similarity_transformed(gaussians, rotation.T, -(rotation.T @ translation), 1.0 / scale)
+
+
+@torch.no_grad()
+def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
+    """PSNR (dB) of the splat's renders of up to `CHECK_VIEWS` train views against their images, and of an empty
+    image (the background) against them: how well the splat and the run's cameras agree."""
+    frames = scene.split("train")
+    picked = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, min(CHECK_VIEWS, len(frames))).round())]
+    rendered, empty = [], []
+    background = torch.tensor(field.config.background)
+    for frame in picked:
+        camera = frame.camera
+        if camera.width > CHECK_WIDTH:
+            camera = camera.scaled(CHECK_WIDTH / camera.width)
+        image = torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0
+        target = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None], size=(camera.height, camera.width),
+                                                 mode="area")[0].permute(1, 2, 0)
+        rendered.append(psnr(field.render_rgb(camera).rgb.cpu(), target))
+        empty.append(psnr(background.expand_as(target), target))
+    return {"psnr": float(np.mean(rendered)), "empty_psnr": float(np.mean(empty)), "views": len(picked)}
+
+
+def import_key(config: Config, digest: str, transforms_digest: str | None, autoencoder: str) -> str:
+    """The stamp key of a splat imported from a file of `digest`: the file, the frame map, the settings the
+    lifted features come from and the auto-encoder."""
+    train = {k: v for k, v in keyed_settings(to_dict(config.train), "train").items() if k in TRAIN_KEYS}
+    settings = {"kind": KIND, "imported": digest, "transforms": transforms_digest, "train": train,
+                "feature_dim": config.field.of(KIND).feature_dim, "background": list(config.field.of(KIND).background)}
+    return stamp_key(settings, {"autoencoder": autoencoder})
+
+
+def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Path | None = None,
+                     progress: bool = True, force: bool = False) -> dict[str, Any]:
+    """Make the splat of file `path` (moved by nerfstudio's `transforms` when given) the run's splat field:
+    check it against the train views, then the consensus and the lift. Returns the summary written to
+    train.json, with `reused` (a field imported from the same file under the same settings is kept)."""
+    started = time.perf_counter()
+    autoencoder = store.autoencoder_stamp()
+    if autoencoder is None:
+        raise InputError(f"{store.autoencoder_dir}: missing or unfinished; run `openhype train-ae {store.root}` first")
+    if not path.is_file():
+        raise InputError(f"{path}: no such splat file")
+    if transforms is not None and not transforms.is_file():
+        raise InputError(f"{transforms}: no such file (nerfstudio writes dataparser_transforms.json beside the "
+                         "config.yml of its run)")
+    digest = file_digest(path)
+    transforms_digest = None if transforms is None else file_digest(transforms)
+    key = import_key(config, digest, transforms_digest, autoencoder.digest)
+    finished = store.field_stamp(KIND)
+    if finished is not None and finished.key == key and not force:
+        store.current_field_stamp(KIND)
+        return {**store.train_info(KIND), "reused": True}
+    if finished is not None and not force:
+        raise InputError(f"{store.field_dir(KIND)}: holds another splat field; add --force to replace it")
+    try:
+        gaussians, _, file_format = read_splat_file(path)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    if transforms is not None:
+        gaussians = in_capture_frame(gaussians, transforms)
+    if config.train.target == "clip":
+        raise InputError("train.target=clip is queried on rendered features, which an imported splat has none of")
+    supervision = build_supervision(store.mask_data(), store.latents(), config.train)
+    dim = supervision.targets.shape[1]
+    splat_config = dataclasses.replace(config.field.of(KIND), sh_degree=gaussians.sh_degree, feature_dim=dim,
+                                       densify=False)
+    frozen = dataclasses.replace(gaussians, features=torch.zeros(len(gaussians), dim))
+    scene = store.scene()
+    device = resolve_device(config.train.device, "train.device")
+    field = SplatField(splat_config, frozen, scene.scene_init().scene_scale).to(device).eval()
+    field.mark_features_untrained()
+    check = frame_check(field, scene)
+    print(f"import: {len(gaussians):,} Gaussians ({file_format}, SH degree {gaussians.sh_degree}); renders of "
+          f"{check['views']} train views: PSNR {check['psnr']:.1f} dB (an empty image: {check['empty_psnr']:.1f} dB)",
+          file=sys.stderr)
+    if not check["psnr"] >= check["empty_psnr"] + MIN_PSNR_GAIN:
+        fix = ("check that --transforms is the dataparser_transforms.json of the run that trained it" if transforms
+               else "a nerfstudio splat needs its dataparser_transforms.json (--transforms FILE, beside the "
+                    "config.yml of its run)")
+        raise InputError(f"{path}: its renders do not match the run's train images (PSNR {check['psnr']:.1f} dB, an "
+                         f"empty image {check['empty_psnr']:.1f} dB): the splat is in another frame or of other "
+                         f"images; {fix}")
+    cameras = {record.name: scene.frame(record.name).camera for record in store.mask_data().train}
+    found, lift = consensus_and_lift(store, config, field, supervision, cameras, progress)
+    summary = {"kind": KIND, "steps": 0, "train_s": time.perf_counter() - started, "device": str(device),
+               "rgb_only": True, "imported": {"file": str(path.resolve()), "format": file_format, "digest": digest,
+                                               "transforms": None if transforms is None else str(transforms.resolve()),
+                                               "gaussians": len(gaussians), "sh_degree": gaussians.sh_degree,
+                                               **check},
+               "target": config.train.target, "consensus": config.train.consensus,
+               "consensus_space": config.train.consensus_space, "consensus_found": found, "lift": lift}
+    store.save_field(KIND, KIND, to_dict(splat_config), field, summary, key, {"autoencoder": autoencoder.digest})
+    return {**summary, "reused": False}
+
