@@ -6,9 +6,10 @@ nerfstudio, SuperSplat's compressed PLY, antimatter15's .splat); its Gaussians a
 frozen. A nerfstudio splat lives in the frame its dataparser made (x -> scale (R x + t) of the capture's
 frame, kept in `dataparser_transforms.json`): given that file, the splat is moved back into the capture's
 frame (means, orientations, sizes and the SH bands). Before anything is lifted, the splat renders the train
-views and its PSNR against the train images is printed; a splat whose renders do not beat an empty image by
-`MIN_PSNR_GAIN` dB (another frame, other images) is refused with the file that fixes it. The field is
-saved as field/splat with `steps` 0 and an `imported` record (file, format, digest, Gaussians, PSNR).
+views and its PSNR against the train images is printed; a splat whose renders are no closer to the images than
+a flat image of each view's mean colour (`MIN_PSNR_GAIN`: another frame, other images) is refused with the file
+that fixes it. The field is saved as field/splat with `steps` 0 and an `imported` record (file, format,
+digest, Gaussians, PSNR).
 """
 
 from __future__ import annotations
@@ -40,9 +41,11 @@ from representations.splat.gaussians import Gaussians, similarity_transformed
 KIND = "splat"
 CHECK_VIEWS = 8  # train views the frame check renders (evenly spaced)
 CHECK_WIDTH = 320  # ... at most this wide
-# dB a splat's renders must beat an empty image by: a splat in the capture's frame gains 15-20 dB on the
-# synthetic scenes; one left in nerfstudio's frame gains under 1 (measured in docs/results, "Your own splat")
-MIN_PSNR_GAIN = 5.0
+# dB a splat's renders of the train views must beat a flat image of each view's mean colour by (a splat that
+# shows nothing of the views does not): in the capture's frame the demo's splat beats it by 11.6 dB, a tiny test
+# splat of 300 steps by 1.0; left in a nerfstudio frame they fall 7.7 and 5.8 dB below it (docs/results, "Your
+# own splat")
+MIN_PSNR_GAIN = 0.0
 TRAIN_KEYS = ("consensus", "consensus_space", "consensus_average", "consensus_weight", "consensus_match_scale",
               "consensus_overlap", "consensus_depth_tolerance", "target")  # the settings the features come from
 
@@ -67,12 +70,12 @@ def in_capture_frame(gaussians: Gaussians, transforms: Path) -> Gaussians:
 
 @torch.no_grad()
 def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
-    """PSNR (dB) of the splat's renders of up to `CHECK_VIEWS` train views against their images, and of an empty
-    image (the background) against them: how well the splat and the run's cameras agree."""
+    """PSNR (dB) of the splat's renders of up to `CHECK_VIEWS` train views against their images, and of a flat
+    image of each view's mean colour against them (what a splat that shows nothing of the view would reach):
+    how well the splat and the run's cameras agree."""
     frames = scene.split("train")
     picked = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, min(CHECK_VIEWS, len(frames))).round())]
-    rendered, empty = [], []
-    background = torch.tensor(field.config.background)
+    rendered, flat = [], []
     for frame in picked:
         camera = frame.camera
         if camera.width > CHECK_WIDTH:
@@ -81,8 +84,8 @@ def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
         target = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None], size=(camera.height, camera.width),
                                                  mode="area")[0].permute(1, 2, 0)
         rendered.append(psnr(field.render_rgb(camera).rgb.cpu(), target))
-        empty.append(psnr(background.expand_as(target), target))
-    return {"psnr": float(np.mean(rendered)), "empty_psnr": float(np.mean(empty)), "views": len(picked)}
+        flat.append(psnr(target.mean(dim=(0, 1)).expand_as(target), target))
+    return {"psnr": float(np.mean(rendered)), "flat_psnr": float(np.mean(flat)), "views": len(picked)}
 
 
 def import_key(config: Config, digest: str, transforms_digest: str | None, autoencoder: str) -> str:
@@ -135,16 +138,16 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     field = SplatField(splat_config, frozen, scene.scene_init().scene_scale).to(device).eval()
     field.mark_features_untrained()
     check = frame_check(field, scene)
-    print(f"import: {len(gaussians):,} Gaussians ({file_format}, SH degree {gaussians.sh_degree}); renders of "
-          f"{check['views']} train views: PSNR {check['psnr']:.1f} dB (an empty image: {check['empty_psnr']:.1f} dB)",
-          file=sys.stderr)
-    if not check["psnr"] >= check["empty_psnr"] + MIN_PSNR_GAIN:
+    if not check["psnr"] > check["flat_psnr"] + MIN_PSNR_GAIN:
         fix = ("check that --transforms is the dataparser_transforms.json of the run that trained it" if transforms
                else "a nerfstudio splat needs its dataparser_transforms.json (--transforms FILE, beside the "
                     "config.yml of its run)")
-        raise InputError(f"{path}: its renders do not match the run's train images (PSNR {check['psnr']:.1f} dB, an "
-                         f"empty image {check['empty_psnr']:.1f} dB): the splat is in another frame or of other "
-                         f"images; {fix}")
+        raise InputError(f"{path}: its renders of the train views are no closer to the images than their mean "
+                         f"colours (PSNR {check['psnr']:.1f} vs {check['flat_psnr']:.1f} dB): the splat is in another "
+                         f"frame or of other images; {fix}")
+    print(f"import: {len(gaussians):,} Gaussians ({file_format}, SH degree {gaussians.sh_degree}); renders of "
+          f"{check['views']} train views: PSNR {check['psnr']:.1f} dB (mean colours: {check['flat_psnr']:.1f} dB)",
+          file=sys.stderr)
     cameras = {record.name: scene.frame(record.name).camera for record in store.mask_data().train}
     found, lift = consensus_and_lift(store, config, field, supervision, cameras, progress)
     summary = {"kind": KIND, "steps": 0, "train_s": time.perf_counter() - started, "device": str(device),

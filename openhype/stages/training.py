@@ -256,6 +256,13 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
                     progress: bool = True, force: bool = False) -> dict[str, Any]:
     """Train (resume, or reuse) field `kind` (or its ablation `variant`) with RGB + feature supervision;
     returns the summary written to train.json, with `reused`."""
+    rgb_only = config.train.rgb_only
+    if rgb_only and not kind_has_gaussians(kind):
+        raise InputError(f"train.rgb_only: the {kind} field has no Gaussians to lift features onto (set it to false)")
+    if rgb_only and config.train.target == "clip":
+        raise InputError("train.rgb_only: train.target=clip is queried on rendered features; set train.rgb_only=false")
+    if config.train.gaussian_anchor > 0 and (rgb_only or not kind_has_gaussians(kind)):
+        raise InputError(f"train.gaussian_anchor: the {kind} field trains no features to anchor (set it to 0)")
     name = store.field_name(kind, variant)
     steps = config.train.steps
     key, inputs = field_key(store, config, kind)
@@ -280,13 +287,6 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         print(f"warning: {store.checkpoint_file(name)} was saved under other settings, targets or more steps; "
               "training from scratch", file=sys.stderr)
         resume = None
-    rgb_only = config.train.rgb_only
-    if rgb_only and not kind_has_gaussians(kind):
-        raise InputError(f"train.rgb_only: the {kind} field has no Gaussians to lift features onto (set it to false)")
-    if rgb_only and config.train.target == "clip":
-        raise InputError("train.rgb_only: train.target=clip is queried on rendered features; set train.rgb_only=false")
-    if config.train.gaussian_anchor > 0 and (rgb_only or not kind_has_gaussians(kind)):
-        raise InputError(f"train.gaussian_anchor: the {kind} field trains no features to anchor (set it to 0)")
     scene = store.scene()
     cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}  # train record order
     retarget = None

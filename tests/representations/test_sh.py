@@ -70,3 +70,22 @@ def test_only_the_needed_gradient_is_formed():
     directions = torch.randn(4, 3)
     sh_to_rgb(coefficients, directions, 3).sum().backward()
     assert coefficients.grad is not None and torch.isfinite(coefficients.grad).all()
+
+
+def test_the_rotated_coefficients_give_the_colour_along_the_rotated_direction():
+    from scipy.spatial.transform import Rotation
+
+    from representations.sh import sh_rotation
+
+    rotation = torch.from_numpy(Rotation.from_euler("zyx", [30.0, -70.0, 140.0], degrees=True).as_matrix())
+    generator = torch.Generator().manual_seed(3)
+    coefficients = torch.randn(50, 16, 3, generator=generator, dtype=torch.float64)
+    directions = torch.randn(50, 3, generator=generator, dtype=torch.float64)
+    for degree in range(4):
+        k = num_sh_bases(degree)
+        matrix = sh_rotation(rotation, degree)
+        assert matrix.shape == (k, k)
+        turned = torch.einsum("jk,nkc->njc", matrix, coefficients[:, :k])
+        # the turned expansion seen along d is the original seen along R d
+        torch.testing.assert_close(sh_to_rgb(turned, directions, degree),
+                                   sh_to_rgb(coefficients[:, :k], directions @ rotation.T, degree))

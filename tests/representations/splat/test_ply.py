@@ -5,8 +5,8 @@ import pytest
 import torch
 from plyfile import PlyData
 
-from representations.splat.gaussians import Gaussians
 from representations.splat.formats import read_splat_file
+from representations.splat.gaussians import Gaussians
 from representations.splat.ply import write_splat_ply
 
 INRIA_DEGREE3 = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
