@@ -222,12 +222,23 @@ class GaussianField(SceneField):
         raise NotImplementedError(f"{type(self).__name__} cannot hold a field with untrained features")
 
     @abc.abstractmethod
+    def largest_weights(self, camera: Camera) -> torch.Tensor:
+        """(N,) each Gaussian's largest compositing weight alpha * T over `camera`'s pixels (0: it composites
+        into none): how visible it is in that view (no grad)."""
+
+    @abc.abstractmethod
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """(features (N, D), weight (N,)) of the last `set_lifted_features`, or None (never lifted)."""
 
     @abc.abstractmethod
-    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor) -> None:
-        """Keep lifted features (N, D) and their total weights (N,) (kept with the field's state)."""
+    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor,
+                            visibility: torch.Tensor | None = None) -> None:
+        """Keep lifted features (N, D), their total weights (N,) and, when given, each Gaussian's largest
+        alpha * T over the lifted views (N,) (kept with the field's state)."""
+
+    @abc.abstractmethod
+    def lifted_visibility(self) -> torch.Tensor | None:
+        """(N,) the visibility of the last `set_lifted_features`, or None (not recorded)."""
 
     def per_gaussian_features(self, source: Literal["lifted", "learned"]) -> torch.Tensor:
         """(N, D) what the field answers per Gaussian: its lifted features or its learned ones; ValueError when

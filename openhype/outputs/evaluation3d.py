@@ -7,8 +7,10 @@ the room. Every object and part label of the scene is a prompt; a Gaussian is se
 relevancy (`openhype.query.gaussians`, the run's aggregation) is above the protocol threshold after the
 protocol's min-max normalisation; IoU over Gaussians, in percent. The features scored are the ones the
 export writes (`query.gaussian_features`, `openhype.stages.lifting.gaussian_features`). Which Gaussians count is
-part of the protocol: every Gaussian (`all`), and those of opacity above `OPAQUE` (`opaque`: OpenGaussian's
-3D protocol); the normalisation runs over the Gaussians that count. `walks` is the walk fidelity of the
+part of the protocol: every Gaussian (`all`), those of opacity above `OPAQUE` (`opaque`: OpenGaussian's
+3D protocol), and those whose largest alpha * T over the train views reaches `lifting.BARELY_VISIBLE` (`visible`:
+the rest are hidden inside or behind surfaces in every train view); the normalisation runs over the Gaussians
+that count. `walks` is the walk fidelity of the
 opaque, lifted Gaussians (`walk_fidelity.gaussian_walk_fidelity`).
 """
 
@@ -29,7 +31,7 @@ from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
 from openhype.query.composited import cached_gaussian_view
 from openhype.query.engine import engine_for, renders_language
 from openhype.query.gaussians import gaussian_relevancies, selected
-from openhype.stages.lifting import gaussian_features
+from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, visibility
 from representations.base import has_gaussians
 
 CUT_SHARE = 0.02  # of the scene scale (half the scene box's diagonal)
@@ -125,13 +127,22 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     every = score_gaussians(relevancies, prompts, object_ids, part_ids, config.query.threshold)
     opaque_only = score_gaussians(relevancies[:, torch.from_numpy(opaque)], prompts, object_ids[opaque],
                                   part_ids[opaque], config.query.threshold)
+    largest = field.lifted_visibility()
+    if largest is None:  # a field lifted before visibility was recorded: the same maximum over the train views
+        largest = visibility(field, [frame.camera for frame in scene.split("train")])
+    visible = (largest >= BARELY_VISIBLE).cpu().numpy()
+    visible_only = score_gaussians(relevancies[:, torch.from_numpy(visible)], prompts, object_ids[visible],
+                                   part_ids[visible], config.query.threshold)
     lifted = (features.norm(dim=-1) > 0).cpu().numpy()
     walks = gaussian_walk_fidelity(scene, engine, features, object_ids, part_ids, opaque & lifted)
-    return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())}, "walks": walks,
+    return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())},
+            "visible": {**visible_only, "gaussians": int(visible.sum())}, "walks": walks,
             "gaussians": int(len(gaussians)), "gaussians_on_the_surface": int((object_ids >= 0).sum()),
             "features": config.query.gaussian_features, "query_s": seconds,
             "ground_truth": f"nearest of {len(surface.positions)} labelled surface points back-projected from "
                             f"every view (stride {STRIDE}); none beyond {CUT_SHARE} x scene scale = {cut:.4f}",
-            "counted": f"summary: every Gaussian; opaque: the Gaussians of opacity > {OPAQUE} (OpenGaussian's rule)",
+            "counted": f"summary: every Gaussian; opaque: the Gaussians of opacity > {OPAQUE} (OpenGaussian's rule); "
+                       f"visible: those whose largest alpha * T over the train views is >= {BARELY_VISIBLE:.4f} "
+                       "(1/255, the rest change no train pixel by an 8-bit step; ReLaGS prunes by this weight)",
             "selection": f"normalised relevancy > {config.query.threshold} (min-max over the Gaussians counted, "
                          "x2 - 1, clip)"}

@@ -22,6 +22,10 @@ from openhype.core.errors import InputError
 from openhype.stages.supervision import FeatureSupervision
 from representations.base import Camera, GaussianField, SceneField, has_gaussians
 
+# a Gaussian whose largest alpha * T over the train views is below one 8-bit step changes no train pixel by one
+# step of any channel: the 3D metric's `visible` count leaves these out
+BARELY_VISIBLE = 1.0 / 255.0
+
 
 def target_views(supervision: FeatureSupervision, cameras: dict[str, Camera]
                  ) -> Iterator[tuple[Camera, torch.Tensor, torch.Tensor]]:
@@ -33,14 +37,24 @@ def target_views(supervision: FeatureSupervision, cameras: dict[str, Camera]
         yield cameras[name], values, supervised.to(values.dtype)
 
 
+def visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
+    """(N,) each Gaussian's largest alpha * T over `cameras` (a running maximum: one view's at a time)."""
+    largest = torch.zeros(field.num_gaussians, device=field.device)
+    for camera in cameras:
+        largest = torch.maximum(largest, field.largest_weights(camera).to(largest.dtype))
+    return largest
+
+
 def lift_targets(field: GaussianField, supervision: FeatureSupervision, cameras: dict[str, Camera]) -> dict[str, Any]:
-    """Lift the supervision's targets onto the field's Gaussians and keep them in the field
-    (`set_lifted_features`); returns what it did: seconds, Gaussians, unseen (no supervised pixel sees them)."""
+    """Lift the supervision's targets onto the field's Gaussians and keep them in the field with each Gaussian's
+    visibility over the train views (`set_lifted_features`); returns what it did: seconds, Gaussians, unseen (no
+    supervised pixel sees them), barely visible (largest alpha * T below `BARELY_VISIBLE`)."""
     started = time.perf_counter()
     features, weight = field.lift(target_views(supervision.to(field.device), cameras))
-    field.set_lifted_features(features, weight)
+    largest = visibility(field, list(cameras.values()))
+    field.set_lifted_features(features, weight, largest)
     return {"seconds": time.perf_counter() - started, "gaussians": int(len(weight)),
-            "unseen": int((weight <= 0).sum())}
+            "unseen": int((weight <= 0).sum()), "barely_visible": int((largest < BARELY_VISIBLE).sum())}
 
 
 def gaussian_features(field: SceneField, source: str, where: str) -> torch.Tensor:

@@ -83,10 +83,12 @@ def run(args: argparse.Namespace) -> None:
     print(f"  object prompts: mIoU {summary['object']['miou']:5.1f}  accuracy {summary['object']['acc']:5.1f}")
     print(f"  part prompts:   mIoU {summary['part']['miou']:5.1f}  accuracy {summary['part']['acc']:5.1f}")
     if "3d" in results:
-        three_d, opaque = results["3d"]["summary"], results["3d"]["opaque"]["summary"]
+        three_d, opaque, visible = (results["3d"][key]["summary"] if key != "summary" else results["3d"]["summary"]
+                                    for key in ("summary", "opaque", "visible"))
         print(f"  3D, {results['3d']['features']} features of the {results['3d']['gaussians']} Gaussians: object mIoU "
               f"{three_d['object']['miou']:5.1f}, part mIoU {three_d['part']['miou']:5.1f} (opacity > 0.1: "
-              f"{opaque['object']['miou']:.1f} / {opaque['part']['miou']:.1f})")
+              f"{opaque['object']['miou']:.1f} / {opaque['part']['miou']:.1f}; visible in a train view: "
+              f"{visible['object']['miou']:.1f} / {visible['part']['miou']:.1f})")
     print(f"  test PSNR {results['psnr']:.2f} dB; query {results['timings']['query_ms_per_view']:.0f} ms/view; "
           f"total {sum(timings.values()) / 60:.1f} min")
     print(f"  results: {results_path}")

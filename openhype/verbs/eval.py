@@ -85,9 +85,11 @@ def run(args: argparse.Namespace) -> None:
     if results.get("walks"):
         print(f"eval: {walks_line(results['walks'])}")
     if args.three_d:
-        three_d, opaque = results["3d"]["summary"], results["3d"]["opaque"]
+        three_d, opaque, visible = results["3d"]["summary"], results["3d"]["opaque"], results["3d"]["visible"]
         print(f"eval: 3D ({results['3d']['features']} features of the Gaussians): object mIoU "
               f"{three_d['object']['miou']:.1f}, part mIoU {three_d['part']['miou']:.1f} over "
               f"{results['3d']['gaussians']} Gaussians; {opaque['summary']['object']['miou']:.1f} / "
-              f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1")
+              f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1; "
+              f"{visible['summary']['object']['miou']:.1f} / {visible['summary']['part']['miou']:.1f} over the "
+              f"{visible['gaussians']} visible in a train view (largest alpha * T >= 1/255)")
         print(f"eval: 3D {walks_line(results['3d']['walks'], 'Gaussians on objects', 'room Gaussians and floaters')}")

@@ -447,3 +447,16 @@ def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tens
     image, alpha = _Composite.apply(_take(colors, order), _take(means2d, order), _take(conics, order),
                                    _take(opacities, order), pairs, geometry_channels)
     return image.reshape(height, width, -1), alpha.reshape(height, width), {"n_pairs": int(pairs["pix"].numel())}
+
+
+def largest_weights(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, depths: torch.Tensor,
+                    radii: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """(N,) each projected Gaussian's largest compositing weight alpha * T over the image's pixels (0 where it
+    composites into none): how visible it is in this view. No gradients."""
+    pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(), radii,
+                            width, height)
+    order = pairs["order"]
+    ranked = torch.zeros(order.numel(), dtype=means2d.dtype, device=means2d.device)
+    ranked.scatter_reduce_(0, pairs["t_rank"].long(), pairs["t_weight"].to(means2d.dtype), "amax")
+    return torch.zeros(means2d.shape[0], dtype=means2d.dtype, device=means2d.device).index_copy_(0, order.long(),
+                                                                                                  ranked)

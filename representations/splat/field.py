@@ -5,7 +5,8 @@ Convention: parameters are the raw Gaussians of `gaussians.py` in a ParameterDic
 the D feature channels in one rasteriser pass, plus the alpha-normalised expected depth (0 where
 the opacity is 0) and the opacity. Background colour fills the transparent part of `rgb` only. It is a
 `GaussianField`: besides its learned feature parameters it keeps lifted per-Gaussian features (buffers
-`lifted` (N, D) and `lift_weight` (N,), empty until lifted) in its state, and whether its feature parameters
+`lifted` (N, D), `lift_weight` (N,) and `lift_visibility` (N,): each Gaussian's largest alpha * T over the
+lifted views; empty until lifted) in its state, and whether its feature parameters
 were trained at all (buffer `features_trained`: False for a splat trained on RGB only or brought in from a
 file, which renders its lifted features in their place).
 """
@@ -21,7 +22,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
-from representations.splat.rasterize import rasterize
+from representations.splat.rasterize import rasterize, rasterize_largest_weights
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -42,6 +43,7 @@ class SplatField(GaussianField):
                                                              self.gaussians["means"].device)
         self.register_buffer("lifted", torch.zeros(0, config.feature_dim))
         self.register_buffer("lift_weight", torch.zeros(0))
+        self.register_buffer("lift_visibility", torch.zeros(0))
         self.register_buffer("features_trained", torch.tensor(True))
 
     @property
@@ -77,13 +79,28 @@ class SplatField(GaussianField):
             return None  # never lifted (or lifted before the Gaussians changed)
         return self.lifted, self.lift_weight
 
-    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor) -> None:
+    def set_lifted_features(self, features: torch.Tensor, weight: torch.Tensor,
+                            visibility: torch.Tensor | None = None) -> None:
         n, d = self.num_gaussians, self.feature_dim
         if tuple(features.shape) != (n, d) or tuple(weight.shape) != (n,):
             raise ValueError(f"lifted features must be ({n}, {d}) with weights ({n},), "
                              f"got {tuple(features.shape)} and {tuple(weight.shape)}")
+        if visibility is not None and tuple(visibility.shape) != (n,):
+            raise ValueError(f"visibility must be ({n},), got {tuple(visibility.shape)}")
         self.lifted = features.detach().to(self.lifted.device, torch.float32).clone()
         self.lift_weight = weight.detach().to(self.lift_weight.device, torch.float32).clone()
+        self.lift_visibility = (self.lift_visibility[:0] if visibility is None else
+                                visibility.detach().to(self.lift_visibility.device, torch.float32).clone())
+
+    def lifted_visibility(self) -> torch.Tensor | None:
+        if self.lifted_features() is None or self.lift_visibility.shape[0] != self.num_gaussians:
+            return None  # never lifted, or lifted before visibility was recorded
+        return self.lift_visibility
+
+    @torch.no_grad()
+    def largest_weights(self, camera: Camera) -> torch.Tensor:
+        return rasterize_largest_weights(*self._activated(), camera.world_to_camera.to(self.device),
+                                         camera.intrinsics.to(self.device), camera.width, camera.height)
 
     def _activated(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         g = self.gaussians
@@ -216,7 +233,7 @@ class SplatField(GaussianField):
             if value is not None and value.shape != self.gaussians[name].shape:
                 self.gaussians[name] = torch.nn.Parameter(torch.empty_like(value, device=self.gaussians[name].device))
         state_dict = dict(state_dict)
-        for name in ("lifted", "lift_weight"):  # fields saved before lifting existed hold none: never lifted
+        for name in ("lifted", "lift_weight", "lift_visibility"):  # absent from fields saved before they existed
             value = state_dict.setdefault(name, getattr(self, name)[:0])
             setattr(self, name, torch.empty_like(value, device=getattr(self, name).device))
         state_dict.setdefault("features_trained", torch.tensor(True))  # fields saved before RGB-only training

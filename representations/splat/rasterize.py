@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from representations.settings import choices
-from representations.splat.composite import composite
+from representations.splat.composite import composite, largest_weights
 from representations.splat.config import SplatConfig
 from representations.splat.projection import EPS2D, NEAR_PLANE, project_gaussians
 
@@ -86,6 +86,17 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
                                     projected["depths"], projected["radii"], width, height, moving)
     meta = {**projected, **stats, "width": width, "height": height}
     return image[..., :-1], alpha, image[..., -1], meta
+
+
+@torch.no_grad()
+def rasterize_largest_weights(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
+                              viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """(N,) each Gaussian's largest compositing weight alpha * T over one image's pixels (inputs as `rasterize`).
+    The torch path on any device (gsplat's kernels keep no per-pair weights): the same pairs, the same weights."""
+    _check_inputs(means, quats, scales, opacities, means[:, :0], viewmat, K, width, height)
+    projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
+    return largest_weights(projected["means2d"], projected["conics"], opacities, projected["depths"],
+                           projected["radii"], int(width), int(height))
 
 
 def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height, geometry_channels=None):

@@ -9,7 +9,7 @@ from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation3d import evaluate_3d
-from openhype.stages.lifting import gaussian_features, target_views
+from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, target_views, visibility
 from openhype.stages.supervision import build_supervision
 from openhype.stages.training import new_field, train_field
 
@@ -21,6 +21,10 @@ def test_training_lifts_the_final_targets_onto_the_gaussians(tiny_run):
     assert info["gaussians"] == field.num_gaussians and info["seconds"] >= 0 and 0 <= info["unseen"] < info["gaussians"]
     lifted, weight = field.lifted_features()
     assert int((weight <= 0).sum()) == info["unseen"]
+    # each Gaussian's largest alpha * T over the train views, recorded with the lift
+    cameras = [frame.camera for frame in store.scene().split("train")]
+    torch.testing.assert_close(field.lifted_visibility(), visibility(field, cameras))
+    assert int((field.lifted_visibility() < BARELY_VISIBLE).sum()) == info["barely_visible"]
     assert torch.isfinite(lifted).all() and not torch.equal(lifted, field.learned_features())
     # the targets training ended with (merged at step int(2 / 3) = 0, kept by the checkpoint): lifted again
     supervision = build_supervision(store.mask_data(), store.latents(), load_config().train)
@@ -40,6 +44,9 @@ def test_the_3d_metric_scores_the_configured_features_over_all_and_opaque_gaussi
     assert 0 < lifted["opaque"]["gaussians"] <= lifted["gaussians"]
     assert set(lifted["opaque"]["summary"]) == {"overall", "object", "part"}
     assert "opacity > 0.1" in lifted["counted"]
+    barely = store.train_info("splat")["lift"]["barely_visible"]
+    assert lifted["visible"]["gaussians"] == lifted["gaussians"] - barely
+    assert set(lifted["visible"]["summary"]) == {"overall", "object", "part"}
     assert [p["selected"] for p in lifted["prompts"]] != [p["selected"] for p in learned["prompts"]]
 
 

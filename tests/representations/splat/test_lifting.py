@@ -139,3 +139,38 @@ def test_the_registry_flag_says_which_fields_have_gaussians(kind):
     init = SceneInit(torch.full((3,), -1.0), torch.full((3,), 1.0), torch.rand(50, 3, generator=g) * 2 - 1,
                      torch.rand(50, 3, generator=g))
     assert has_gaussians(build_field(kind, field_config_class(kind)(), init)) == kind_has_gaussians(kind)
+
+
+@pytest.mark.parametrize("compiled_pairs", [True, False])
+def test_largest_weights_are_each_gaussians_largest_alpha_t(compiled_pairs, monkeypatch):
+    # against the dense reference rasteriser (no shared code) with one-hot colours: channel i of pixel p is w_i(p)
+    from representations.splat import composite
+    from representations.splat.dense_reference import dense_rasterize
+
+    monkeypatch.setattr(composite, "COMPILED_ON_CPU", compiled_pairs)
+    field = tiny_splat()
+    means, quats, scales, opacities = field._activated()
+    for view in (camera(), camera(0.3)):
+        image, _, _ = dense_rasterize(means.detach(), quats.detach(), scales.detach(), opacities.detach(),
+                                      torch.eye(field.num_gaussians), view.world_to_camera, view.intrinsics,
+                                      WIDTH, HEIGHT)
+        expected = image.reshape(-1, field.num_gaussians).amax(0)
+        largest = field.largest_weights(view)
+        torch.testing.assert_close(largest, expected, atol=1e-5, rtol=0)
+        assert (expected > 0.05).sum() > 10 and expected.min() < 0.02  # clearly visible ones and faint ones
+
+
+def test_the_lift_records_each_gaussians_visibility(tmp_path):
+    from openhype.stages.lifting import visibility
+
+    field = tiny_splat()
+    views = [camera(), camera(0.3)]
+    largest = visibility(field, views)
+    torch.testing.assert_close(largest, torch.maximum(field.largest_weights(views[0]), field.largest_weights(views[1])))
+    features, weight = field.lift(random_views(2))
+    field.set_lifted_features(features, weight, largest)
+    again = tiny_splat()
+    again.load_state_dict(field.state_dict())
+    assert torch.equal(again.lifted_visibility(), largest)
+    field.set_lifted_features(features, weight)  # not recorded
+    assert field.lifted_visibility() is None
