@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> None:
     if args.splat_file is not None and (args.steps is not None or args.field not in (None, "splat")):
         raise InputError("--from: an imported splat is a splat field and is not trained (no --steps, no --field)")
     flags = [f"field.kind={args.field}"] if args.field else []
+    flags += ["field.kind=splat"] if args.splat_file is not None else []  # later verbs read the imported splat
     flags += [f"train.steps={args.steps}"] if args.steps is not None else []
     store, config = open_run(args, flags)  # checked before the stage (and torch) is imported
     if args.splat_file is not None:
@@ -64,6 +65,7 @@ def run(args: argparse.Namespace) -> None:
 
 
 def import_splat(store, config, args: argparse.Namespace) -> None:
+    """`train --from FILE`: the splat of FILE made the run's splat field (`openhype.stages.splat_import`)."""
     from pathlib import Path
 
     from openhype.stages.splat_import import import_run_splat

@@ -17,6 +17,17 @@ from openhype.cli import main
 from openhype.core.run_store import RunStore
 from openhype.stages.image_metrics import psnr
 from tests.openhype.test_bad_input import fails_cleanly
+from tests.representations.splat.test_formats import inria_ply
+
+DAMAGED = {  # name -> writes that damaged 3DGS PLY at the path
+    "no-opacity": lambda p: inria_ply(p, drop=("opacity",)),
+    "nan": lambda p: inria_ply(p, values={"scale_1": float("nan")}),
+    "inf": lambda p: inria_ply(p, values={"x": float("inf")}),
+    "rest-10": lambda p: inria_ply(p, rest=10),
+    "cut": lambda p: p.write_bytes(inria_ply(p).read_bytes()[:-7]),
+    "billion": lambda p: p.write_bytes(inria_ply(p).read_bytes().replace(b"element vertex 4",
+                                                                          b"element vertex 1000000000")),
+}
 
 STEPS = 300
 
@@ -131,11 +142,38 @@ def test_bad_transform_files(rgb_only_run, exported, tmp_path, capsys, content, 
                   capsys, expected, copy)
 
 
+@pytest.mark.parametrize("name, expected", [
+    ("no-opacity", "no property 'opacity'"), ("nan", "NaN or infinite scales"), ("inf", "NaN or infinite positions"),
+    ("rest-10", "10 f_rest properties"), ("cut", "truncated"), ("billion", "header declares 1,000,000,000 vertex"),
+])
+def test_damaged_splat_files_exit_2_naming_the_file(rgb_only_run, tmp_path, capsys, name, expected):
+    path = tmp_path / f"{name}.ply"
+    DAMAGED[name](path)
+    copy = fresh(rgb_only_run, tmp_path)
+    fails_cleanly(["train", str(copy), "--from", str(path)], capsys, f"{path}: ", copy)  # one line naming it
+    assert main(["train", str(copy), "--from", str(path)]) == 2 and expected in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_header_of_a_billion_vertices_costs_no_memory(rgb_only_run, tmp_path):
+    # in a process of its own, whose peak resident memory is measured: the header is checked against the size
+    import resource
+    import subprocess
+    import sys
+
+    path = tmp_path / "billion.ply"
+    DAMAGED["billion"](path)
+    copy = fresh(rgb_only_run, tmp_path)
+    done = subprocess.run([sys.executable, "-m", "openhype.cli", "train", str(copy), "--from", str(path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "1,000,000,000 vertex" in done.stderr
+    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < 1_500_000  # KiB: torch and the run, no more
+
+
 def test_bad_splat_files_and_arguments(rgb_only_run, exported, tmp_path, capsys):
     copy = fresh(rgb_only_run, tmp_path)
     cut = tmp_path / "cut.ply"
     cut.write_bytes(exported["3dgs-ply"].read_bytes()[:-100])
-    fails_cleanly(["train", str(copy), "--from", str(cut)], capsys, f"{cut}: truncated", copy)
     fails_cleanly(["train", str(copy), "--from", str(tmp_path / "none.ply")], capsys, "none.ply: no such splat", copy)
     fails_cleanly(["train", str(copy), "--transforms", str(exported["transforms"])], capsys,
                   "--transforms: only with --from", copy)
