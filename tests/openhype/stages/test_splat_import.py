@@ -156,18 +156,22 @@ def test_damaged_splat_files_exit_2_naming_the_file(rgb_only_run, tmp_path, caps
 
 @pytest.mark.slow
 def test_a_header_of_a_billion_vertices_costs_no_memory(rgb_only_run, tmp_path):
-    # in a process of its own, whose peak resident memory is measured: the header is checked against the size
-    import resource
+    # in a process of its own that reports its peak resident memory: the header is checked against the size
     import subprocess
     import sys
 
     path = tmp_path / "billion.ply"
     DAMAGED["billion"](path)
     copy = fresh(rgb_only_run, tmp_path)
-    done = subprocess.run([sys.executable, "-m", "openhype.cli", "train", str(copy), "--from", str(path)],
+    # VmHWM: this process's own peak (getrusage's maxrss keeps the forking parent's across exec)
+    script = ("import re, sys; from openhype.cli import main; code = main(sys.argv[1:]); "
+              "peak = re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1); "
+              "print('peak KiB', peak, file=sys.stderr); sys.exit(code)")
+    done = subprocess.run([sys.executable, "-c", script, "train", str(copy), "--from", str(path)],
                           capture_output=True, text=True)
     assert done.returncode == 2 and "1,000,000,000 vertex" in done.stderr
-    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < 1_500_000  # KiB: torch and the run, no more
+    peak = int(done.stderr.split("peak KiB")[1])
+    assert peak < 1_500_000  # KiB: torch and the run, nothing of the declared 58 GB
 
 
 def test_bad_splat_files_and_arguments(rgb_only_run, exported, tmp_path, capsys):
