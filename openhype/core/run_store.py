@@ -3,7 +3,7 @@
 Layout of `RUN/` (every path is derived here and nowhere else):
     config.yaml                   the resolved config of the latest command that changed settings
     run.json                      what the run was made from (scene path and format)
-    .lock                         held by the command that writes into the run (`RunStore.lock`)
+    .lock                         flock'd by the commands that write into the run (`RunStore.lock`)
     preprocess/                   masks, trees, crop features (format: `openhype.core.mask_data`), stamp.json
     autoencoder/                  autoencoder.pt, latents.npz (`openhype.core.latents`), stamp.json
     field/NAME/                   field.pt, checkpoint.pt, train.json, stamp.json of one trained field;
@@ -216,34 +216,68 @@ class RunStore:
                                  f"({scene})")
 
     @contextlib.contextmanager
-    def lock(self, command: str) -> Iterator[None]:
-        """Hold RUN/.lock while `command` writes into the run: a second writer is refused. The lock is an
-        advisory `flock`, released when the process ends (also by a crash or a kill); the file is removed
-        when the command finishes, and a run folder this command created is removed if it stays empty.
-        Holding it, the temporaries of an earlier killed writer are cleared away."""
-        atomic.check_writable(self.root)  # a read-only run answers now, not after the work
+    def lock(self, command: str, shared: bool = False) -> Iterator[None]:
+        """Hold RUN/.lock while `command` writes into the run. Exclusive (the default: preprocess, train-ae,
+        train, demo, compare and sweep, which replace artifacts): no other command may hold it, and holding
+        it, the temporaries of an earlier killed writer are cleared away. Shared (eval, query, render,
+        segment, export and the viewer's start, which only add their own artifacts): any number at once,
+        none beside an exclusive holder, so train's clean-up never meets their temporaries. The lock is an
+        advisory `flock`, released when the process ends (also by a crash or a kill). The file stays (an
+        unlinked lock file could be held by one command while a third locks a new one); a run folder this
+        command created is removed if nothing else was written into it. A run that cannot be written at all
+        (a read-only mount) is read under no lock: no writer can change it."""
+        if not shared:
+            atomic.check_writable(self.root)  # a read-only run answers now, not after the work
         created = not self.root.exists()
-        self.root.mkdir(parents=True, exist_ok=True)
-        handle = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o666)
+        handle = self._open_lock_file(create=not shared or not created)
+        if handle is None:  # shared, and the run cannot hold a lock file: nothing can write there either
+            yield
+            return
         try:
             try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.flock(handle, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
             except OSError as error:
                 if error.errno not in (errno.EAGAIN, errno.EACCES):
                     raise
                 holder = os.pread(handle, 200, 0).decode(errors="replace").strip() or "another command"
                 raise InputError(f"{self.root}: in use by {holder}; wait for it to finish") from None
-            os.ftruncate(handle, 0)
-            os.pwrite(handle, f"`openhype {command}` (pid {os.getpid()})".encode(), 0)
-            atomic.remove_partials(self.root)  # what a killed writer left; no writer can be working now
+            try:
+                name = f"`openhype {command}` (pid {os.getpid()})".encode()
+                os.ftruncate(handle, 0)  # the latest holder is the one named to a refused command
+                os.pwrite(handle, name, 0)
+            except OSError:  # a lock file opened read-only (a read-only run): nothing to name
+                pass
+            if not shared:
+                atomic.remove_partials(self.root)  # what a killed writer left; no writer can be working now
             try:
                 yield
             finally:
-                self.lock_file.unlink(missing_ok=True)  # still held: no other writer can be between
-                if created and not any(self.root.iterdir()):
-                    self.root.rmdir()  # a command that failed before writing leaves no empty run behind
+                if created and [path.name for path in self.root.iterdir()] == [self.lock_file.name]:
+                    # a command that failed before writing leaves no empty run behind (the run was made by
+                    # this command a moment ago, and its lock is still held)
+                    self.lock_file.unlink(missing_ok=True)
+                    self.root.rmdir()
         finally:
             os.close(handle)
+
+    def _open_lock_file(self, create: bool) -> int | None:
+        """A descriptor of RUN/.lock (made, with the run folder, when `create`), read-only where the run cannot
+        be written, or None when there is none to open."""
+        if create:
+            self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            return os.open(self.lock_file, os.O_RDWR | (os.O_CREAT if create else 0), 0o666)
+        except FileNotFoundError:
+            if create:
+                raise
+            return None
+        except OSError as error:
+            if error.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+                raise
+        try:
+            return os.open(self.lock_file, os.O_RDONLY)
+        except FileNotFoundError:
+            return None
 
     # -- config and run info ---------------------------------------------------------------------
     def saved_config(self) -> dict | None:

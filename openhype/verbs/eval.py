@@ -52,44 +52,46 @@ def run(args: argparse.Namespace) -> None:
     flags = [f"query.protocol={args.protocol}"] if args.protocol else []
     flags += [f"query.negatives={args.negatives}"] if args.negatives else []
     store, config = open_run(args, flags)  # these flags choose how to score; they change no setting of the run
-    kind = BASELINE_2D if args.field == BASELINE_2D else chosen_kind(args, config)
-    from openhype.outputs.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
-    from openhype.outputs.walk_fidelity import walks_line
+    with store.lock("eval", shared=True):  # train's clean-up keeps away from what it writes
+        kind = BASELINE_2D if args.field == BASELINE_2D else chosen_kind(args, config)
+        from openhype.outputs.evaluation import evaluate_baseline_2d, evaluate_field, labelled_views, suite_name
+        from openhype.outputs.walk_fidelity import walks_line
 
-    views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
-    suite = None
-    if args.labels:
-        suite = suite_name(args.format, config.query, Path(args.labels),
-                           lambda name: store.results_label_folder(kind, name))
-    from openhype.core.atomic import check_writable
+        views = labelled_views(store.scene(), Path(args.labels), args.format) if args.labels else None
+        suite = None
+        if args.labels:
+            suite = suite_name(args.format, config.query, Path(args.labels),
+                               lambda name: store.results_label_folder(kind, name))
+        from openhype.core.atomic import check_writable
 
-    check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring
-    if kind == BASELINE_2D:
-        results = evaluate_baseline_2d(store, config, progress=not args.quiet, views=views)
-    else:
-        results = evaluate_field(store, config, kind, progress=not args.quiet, views=views)
-    results = results[config.query.aggregation]
-    if args.labels:
-        results["labels"] = {"folder": str(Path(args.labels).resolve()), "format": args.format,
-                             "frames": len(views)}
-    if args.three_d:
-        from openhype.outputs.evaluation3d import evaluate_3d
+        check_writable(store.results_file(kind, suite))  # a read-only run answers before minutes of scoring
+        if kind == BASELINE_2D:
+            results = evaluate_baseline_2d(store, config, progress=not args.quiet, views=views)
+        else:
+            results = evaluate_field(store, config, kind, progress=not args.quiet, views=views)
+        results = results[config.query.aggregation]
+        if args.labels:
+            results["labels"] = {"folder": str(Path(args.labels).resolve()), "format": args.format,
+                                 "frames": len(views)}
+        if args.three_d:
+            from openhype.outputs.evaluation3d import evaluate_3d
 
-        results["3d"] = evaluate_3d(store, config, kind)
-    path = store.save_results(kind, results, suite)
-    summary = results["summary"]
-    psnr = "" if results["psnr"] is None else f"PSNR {results['psnr']:.2f} dB; "
-    print(f"eval: {kind}, {summary['overall']['count']} prompts; "
-          f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "
-          f"part mIoU {summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}; {psnr}wrote {path}")
-    if results.get("walks"):
-        print(f"eval: {walks_line(results['walks'])}")
-    if args.three_d:
-        three_d, opaque, visible = results["3d"]["summary"], results["3d"]["opaque"], results["3d"]["visible"]
-        print(f"eval: 3D ({results['3d']['features']} features of the Gaussians): object mIoU "
-              f"{three_d['object']['miou']:.1f}, part mIoU {three_d['part']['miou']:.1f} over "
-              f"{results['3d']['gaussians']} Gaussians; {opaque['summary']['object']['miou']:.1f} / "
-              f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1; "
-              f"{visible['summary']['object']['miou']:.1f} / {visible['summary']['part']['miou']:.1f} over the "
-              f"{visible['gaussians']} visible in a train view (largest alpha * T >= 1/255)")
-        print(f"eval: 3D {walks_line(results['3d']['walks'], 'Gaussians on objects', 'room Gaussians and floaters')}")
+            results["3d"] = evaluate_3d(store, config, kind)
+        path = store.save_results(kind, results, suite)
+        summary = results["summary"]
+        psnr = "" if results["psnr"] is None else f"PSNR {results['psnr']:.2f} dB; "
+        print(f"eval: {kind}, {summary['overall']['count']} prompts; "
+              f"object mIoU {summary['object']['miou']:.1f} acc {summary['object']['acc']:.1f}; "
+              f"part mIoU {summary['part']['miou']:.1f} acc {summary['part']['acc']:.1f}; {psnr}wrote {path}")
+        if results.get("walks"):
+            print(f"eval: {walks_line(results['walks'])}")
+        if args.three_d:
+            three_d, opaque, visible = results["3d"]["summary"], results["3d"]["opaque"], results["3d"]["visible"]
+            print(f"eval: 3D ({results['3d']['features']} features of the Gaussians): object mIoU "
+                  f"{three_d['object']['miou']:.1f}, part mIoU {three_d['part']['miou']:.1f} over "
+                  f"{results['3d']['gaussians']} Gaussians; {opaque['summary']['object']['miou']:.1f} / "
+                  f"{opaque['summary']['part']['miou']:.1f} over the {opaque['gaussians']} of opacity > 0.1; "
+                  f"{visible['summary']['object']['miou']:.1f} / {visible['summary']['part']['miou']:.1f} over the "
+                  f"{visible['gaussians']} visible in a train view (largest alpha * T >= 1/255)")
+            walks = walks_line(results['3d']['walks'], 'Gaussians on objects', 'room Gaussians and floaters')
+            print(f"eval: 3D {walks}")

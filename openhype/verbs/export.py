@@ -28,11 +28,12 @@ def run(args: argparse.Namespace) -> None:
 
     ply_path(args.out)  # its name and its place, before any work
     store, config = open_run(args)
-    from representations.base import ExportOptions
+    with store.lock("export", shared=True):  # train's clean-up keeps away from what it writes
+        from representations.base import ExportOptions
 
-    summary = export_run(store, config, args.out, chosen_kind(args, config),
-                         ExportOptions(max_points=args.max_points, seed=args.seed,
-                                       gaussian_features=config.query.gaussian_features))
-    what = "Gaussians" if summary["format"] == "3dgs" else "points"
-    print(f"export: {summary['points']} {what} of the {summary['field']} field with {summary['feature_dim']} "
-          f"f_hyp_* features; wrote {summary['path']}")
+        summary = export_run(store, config, args.out, chosen_kind(args, config),
+                             ExportOptions(max_points=args.max_points, seed=args.seed,
+                                           gaussian_features=config.query.gaussian_features))
+        what = "Gaussians" if summary["format"] == "3dgs" else "points"
+        print(f"export: {summary['points']} {what} of the {summary['field']} field with {summary['feature_dim']} "
+              f"f_hyp_* features; wrote {summary['path']}")

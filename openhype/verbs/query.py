@@ -78,54 +78,55 @@ def run(args: argparse.Namespace) -> None:
 
         ply_path(args.gaussians)
     store, config = open_run(args)
-    kind = chosen_kind(args, config)
-    if args.gaussians:
-        query_gaussians(args, store, config, kind)
-        return
-    if args.pixel is not None:
-        query_pixel(args, store, config, kind, pixel)
-        return
-    frame = test_frame(store, args.view)
-    import numpy as np
+    with store.lock("query", shared=True):  # train's clean-up keeps away from what it writes
+        kind = chosen_kind(args, config)
+        if args.gaussians:
+            query_gaussians(args, store, config, kind)
+            return
+        if args.pixel is not None:
+            query_pixel(args, store, config, kind, pixel)
+            return
+        frame = test_frame(store, args.view)
+        import numpy as np
 
-    from openhype.core.atomic import check_writable
-    from openhype.outputs.pictures import overlay, picture_slug, side_by_side, write_png
-    from openhype.outputs.protocol import Protocol, segment
-    from openhype.query.engine import engine_for, query_view, renders_language
-    from openhype.query.gaussians import check_step
+        from openhype.core.atomic import check_writable
+        from openhype.outputs.pictures import overlay, picture_slug, side_by_side, write_png
+        from openhype.outputs.protocol import Protocol, segment
+        from openhype.query.engine import engine_for, query_view, renders_language
+        from openhype.query.gaussians import check_step
 
-    default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
-    out = Path(args.out) if args.out else store.picture_file(default)
-    check_writable(out)  # before the models load and the view is scored
-    engine = engine_for(store, config.query)
-    check_step(args.step, engine.config.steps)
-    field = store.load_field(kind, engine.device)
-    how = ""
-    from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
+        default = f"query-{kind}-{args.view}-{picture_slug(args.prompt)}.png"
+        out = Path(args.out) if args.out else store.picture_file(default)
+        check_writable(out)  # before the models load and the view is scored
+        engine = engine_for(store, config.query)
+        check_step(args.step, engine.config.steps)
+        field = store.load_field(kind, engine.device)
+        how = ""
+        from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
 
-    if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
-        import torch
+        if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
+            import torch
 
-        gaussians = cached_gaussian_view(store, kind, field, engine)
-        composited = GaussianScorer(engine, field, gaussians).view(frame.camera)
-        relevancy = composited.relevancy(args.prompt, args.step).cpu().numpy()
-        with torch.no_grad():
-            rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
-        made = "loaded from the cache" if gaussians.cached else "decoded"
-        how = (f" (gaussian path: {gaussians.count} Gaussians {made} in {gaussians.seconds:.1f} s, scored and "
-               f"composited in {composited.seconds:.2f} s)")
-    else:
-        view = query_view(field, engine, frame.camera, renders_language(store, kind))
-        rgb = view.rgb
-        if args.step is None:
-            relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
+            gaussians = cached_gaussian_view(store, kind, field, engine)
+            composited = GaussianScorer(engine, field, gaussians).view(frame.camera)
+            relevancy = composited.relevancy(args.prompt, args.step).cpu().numpy()
+            with torch.no_grad():
+                rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
+            made = "loaded from the cache" if gaussians.cached else "decoded"
+            how = (f" (gaussian path: {gaussians.count} Gaussians {made} in {gaussians.seconds:.1f} s, scored and "
+                   f"composited in {composited.seconds:.2f} s)")
         else:
-            relevancy = engine.step_relevancy(view.decoded, args.prompt)[..., args.step - 1].cpu().numpy()
-    mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
-    mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * rgb)
-    write_png(out, side_by_side(rgb, overlay(rgb, relevancy), mask_picture))
-    print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}){how}; relevancy "
-          f"{relevancy.min():.3f}..{relevancy.max():.3f}; wrote {out}")
+            view = query_view(field, engine, frame.camera, renders_language(store, kind))
+            rgb = view.rgb
+            if args.step is None:
+                relevancy = engine.relevancy(view.decoded, args.prompt).cpu().numpy()
+            else:
+                relevancy = engine.step_relevancy(view.decoded, args.prompt)[..., args.step - 1].cpu().numpy()
+        mask = segment(relevancy, Protocol.for_width(frame.camera.width, config.query))
+        mask_picture = np.where(mask[..., None], np.array([1.0, 0.85, 0.1]), 0.35 * rgb)
+        write_png(out, side_by_side(rgb, overlay(rgb, relevancy), mask_picture))
+        print(f"query: '{args.prompt}' on test view {args.view} ({frame.name}){how}; relevancy "
+              f"{relevancy.min():.3f}..{relevancy.max():.3f}; wrote {out}")
 
 
 def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:

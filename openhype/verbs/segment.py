@@ -32,26 +32,28 @@ def run(args: argparse.Namespace) -> None:
     from openhype.verbs.common import chosen_kind, open_run
 
     store, config = open_run(args)
-    kind = chosen_kind(args, config)
-    out = Path(args.out) if args.out else store.root / "segments"
-    check_writable(out)
-    from openhype.outputs.segmentation import segment_run
-    from openhype.outputs.walks import split_phrases
+    with store.lock("segment", shared=True):  # train's clean-up keeps away from what it writes
+        kind = chosen_kind(args, config)
+        out = Path(args.out) if args.out else store.root / "segments"
+        check_writable(out)
+        from openhype.outputs.segmentation import segment_run
+        from openhype.outputs.walks import split_phrases
 
-    tree = segment_run(store, config, kind, split_phrases(args.phrases), out)
-    print(f"segment: {tree['counted']} of {tree['gaussians']} Gaussians in {tree['segments'][0]} level-0 and "
-          f"{tree['segments'][1]} level-1 segments (cut {tree['cuts']['level_0']:.3f}, "
-          f"{tree['parts']['per_segment']} parts per segment) in {tree['seconds']:.1f} s; wrote {out / 'tree.json'}, "
-          f"{out / 'segments.ply'} and {out / 'segments.png'}")
-    for name, key in (("segments", "metric"), ("geometry-only baseline", "geometry_baseline")):
-        if key in tree:
-            metric = tree[key]
-            print(f"segment: {name}: objects recall@0.5 {metric['objects']['recall_at_0.5']:.1f}% (mIoU "
-                  f"{metric['objects']['miou']:.1f}, {metric['objects']['count']}), parts recall@0.5 "
-                  f"{metric['parts']['recall_at_0.5']:.1f}% (mIoU {metric['parts']['miou']:.1f}, "
-                  f"{metric['parts']['count']}), parts under their object's segment "
-                  f"{metric['parts_under_their_object']:.1f}%")
-    named = tree.get("metric", {}).get("named")
-    if named and None not in named.values():
-        print(f"segment: named by their own label (the matched segments' first phrase): objects "
-              f"{named['objects']:.1f}%, parts {named['parts']:.1f}%")
+        tree = segment_run(store, config, kind, split_phrases(args.phrases), out)
+        print(f"segment: {tree['counted']} of {tree['gaussians']} Gaussians in {tree['segments'][0]} level-0 and "
+              f"{tree['segments'][1]} level-1 segments (cut {tree['cuts']['level_0']:.3f}, "
+              f"{tree['parts']['per_segment']} parts per segment) in {tree['seconds']:.1f} s; "
+              f"wrote {out / 'tree.json'}, "
+              f"{out / 'segments.ply'} and {out / 'segments.png'}")
+        for name, key in (("segments", "metric"), ("geometry-only baseline", "geometry_baseline")):
+            if key in tree:
+                metric = tree[key]
+                print(f"segment: {name}: objects recall@0.5 {metric['objects']['recall_at_0.5']:.1f}% (mIoU "
+                      f"{metric['objects']['miou']:.1f}, {metric['objects']['count']}), parts recall@0.5 "
+                      f"{metric['parts']['recall_at_0.5']:.1f}% (mIoU {metric['parts']['miou']:.1f}, "
+                      f"{metric['parts']['count']}), parts under their object's segment "
+                      f"{metric['parts_under_their_object']:.1f}%")
+        named = tree.get("metric", {}).get("named")
+        if named and None not in named.values():
+            print(f"segment: named by their own label (the matched segments' first phrase): objects "
+                  f"{named['objects']:.1f}%, parts {named['parts']:.1f}%")

@@ -42,8 +42,9 @@ def run(args: argparse.Namespace) -> None:
     kind = chosen_kind(args, config)
     from openhype.outputs.viewer.app import load_viewer
 
-    viewer = load_viewer(store, config, kind, host=args.host, port=args.port, prompt=args.prompt,
-                         map_width=args.map_width, log=lambda line: print(line, flush=True))
+    with store.lock("view", shared=True):  # while it decodes into RUN/cache; not while it serves
+        viewer = load_viewer(store, config, kind, host=args.host, port=args.port, prompt=args.prompt,
+                             map_width=args.map_width, log=lambda line: print(line, flush=True))
     stopped = threading.Event()
     # Ctrl-C and SIGTERM both set the event: a process started with SIGINT ignored (inherited from its
     # parent, e.g. a test runner after Ray) gets no KeyboardInterrupt, so SIGINT is handled explicitly.

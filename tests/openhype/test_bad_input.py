@@ -11,8 +11,10 @@ from openhype.cli import main
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file below `folder` with its size and time, but the run's lock file (which a command that takes
+    the lock leaves behind, empty of artifacts)."""
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != ".lock"}
 
 
 def fails_cleanly(args: list[str], capsys, expected: str, run: Path | None = None) -> None:

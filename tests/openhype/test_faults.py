@@ -1,6 +1,7 @@
 """Fault injection: `preprocess`, `train-ae`, `train` and `export` killed (SIGKILL) at random moments leave
 every finished artifact intact or absent, never half-written, and the same command run again completes."""
 
+import fcntl
 import json
 import os
 import random
@@ -76,7 +77,11 @@ def test_killed_commands_leave_whole_artifacts_and_complete_when_rerun(run_copy,
         assert completed.returncode == 0, completed.stderr[-2000:]
         check_artifacts(run_copy)
     assert not [p for p in [*run_copy.rglob("*"), *tmp_path.iterdir()] if ".partial-" in p.name]
-    assert not (run_copy / ".lock").exists()
+    handle = os.open(run_copy / ".lock", os.O_RDWR)  # kept, and held by no one
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    finally:
+        os.close(handle)
     assert RunStore(run_copy).field_stamp("splat").info["steps"] == 30 and out.exists()
 
 

@@ -104,9 +104,10 @@ def test_a_lost_record_and_field_are_all_that_is_redone(serial, tiny_scene, tmp_
     (run / "compare" / lost).unlink()
     shutil.rmtree(run / "field" / "splat")  # a lost field: its decoded Gaussians are made again with it
     shutil.rmtree(run / "cache", ignore_errors=True)
-    # run.json and config.yaml are rewritten by every run (as compare does); nothing else may change
+    # run.json and config.yaml are rewritten by every run (as compare does), the lock file names its holder;
+    # nothing else may change
     kept = {path: stamp for path, stamp in mtimes(out / tiny_scene.name).items()
-            if not path.endswith(("run.json", "config.yaml"))}
+            if not path.endswith(("run.json", "config.yaml", ".lock"))}
     capsys.readouterr()
     assert main(["sweep", str(tiny_scene), str(out), *GRID, "--quiet"]) == 0
     err = capsys.readouterr().err
