@@ -192,6 +192,11 @@ class RunStore:
     def pictures_dir(self) -> Path:
         return self.root / "pictures"
 
+    @property
+    def segments_dir(self) -> Path:
+        """`openhype segment`'s output (tree.json, segments.ply, segments.png), which the viewer reads."""
+        return self.root / "segments"
+
     def gaussian_cache_dir(self, name: str, features: str) -> Path:
         return self.root / "cache" / f"{name}-{features}"
 

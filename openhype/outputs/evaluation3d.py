@@ -31,7 +31,7 @@ from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
 from openhype.query.composited import cached_gaussian_view
 from openhype.query.engine import engine_for, renders_language
 from openhype.query.gaussians import gaussian_relevancies, selected
-from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, visibility
+from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, seen, visibility
 from representations.base import has_gaussians
 
 CUT_SHARE = 0.02  # of the scene scale (half the scene box's diagonal)
@@ -133,7 +133,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     visible = (largest >= BARELY_VISIBLE).cpu().numpy()
     visible_only = score_gaussians(relevancies[:, torch.from_numpy(visible)], prompts, object_ids[visible],
                                    part_ids[visible], config.query.threshold)
-    lifted = (features.norm(dim=-1) > 0).cpu().numpy()
+    lifted = seen(features).cpu().numpy()
     walks = gaussian_walk_fidelity(scene, engine, features, object_ids, part_ids, opaque & lifted)
     return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())},
             "visible": {**visible_only, "gaussians": int(visible.sum())}, "walks": walks,

@@ -99,14 +99,14 @@ def write_relevancy_ply(out: str | Path, store: RunStore, gaussians, relevancy, 
     float `relevancy` property; returns the number written."""
     import torch
 
-    from openhype.query.gaussians import heat_colours
+    from openhype.outputs.pictures import heat
     from representations.sh import rgb_to_sh0
     from representations.splat.gaussians import Gaussians
     from representations.splat.ply import splat_table
 
     out = ply_path(out)
     values = relevancy.detach().cpu().double().numpy()
-    colours = torch.from_numpy(heat_colours(values)).float()
+    colours = torch.from_numpy(heat(values)).float()
     index = torch.nonzero(torch.as_tensor(keep)).squeeze(-1)
     if len(index) == 0:
         raise InputError(f"'{prompt}': no Gaussian is above the threshold; lower --threshold")

@@ -32,9 +32,14 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def heat(relevancy: np.ndarray, colormap: str = "turbo") -> np.ndarray:
-    """(H, W) -> (H, W, 3) float colours of the min-max scaled map."""
-    return colormaps[colormap](min_max(relevancy))[..., :3]
+# the colour map of every relevancy the project draws: pictures, the viewer's Gaussians, `query --gaussians`
+HEAT_COLORMAP = "turbo"
+
+
+def heat(relevancy: np.ndarray) -> np.ndarray:
+    """(...) relevancy (a map (H, W) or per Gaussian (N,)) -> (..., 3) float colours in [0, 1] of its min-max
+    scaled values."""
+    return colormaps[HEAT_COLORMAP](min_max(relevancy))[..., :3]
 
 
 def overlay(rgb: np.ndarray, relevancy: np.ndarray, strength: float = 0.6) -> np.ndarray:
@@ -148,9 +153,9 @@ def strip_figure(rgb: np.ndarray, step_relevancy: np.ndarray, final: np.ndarray,
     axes[0].set_title("RGB render", fontsize=8)
     image = None
     for axis, index in zip(axes[1:-1], chosen):
-        image = axis.imshow(step_relevancy[..., index], cmap="turbo", vmin=low, vmax=high)
+        image = axis.imshow(step_relevancy[..., index], cmap=HEAT_COLORMAP, vmin=low, vmax=high)
         axis.set_title(f"step {index + 1}/{steps}\nr = {radii[index]:.2f}", fontsize=8)
-    image = axes[-1].imshow(final, cmap="turbo", vmin=low, vmax=high)
+    image = axes[-1].imshow(final, cmap=HEAT_COLORMAP, vmin=low, vmax=high)
     axes[-1].set_title(f"final\n({aggregation})", fontsize=8)
     for axis in axes:
         axis.set_axis_off()

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from openhype.core.errors import InputError
+from openhype.stages.lifting import seen
 
 SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
 SEED = 0
@@ -143,7 +144,7 @@ def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: lis
         raise ValueError("give cuts, counts or both")
     values = features.detach().double().cpu().numpy()
     norms = np.linalg.norm(values, axis=1)
-    counted = (norms > 1e-9) & (opacity.detach().cpu().numpy() > opaque)
+    counted = seen(features.detach().cpu()).numpy() & (opacity.detach().cpu().numpy() > opaque)
     if not counted.any():
         raise InputError("segment: no Gaussian has a feature and an opacity above "
                          f"{opaque} (was the field lifted? `openhype train` lifts it)")

@@ -111,6 +111,18 @@ class GaussianScorer:
         key = ("aggregated", aggregation, negatives)
         return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
 
+    def gaussian_relevancy(self, prompt: str, step: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N,) one prompt's relevancy per Gaussian and () at the origin: aggregated (the engine's settings), or at
+        geodesic `step` (1 = finest). Kept per prompt and setting: the viewer's colours and its map of the
+        same selection are scored once."""
+        config = self.engine.config
+        if step is None:
+            per, origin = self.relevancies([prompt], config.aggregation, config.negatives)
+        else:
+            per, origin = self.step_relevancies([prompt], config.negatives)
+            per, origin = per[..., step - 1], origin[..., step - 1]
+        return per[0], origin[0]
+
     def composite(self, camera: Camera, per_gaussian: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
         """(M, N, ...) relevancies per Gaussian, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
         shape = per_gaussian.shape
@@ -151,12 +163,7 @@ class CompositedView:
     def relevancy(self, prompt: str, step: int | None = None) -> torch.Tensor:
         """(H, W) one prompt's map: aggregated (the engine's settings), or at geodesic `step` (1 = finest)."""
         started = time.perf_counter()
-        config = self.scorer.engine.config
-        if step is None:
-            per, origin = self.scorer.relevancies([prompt], config.aggregation, config.negatives)
-        else:
-            per, origin = self.scorer.step_relevancies([prompt], config.negatives)
-            per, origin = per[..., step - 1], origin[..., step - 1]
-        result = self.scorer.composite(self.camera, per, origin)[0]
+        per, origin = self.scorer.gaussian_relevancy(prompt, step)
+        result = self.scorer.composite(self.camera, per[None], origin[None])[0]
         self.seconds += time.perf_counter() - started
         return result

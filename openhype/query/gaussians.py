@@ -15,11 +15,10 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import numpy as np
 import torch
 
 from openhype.core.errors import InputError
-from openhype.core.scaling import min_max, upper_half
+from openhype.core.scaling import upper_half
 from openhype.query.engine import DecodedView, QueryEngine
 
 
@@ -85,9 +84,3 @@ def selected(relevancy: torch.Tensor, threshold: float) -> torch.Tensor:
     """(N,) bool: the Gaussians whose normalised relevancy is above `threshold`."""
     return normalised(relevancy) > threshold
 
-
-def heat_colours(relevancy: np.ndarray) -> np.ndarray:
-    """(N,) relevancy -> (N, 3) turbo colours of its min-max scaled values, in [0, 1]."""
-    from matplotlib import colormaps
-
-    return colormaps["turbo"](min_max(relevancy))[:, :3]

@@ -37,6 +37,12 @@ def target_views(supervision: FeatureSupervision, cameras: dict[str, Camera]
         yield cameras[name], values, supervised.to(values.dtype)
 
 
+def seen(features: torch.Tensor) -> torch.Tensor:
+    """(N,) bool of per-Gaussian features (N, D): which Gaussians have a feature of their own. The one rule for
+    "seen": the lift gives a Gaussian that no supervised pixel sees the zero vector (the origin)."""
+    return features.norm(dim=-1) > 0
+
+
 def visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
     """(N,) each Gaussian's largest alpha * T over `cameras` (a running maximum: one view's at a time)."""
     largest = torch.zeros(field.num_gaussians, device=field.device)
@@ -54,7 +60,7 @@ def lift_targets(field: GaussianField, supervision: FeatureSupervision, cameras:
     largest = visibility(field, list(cameras.values()))
     field.set_lifted_features(features, weight, largest)
     return {"seconds": time.perf_counter() - started, "gaussians": int(len(weight)),
-            "unseen": int((weight <= 0).sum()), "barely_visible": int((largest < BARELY_VISIBLE).sum())}
+            "unseen": int((~seen(features)).sum()), "barely_visible": int((largest < BARELY_VISIBLE).sum())}
 
 
 def gaussian_features(field: SceneField, source: str, where: str) -> torch.Tensor:

@@ -19,6 +19,7 @@ import dataclasses
 import numpy as np
 import torch
 
+from openhype.core.config import TrainConfig
 from openhype.core.progress import progress_bar
 from representations.base import Camera
 
@@ -78,9 +79,10 @@ def _coverage(source: _Samples, target: ViewGeometry, depth_tolerance: float) ->
     return coverage * (counts >= MIN_VISIBLE_SAMPLES)[:, None]
 
 
-def match_masks(views: list[ViewGeometry], min_overlap: float = 0.5, depth_tolerance: float = 0.05,
-                progress: bool = False) -> np.ndarray:
-    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring)."""
+def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
+                depth_tolerance: float = TrainConfig.consensus_depth_tolerance, progress: bool = False) -> np.ndarray:
+    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring); the
+    defaults are the training's (`train.consensus_overlap`, `train.consensus_depth_tolerance`)."""
     offsets = np.cumsum([0] + [len(view.masks) for view in views])
     samples = [_samples(view) for view in views]
     edges = []

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> None:
     store, config = open_run(args)
     with store.lock("segment", shared=True):  # train's clean-up keeps away from what it writes
         kind = chosen_kind(args, config)
-        out = Path(args.out) if args.out else store.root / "segments"
+        out = Path(args.out) if args.out else store.segments_dir
         check_writable(out)
         from openhype.outputs.segmentation import segment_run
         from openhype.outputs.walks import split_phrases

@@ -127,9 +127,11 @@ class Viewer:
 
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
         self.segments = segments if gaussians is not None else None  # `openhype segment`'s tree, if written
-        # the Gaussian path (query.path=gaussians): the current view's map composited, nothing decoded per view
-        self.scorer = GaussianScorer(engine, field, gaussians[1]) \
-            if gaussians is not None and takes_gaussian_path(engine.config, field, kind) else None
+        # the Gaussians' relevancies, scored once per selection for their colours and, on the Gaussian path
+        # (query.path=gaussians: `scorer`, None on the pixel path), for the current view's map, composited
+        self.gaussian_scorer = GaussianScorer(engine, field, gaussians[1]) if gaussians is not None else None
+        on_gaussians = gaussians is not None and takes_gaussian_path(engine.config, field, kind)
+        self.scorer = self.gaussian_scorer if on_gaussians else None
         self.scene = store.scene()
         self.map_width, self.render_width = map_width, render_width
         self.steps = engine.config.steps
@@ -168,7 +170,7 @@ class Viewer:
         self.splats = None
         if gaussians is not None:
             arrays, view = gaussians
-            self.scores = GaussianScores(self.encoder, view, arrays.rgbs,
+            self.scores = GaussianScores(self.encoder, self.gaussian_scorer, arrays.rgbs,
                                          self.segments.levels if self.segments is not None else None)
             self.splats = self.server.scene.add_gaussian_splats(
                 "/gaussians", centers=arrays.centers, covariances=arrays.covariances, rgbs=arrays.rgbs,
@@ -481,7 +483,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     if gaussians is not None:
         from openhype.outputs.segmentation import load_segments
 
-        segments = load_segments(store.root / "segments", len(gaussians[0]), store.current_field_stamp(kind).digest)
+        segments = load_segments(store.segments_dir, len(gaussians[0]), store.current_field_stamp(kind).digest)
         if segments is not None:
             log(f"view: the segments of {segments.path} (the Segments control)")
     return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,

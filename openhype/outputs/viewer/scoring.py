@@ -23,7 +23,6 @@ import torch
 from openhype.outputs.viewer.splats import coloured
 from openhype.query.composited import GaussianScorer
 from openhype.query.engine import DecodedView, QueryEngine
-from openhype.query.gaussians import GaussianView, gaussian_relevancies
 from representations.base import Camera, SceneField
 
 
@@ -62,11 +61,12 @@ class Colouring:
 
 
 class GaussianScores:
-    """The decoded Gaussians and their RGB colours (N, 3): colours for any selection."""
+    """The Gaussians' relevancies (a `GaussianScorer`: each selection scored once, shared with the map of the
+    Gaussian path) and their RGB colours (N, 3): colours for any selection."""
 
-    def __init__(self, encoder: PromptEncoder, view: GaussianView, rgbs: np.ndarray,
+    def __init__(self, encoder: PromptEncoder, scorer: GaussianScorer, rgbs: np.ndarray,
                  segment_levels: list[np.ndarray] | None = None):
-        self.encoder, self.view, self.rgbs = encoder, view, rgbs
+        self.encoder, self.scorer, self.rgbs = encoder, scorer, rgbs
         self.segment_levels = segment_levels
 
     def colours(self, selection: Selection) -> Colouring:
@@ -79,8 +79,7 @@ class GaussianScores:
         relevancy = None
         if selection.prompt.strip() and selection.show != "RGB":
             self.encoder.prepare(selection.prompt)
-            relevancy = gaussian_relevancies(self.encoder.engine, self.view, [selection.prompt],
-                                             selection.step)[0].cpu().numpy()
+            relevancy = self.scorer.gaussian_relevancy(selection.prompt, selection.step)[0].cpu().numpy()
         scored = time.perf_counter()
         colours = coloured(self.rgbs, relevancy, selection.show)
         return Colouring(colours, relevancy, scored - started, time.perf_counter() - scored)

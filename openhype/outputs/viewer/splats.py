@@ -3,7 +3,7 @@
 Convention: viser takes centres (N, 3), world covariances (N, 3, 3) = R diag(s^2) R^T (R from the unit
 quaternion wxyz, s = exp(log_scales)), colours (N, 3) and opacities (N, 1) in [0, 1]. The RGB colour is
 the view-independent SH DC term (`representations.sh.sh0_to_rgb`; viser draws no higher SH bands).
-Relevancy colours are turbo of the min-max scaled relevancy (`query.gaussians.heat_colours`); `both`
+Relevancy colours are turbo of the min-max scaled relevancy (`outputs.pictures.heat`); `both`
 blends them over the RGB colour weighted by the evaluation protocol's normalisation (min-max, x2 - 1,
 clipped to [0, 1]), so the more relevant half glows in heat colours and the rest keeps its own colour.
 The same three modes colour a 2D view.
@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from openhype.core.scaling import min_max
-from openhype.query.gaussians import heat_colours
+from openhype.outputs.pictures import heat
 from representations.sh import sh0_to_rgb
 from representations.splat.gaussians import Gaussians
 
@@ -71,8 +71,8 @@ def coloured(rgb: np.ndarray, relevancy: np.ndarray | None, show: str) -> np.nda
     if relevancy is None or show == "RGB":
         return rgb.astype(np.float32)
     flat = relevancy.reshape(-1)
-    heat = heat_colours(flat).reshape(*relevancy.shape, 3)
+    colours = heat(flat).reshape(*relevancy.shape, 3)
     if show == "relevancy":
-        return heat.astype(np.float32)
+        return colours.astype(np.float32)
     weight = np.clip(2.0 * scaled(flat) - 1.0, 0.0, 1.0).reshape(*relevancy.shape, 1)
-    return ((1.0 - weight) * rgb + weight * heat).astype(np.float32)
+    return ((1.0 - weight) * rgb + weight * colours).astype(np.float32)

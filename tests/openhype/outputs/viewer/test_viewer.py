@@ -100,7 +100,7 @@ def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
         assert wait_until(lambda: viewer.prompt.value == "red chair")
         assert viewer.wait_idle(30)
         prompted = _sent_colours(viewer)
-        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["red chair"])[0].numpy()
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["red chair"])[0].numpy()
         np.testing.assert_allclose(prompted / 255.0, coloured(viewer.scores.rgbs, relevancy, "both"),
                                    atol=1 / 255 + 1e-6)
         # "both" paints the Gaussians in the upper half of the relevancy range: those changed, the rest did not
@@ -118,7 +118,7 @@ def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
             assert viewer.wait_idle(30)
             colours[step] = _sent_colours(viewer)
             shots[step] = _canvas_shot(page)
-            expected = coloured(viewer.scores.rgbs, gaussian_relevancies(viewer.engine, viewer.scores.view,
+            expected = coloured(viewer.scores.rgbs, gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians,
                                                                          ["red chair"], step)[0].numpy(), "both")
             assert np.abs(colours[step] / 255.0 - expected).max() <= 1 / 255 + 1e-6
         assert not np.array_equal(colours[2], colours[18])
@@ -220,7 +220,7 @@ def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(view
         page.get_by_role("option", name="relevancy", exact=True).click()
         assert wait_until(lambda: viewer.show.value == "relevancy")
         assert viewer.wait_idle(30)
-        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.view, ["table"])[0].numpy()
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["table"])[0].numpy()
         expected = coloured(viewer.scores.rgbs, relevancy, "relevancy")
         assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
 

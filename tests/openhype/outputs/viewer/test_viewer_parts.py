@@ -19,7 +19,6 @@ from openhype.outputs.viewer.cameras import (
 )
 from openhype.outputs.viewer.splats import coloured, rotation_matrices, splat_arrays
 from openhype.outputs.viewer.worker import LatestWorker
-from openhype.query.gaussians import heat_colours
 from openhype.stages.synth.cameras import look_at
 from representations.base import Camera
 from representations.sh import SH_C0
@@ -86,18 +85,24 @@ def test_splat_arrays_are_world_covariances_dc_colours_and_sigmoid_opacities():
     assert arrays.centers.shape == (5, 3) and arrays.opacities.shape == (5, 1) and len(arrays) == 5
 
 
+# the turbo colour map (Google's, as matplotlib tabulates it in 256 entries) at entries 0, 128, 192 and 255
+TURBO = {0: (0.18995, 0.07176, 0.23217), 128: (0.64362, 0.98999, 0.23356), 192: (0.9836, 0.49291, 0.12849),
+         255: (0.4796, 0.01583, 0.01055)}
+
+
 def test_show_modes_colour_by_rgb_relevancy_or_their_blend():
     rgb = np.full((4, 3), 0.5, np.float32)
-    relevancy = np.array([0.1, 0.2, 0.3, 0.9])
+    relevancy = np.array([0.0, 128.5 / 256, 192.5 / 256, 1.0])  # the middle of each entry, min-max scaled
     np.testing.assert_array_equal(coloured(rgb, relevancy, "RGB"), rgb)
     np.testing.assert_array_equal(coloured(rgb, None, "both"), rgb)
     heat = coloured(rgb, relevancy, "relevancy")
-    np.testing.assert_allclose(heat, heat_colours(relevancy), atol=1e-6)
+    np.testing.assert_allclose(heat, np.array(list(TURBO.values())), atol=1e-5)
     both = coloured(rgb, relevancy, "both")
-    np.testing.assert_allclose(both[:3], rgb[:3], atol=1e-6)  # the less relevant half: its own colour
+    np.testing.assert_allclose(both[0], rgb[0], atol=1e-6)  # the least relevant: its own colour
     np.testing.assert_allclose(both[3], heat[3], atol=1e-6)  # the most relevant: the heat colour
-    halfway = coloured(rgb[:3], np.array([0.0, 0.75, 1.0]), "both")[1]  # normalised 0.5: half each
-    np.testing.assert_allclose(halfway, 0.5 * rgb[1] + 0.5 * heat_colours(np.array([0.0, 0.75, 1.0]))[1], atol=1e-6)
+    halfway = coloured(rgb[:3], np.array([0.0, 192.5 / 256, 1.0]), "both")[1]  # weight 2 x 0.752 - 1 = 0.504
+    weight = 2 * 192.5 / 256 - 1
+    np.testing.assert_allclose(halfway, (1 - weight) * rgb[1] + weight * np.array(TURBO[192]), atol=1e-5)
     with pytest.raises(ValueError):
         coloured(rgb, relevancy, "depth")
 
