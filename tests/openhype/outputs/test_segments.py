@@ -202,7 +202,18 @@ def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, cap
     assert set(tree["metric"]["named"]) == {"objects", "parts"} and "named by their own label" in printed
     assert "a chair" in tree["phrases"] and tree["metric"]["objects"]["count"] > 0
     assert tree["parts"]["per_segment"] >= 2 and tree["segments"][1] >= tree["segments"][0]
-    assert (out / "segments.png").stat().st_size > 10_000
+    # the picture: the render and both levels' panels, and the tree's legend in its segments' colours
+    from PIL import Image
+
+    from openhype.outputs.segmentation import segment_colours
+
+    picture = np.asarray(Image.open(out / "segments.png").convert("RGB"))
+    assert picture.shape == (420, 1400, 3)
+    present = {tuple(pixel) for pixel in picture.reshape(-1, 3)}
+    largest = sorted((n for n in tree["nodes"] if n["level"] == 0), key=lambda n: -len(n["gaussians"]))[:3]
+    for node in largest:
+        colour = tuple(np.round(segment_colours(np.array([node["segment"]]))[0] * 255).astype(np.uint8))
+        assert colour in present, (node["segment"], colour)
 
 
 @pytest.mark.parametrize("extra, expected", [(["--field", "nerf"], "no Gaussians"),

@@ -64,11 +64,23 @@ def test_query_gaussians_writes_a_3dgs_ply_with_the_relevancy(tiny_run, tmp_path
     assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
     assert "opacity" in names and "f_hyp_31" in names and names[-1] == "relevancy" and len(vertex.data) == count
     assert np.isfinite(np.asarray(vertex["relevancy"])).all()
-    kept = tmp_path / "kept.ply"
+    # --select keeps exactly the Gaussians whose step-3 relevancy, min-max normalised (x2 - 1), is above the
+    # threshold; the threshold is the median of those values, so that it splits them (the tiny run's values
+    # cluster near 0 and near 1, where a round threshold such as 0.5 could not tell one threshold from another)
+    every, kept = tmp_path / "step3.ply", tmp_path / "kept.ply"
+    assert main(["query", str(tiny_run), "red chair", "--field", "splat", "--gaussians", str(every),
+                 "--step", "3"]) == 0
+    step3 = np.asarray(PlyData.read(str(every))["vertex"]["relevancy"], dtype=np.float64)
+    assert step3.max() > step3.min() and not np.array_equal(step3, np.asarray(vertex["relevancy"]))
+    scaled = np.clip(2 * (step3 - step3.min()) / (step3.max() - step3.min()) - 1, 0, 1)
+    threshold = float(np.median(scaled))
     assert main(["query", str(tiny_run), "red chair", "--field", "splat", "--gaussians", str(kept), "--select",
-                 "--threshold", "0.5", "--step", "3"]) == 0
-    relevancy = np.asarray(vertex["relevancy"])
-    assert 0 < len(PlyData.read(str(kept))["vertex"].data) < count or relevancy.max() == relevancy.min()
+                 "--threshold", f"{threshold!r}", "--step", "3"]) == 0
+    chosen = np.sort(step3[scaled > threshold + 1e-9])
+    kept_relevancy = np.sort(np.asarray(PlyData.read(str(kept))["vertex"]["relevancy"], dtype=np.float64))
+    assert 0 < len(kept_relevancy) < count
+    assert abs(len(kept_relevancy) - len(chosen)) <= 2  # a value at the threshold may fall either side of it
+    np.testing.assert_allclose(kept_relevancy[-len(chosen) + 2:], chosen[-len(chosen) + 2:], rtol=1e-6)
 
 
 def test_bad_gaussian_queries_exit_2(tiny_run, tmp_path, capsys):

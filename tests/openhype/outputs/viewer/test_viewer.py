@@ -327,13 +327,20 @@ def test_the_segments_mode_colours_by_segment_and_a_click_names_one(segmented_ru
             assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
             assert "Segments of level 1" in viewer.status.content
             viewport = page.viewport_size
-            page.mouse.click(viewport["width"] * 0.3, viewport["height"] * 0.55)
-            assert wait_until(lambda: viewer.last_segment is not None, timeout=30)
-            level, segment = viewer.last_segment
-            assert level == 1 and "level 1" in viewer.hierarchy.content
-            if segment >= 0:  # the node's best phrase is shown, in the browser too
-                label = viewer.segments.nodes[(1, segment)]["labels"][0][0]
-                assert label in viewer.hierarchy.content
-                page.get_by_text(f"Segment {segment} of level 1", exact=False).wait_for(timeout=30_000)
+            # clicks across the view until one lands on a segmented Gaussian (a click on the room or on a
+            # Gaussian no segment holds names none); then its node's best phrase is shown, in the browser too
+            segment = -1
+            for x, y in ((0.3, 0.55), (0.5, 0.5), (0.4, 0.6), (0.6, 0.6), (0.5, 0.7), (0.7, 0.5), (0.2, 0.7)):
+                viewer.last_segment = None
+                page.mouse.click(viewport["width"] * x, viewport["height"] * y)
+                assert wait_until(lambda: viewer.last_segment is not None, timeout=30)
+                level, segment = viewer.last_segment
+                assert level == 1 and "level 1" in viewer.hierarchy.content
+                if segment >= 0:
+                    break
+            assert segment >= 0, "no click of seven across the view landed on a segment"
+            label = viewer.segments.nodes[(1, segment)]["labels"][0][0]
+            assert label in viewer.hierarchy.content
+            page.get_by_text(f"Segment {segment} of level 1", exact=False).wait_for(timeout=30_000)
     finally:
         viewer.stop()
