@@ -50,23 +50,21 @@ def run(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from openhype.core.config_loader import to_dict
-    from openhype.studies.sweep.grid import check_plan_size, grid_axes, grid_settings
+    from openhype.studies.sweep.grid import sweep_grid
     from openhype.verbs.common import resolve_config
 
     config = resolve_config(args)
     out = Path(args.out)
     scenes = [Path(scene.strip()) for scene in args.scenes.split(",") if scene.strip()]
     fields = [kind.strip() for kind in args.fields.split(",") if kind.strip()]
-    axes = grid_axes(args.preset, args.grid)
-    # counted from the axes alone, before any grid point is built: a huge grid answers at once
-    units = check_plan_size(axes, len(scenes), args.seeds, len(fields), args.max_units)
-    print(f"sweep: plans {units:,} unit(s)", flush=True)
-    grid_settings(to_dict(config), axes)  # a bad grid answers before torch loads
+    # a huge grid answers from its axes alone, a bad one before torch loads
+    planned = sweep_grid(to_dict(config), args.preset, args.grid, len(scenes), args.seeds, len(fields),
+                         args.max_units, announce=lambda units: print(f"sweep: plans {units:,} unit(s)", flush=True))
     from openhype.studies.sweep.runner import run_sweep
 
     table = run_sweep(scenes, out, config, args.preset, args.grid, fields, seeds=args.seeds,
                       executor=args.executor, ray_address=args.ray_address, workers=args.workers,
-                      progress=not args.quiet, max_units=args.max_units)
+                      progress=not args.quiet, max_units=args.max_units, planned=planned)
     print((out / "sweep.md").read_text())
     print(f"sweep: {len(table['units'])} units over {len(table['settings'])} settings; wrote {out / 'sweep.md'}, "
           f"{out / 'sweep.json'} and {len(table['axes'])} plot(s)")

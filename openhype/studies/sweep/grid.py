@@ -21,6 +21,7 @@ import itertools
 import json
 import math
 import re
+from collections.abc import Callable
 from typing import Any
 
 from openhype.core.config import Config
@@ -191,3 +192,16 @@ def grid_settings(base: dict, axes: list[Axis]) -> list[Setting]:
     keys = [axis.key for axis in axes]
     return [Setting(tuple(zip(keys, combination)), point_config(base, tuple(zip(keys, combination))))
             for combination in itertools.product(*(axis.values for axis in axes))]
+
+
+def sweep_grid(base: dict, preset: str | None, options: list[str], scenes: int, seeds: int, fields: int,
+               max_units: int = MAX_UNITS, announce: Callable[[int], None] | None = None
+               ) -> tuple[list[Axis], list[Setting]]:
+    """The axes of a sweep and its grid points, each config checked: the one place they are built. A plan of
+    more than `max_units` units is refused from the axes alone, before any grid point is built; `announce`
+    is then told the planned number of units."""
+    axes = grid_axes(preset, options)
+    units = check_plan_size(axes, scenes, seeds, fields, max_units)
+    if announce is not None:
+        announce(units)
+    return axes, grid_settings(base, axes)

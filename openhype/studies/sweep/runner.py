@@ -21,7 +21,7 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation import native_views
 from openhype.studies.sweep.executors import open_executor
-from openhype.studies.sweep.grid import MAX_UNITS, check_plan_size, grid_axes, grid_settings
+from openhype.studies.sweep.grid import MAX_UNITS, Axis, Setting, sweep_grid
 from openhype.studies.sweep.plan import plan_sweep
 from openhype.studies.sweep.progress import SweepProgress
 from openhype.studies.sweep.report import sweep_table, write_report
@@ -47,9 +47,11 @@ def _scenes(paths: list[Path], out: Path) -> list[tuple[str, Path]]:
 
 def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | None, grid: list[str],
               fields: list[str], seeds: int = 1, executor: str = "local", ray_address: str | None = None,
-              workers: int | None = None, progress: bool = True, max_units: int = MAX_UNITS) -> dict[str, Any]:
+              workers: int | None = None, progress: bool = True, max_units: int = MAX_UNITS,
+              planned: tuple[list[Axis], list[Setting]] | None = None) -> dict[str, Any]:
     """Run the sweep; write OUT/sweep.json, OUT/sweep.md and the plots; return the table. A plan of more
-    than `max_units` units is refused before any grid point is built."""
+    than `max_units` units is refused before any grid point is built. `planned`: the (axes, settings) that
+    `grid.sweep_grid` already built of these arguments (the verb checks them before torch loads)."""
     unknown = [kind for kind in fields if kind not in registered_fields()]
     if not fields or unknown:
         raise InputError(f"--fields: unknown {', '.join(unknown) or '(none given)'} "
@@ -58,9 +60,8 @@ def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | No
         raise InputError(f"--seeds: must be at least 1, got {seeds}")
     if workers is not None and workers < 1:
         raise InputError(f"--workers: must be at least 1, got {workers}")
-    axes = grid_axes(preset, grid)
-    check_plan_size(axes, len(scene_paths), seeds, len(fields), max_units)
-    settings = grid_settings(to_dict(base), axes)
+    axes, settings = planned or sweep_grid(to_dict(base), preset, grid, len(scene_paths), seeds, len(fields),
+                                           max_units)
     scenes = _scenes(scene_paths, out)
     atomic.check_writable(out)
     for setting in settings:
