@@ -110,3 +110,26 @@ def test_the_scan_sees_imports_inside_functions_and_relative_ones(source, expect
 def test_a_module_outside_the_layer_folders_has_no_layer():
     assert layer_of("openhype.evaluation") is None and layer_of("openhype.core.errors") == 0
     assert layer_of("openhype.cli") == len(LAYER_FOLDERS) and layer_of("openhype.verbs.query") == 5
+
+
+def module_edges() -> set[tuple[str, str]]:
+    """(importer, imported) pairs of the project's modules (an imported name resolved to its module file)."""
+    modules = {module_name(path) for path in sources()}
+    edges = set()
+    for path in sources():
+        importer = module_name(path)
+        for _, target in imports_of(path):
+            while target and target not in modules:
+                target = target.rpartition(".")[0]
+            if target and target != importer:
+                edges.add((importer, target))
+    return edges
+
+
+def test_no_two_modules_import_each_other():
+    # type-only imports too: a pair that needs each other is one concept split in two, or a third in both
+    edges = module_edges()
+    mutual = sorted({tuple(sorted(edge)) for edge in edges if edge[::-1] in edges})
+    # a package's __init__ re-exporting its own modules is not a cycle of concepts
+    mutual = [pair for pair in mutual if not any(a == b.rpartition(".")[0] for a, b in (pair, pair[::-1]))]
+    assert mutual == []

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from openhype.core.data.scene import SPLITS
+from openhype.core.data.frame import SPLITS
 from openhype.core.errors import InputError
 from openhype.core.mask_tree import MaskTree, smallest_covering_mask
 

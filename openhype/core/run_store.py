@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 from openhype.core import atomic
 from openhype.core.config import Config
 from openhype.core.config_loader import dump_config, read_yaml_file, section_from_dict
-from openhype.core.data.scene import SPLITS
+from openhype.core.data.frame import SPLITS
 from openhype.core.errors import InputError
 from openhype.core.mask_data import MaskData, load_mask_data, read_manifest
 from representations.registry import build_field, field_config_class

@@ -21,7 +21,7 @@ import numpy as np
 from openhype.core import atomic
 from openhype.core.config import PreprocessConfig
 from openhype.core.config_loader import keyed_settings
-from openhype.core.data.scene import SPLITS
+from openhype.core.data.frame import SPLITS
 from openhype.core.errors import InputError
 from openhype.core.mask_data import FORMAT_VERSION, MANIFEST, ImageMasks, read_manifest, save_image_masks
 from openhype.core.mask_tree import Hierarchy, build_hierarchy

@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> None:
 
     from openhype.core import atomic
     from openhype.core.data import load_scene
-    from openhype.core.data.scene import SPLITS
+    from openhype.core.data.frame import SPLITS
 
     scene = load_scene(Path(args.scene))
     init = scene.scene_init()

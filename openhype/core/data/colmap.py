@@ -15,9 +15,9 @@ import numpy as np
 import torch
 
 from openhype.core.data.colmap_files import check_model_files
+from openhype.core.data.frame import Frame
 from openhype.core.data.images import check_image
 from openhype.core.data.poses import check_rigid
-from openhype.core.data.scene import Frame
 from openhype.core.errors import InputError
 from representations.base import Camera
 

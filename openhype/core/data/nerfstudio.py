@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from plyfile import PlyData
 
+from openhype.core.data.frame import Frame
 from openhype.core.data.images import check_image
 from openhype.core.data.poses import check_rigid, opengl_to_opencv
-from openhype.core.data.scene import Frame
 from openhype.core.errors import InputError
 from representations.base import Camera
 

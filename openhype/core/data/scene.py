@@ -1,6 +1,6 @@
 """The one scene type every loader returns.
 
-Convention: a `Frame` holds a `representations.base.Camera` (OpenCV camera-to-world, pixel centres at
+Convention: a `Frame` (`frame.py`) holds a `representations.base.Camera` (OpenCV camera-to-world, pixel centres at
 +0.5) and its split, "train" or "test". Points are world-space `(N, 3)` float32 with colours `(N, 3)`
 float32 in [0, 1] (COLMAP points3D, a nerfstudio `ply_file_path`, or synthetic surface samples).
 """
@@ -14,27 +14,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from openhype.core.data.frame import SPLITS, Frame
 from openhype.core.data.images import read_rgb
-from representations.base import Camera, SceneInit
+from representations.base import SceneInit
 
 if TYPE_CHECKING:
     from openhype.core.data.synthetic_info import SyntheticInfo
 
-SPLITS = ("train", "test")
 _BOUNDS_PADDING = 0.05  # share of the extent added on each side of the scene box
 _POINT_PERCENTILES = (0.5, 99.5)  # stray sparse points do not stretch the box
-
-
-@dataclasses.dataclass(frozen=True)
-class Frame:
-    name: str
-    image_path: Path
-    camera: Camera
-    split: str
-
-    def __post_init__(self) -> None:
-        if self.split not in SPLITS:
-            raise ValueError(f"frame {self.name}: split must be one of {SPLITS}, got {self.split!r}")
 
 
 @dataclasses.dataclass

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from openhype.core.data.scene import Frame
+from openhype.core.data.frame import Frame
 from openhype.core.data.synthetic_schema import SCENE_FORMAT, GroupInfo, ObjectInfo, PartInfo, parse_scene_json
 from openhype.core.errors import InputError
 
