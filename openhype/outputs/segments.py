@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import warnings
 from typing import Any
 
 import numpy as np
@@ -43,7 +44,7 @@ from openhype.stages.lifting import seen
 SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
 SEED = 0
 PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
-RESTARTS = 10  # k-means runs from seeded greedy k-means++ starts; the lowest within-cluster sum is kept
+RESTARTS = 10  # k-means runs from seeded greedy k-means++ starts (scikit-learn's n_init); the best is kept
 KMEANS_SAMPLE = 50_000  # Gaussians a segment's k-means fits on (the synthetic scenes' largest: 31,000)
 
 
@@ -153,48 +154,20 @@ def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: lis
     return _spread(levels, counted, [*cuts, *[None] * len(counts)])
 
 
-def _nearest_centre(points: np.ndarray, centres: np.ndarray, chunk: int = 50_000) -> tuple[np.ndarray, np.ndarray]:
-    """(M,) the nearest of `centres` (K, F) to each of `points` (M, F), and (M,) its squared distance; in
-    chunks of rows, so memory stays at chunk x K x F."""
-    nearest, distance = np.empty(len(points), dtype=np.int64), np.empty(len(points))
-    for start in range(0, len(points), chunk):
-        squared = ((points[start:start + chunk, None] - centres[None]) ** 2).sum(-1)
-        nearest[start:start + chunk] = squared.argmin(1)
-        distance[start:start + chunk] = squared.min(1)
-    return nearest, distance
-
-
 def _kmeans(points: np.ndarray, count: int, seed: int) -> np.ndarray:
-    """(M,) cluster ids of `points` (M, F) in at most `count` clusters: Lloyd's k-means from `RESTARTS`
-    seeded greedy k-means++ starts (each centre the best of a few drawn, as scikit-learn seeds) over a
-    seeded sample of at most `KMEANS_SAMPLE` points, the lowest within-cluster sum of squares kept; every
-    point then joins its nearest centre."""
+    """(M,) cluster ids of `points` (M, F) in at most `count` clusters: scikit-learn's k-means (greedy
+    k-means++ starts, the best of `RESTARTS` runs by within-cluster sum of squares) fitted on a seeded sample
+    of at most `KMEANS_SAMPLE` points; every point then joins its nearest centre."""
+    from sklearn.cluster import KMeans
+    from sklearn.exceptions import ConvergenceWarning
+
     rng = np.random.default_rng(seed)
     fitted = points if len(points) <= KMEANS_SAMPLE else points[rng.choice(len(points), KMEANS_SAMPLE, replace=False)]
-    best, best_sum = fitted[:1], np.inf
-    trials = 2 + int(np.log(count))  # greedy k-means++: candidates drawn per centre, the best one kept
-    for _ in range(RESTARTS):
-        centres = fitted[rng.integers(len(fitted))][None].copy()
-        _, nearest = _nearest_centre(fitted, centres)
-        for _ in range(1, count):
-            if nearest.sum() <= 0:  # every point coincides with a centre: fewer clusters
-                break
-            candidates = fitted[rng.choice(len(fitted), size=trials, p=nearest / nearest.sum())]
-            reduced = np.minimum(nearest[None], np.stack([_nearest_centre(fitted, c[None])[1] for c in candidates]))
-            pick = int(reduced.sum(1).argmin())
-            centres, nearest = np.vstack([centres, candidates[pick]]), reduced[pick]
-        labels = np.full(len(fitted), -1)
-        for _ in range(100):
-            new, distance = _nearest_centre(fitted, centres)
-            if np.array_equal(new, labels):
-                break
-            labels = new
-            for cluster in range(len(centres)):  # an emptied cluster keeps its centre
-                if (labels == cluster).any():
-                    centres[cluster] = fitted[labels == cluster].mean(0)
-        if distance.sum() < best_sum:
-            best, best_sum = centres.copy(), distance.sum()
-    return _nearest_centre(points, best)[0]
+    count = min(count, len(np.unique(fitted, axis=0)))  # coinciding points: fewer clusters
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # fewer distinct clusters than asked: what it says
+        model = KMeans(n_clusters=count, n_init=RESTARTS, random_state=seed).fit(fitted)
+    return model.predict(points)
 
 
 def _whitened(directions: np.ndarray, dims: int) -> np.ndarray:
