@@ -228,12 +228,14 @@ class RunStore:
         segment, export and the viewer's start, which only add their own artifacts): any number at once,
         none beside an exclusive holder, so train's clean-up never meets their temporaries. The lock is an
         advisory `flock`, released when the process ends (also by a crash or a kill). The file stays (an
-        unlinked lock file could be held by one command while a third locks a new one); a run folder this
-        command created is removed if nothing else was written into it. A run that cannot be written at all
+        unlinked lock file could be held by one command while a third locks a new one), except that a command
+        that wrote nothing into an otherwise empty run removes the lock file it made (and the run folder, if it
+        made that too). A run that cannot be written at all
         (a read-only mount) is read under no lock: no writer can change it."""
         if not shared:
             atomic.check_writable(self.root)  # a read-only run answers now, not after the work
         created = not self.root.exists()
+        made_lock = not self.lock_file.exists()
         handle = self._open_lock_file(create=not shared or not created)
         if handle is None:  # shared, and the run cannot hold a lock file: nothing can write there either
             yield
@@ -257,11 +259,12 @@ class RunStore:
             try:
                 yield
             finally:
-                if created and [path.name for path in self.root.iterdir()] == [self.lock_file.name]:
-                    # a command that failed before writing leaves no empty run behind (the run was made by
-                    # this command a moment ago, and its lock is still held)
+                if made_lock and [path.name for path in self.root.iterdir()] == [self.lock_file.name]:
+                    # a command that failed before writing leaves nothing behind, not even the lock file it
+                    # made (nothing is in the run for another command to be writing; its lock is still held)
                     self.lock_file.unlink(missing_ok=True)
-                    self.root.rmdir()
+                    if created:
+                        self.root.rmdir()
         finally:
             os.close(handle)
 
