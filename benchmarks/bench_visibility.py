@@ -30,8 +30,8 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     from openhype.core.config_loader import load_config
     from openhype.core.run_store import RunStore
     from openhype.outputs import evaluation3d as metric
-    from openhype.query.composited import cached_gaussian_view
     from openhype.query.engine import engine_for
+    from openhype.query.gaussian_path import cached_decoded_gaussians
     from openhype.query.gaussians import gaussian_relevancies
     from openhype.stages.lifting import gaussian_features, visibility
 
@@ -53,7 +53,7 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     object_ids, part_ids = metric.gaussian_membership(field.to_gaussians(features).means.double().numpy(), surface,
                                                metric.CUT_SHARE * scene.scene_init().scene_scale)
     prompts = metric.scene_prompts(scene)
-    view = cached_gaussian_view(store, "splat", field, engine, write=False)
+    view = cached_decoded_gaussians(store, "splat", field, engine, write=False)
     relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
     rows = []
     for threshold in thresholds:

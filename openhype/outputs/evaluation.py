@@ -31,8 +31,8 @@ from openhype.core.progress import progress_bar
 from openhype.core.run_store import BASELINE_2D, RunStore
 from openhype.outputs.protocol import Protocol, score_map, score_steps, summarise
 from openhype.outputs.walk_fidelity import walk_fidelity
-from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
-from openhype.query.engine import DecodedView, QueryEngine, aggregate, engine_for, renders_language
+from openhype.query.engine import DecodedGeodesics, QueryEngine, aggregate, engine_for, renders_language
+from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians, takes_gaussian_path
 from openhype.stages.image_metrics import psnr
 from representations.base import SceneField
 
@@ -44,7 +44,7 @@ _RELEVANCY_BUDGET = 1 << 26
 class ViewMaps:
     """What a source gives for one test frame: the tangent map (H, W, D), the render (H, W, 3) in
     [0, 1] or None, and the seconds it took to make the map; or, on the Gaussian path, no tangent map but
-    the view's `relevancy` maps (`openhype.query.composited.CompositedView`; `seconds` is then the RGB
+    the view's `relevancy` maps (`openhype.query.gaussian_path.CameraRelevancy`; `seconds` is then the RGB
     render's)."""
 
     tangent_map: torch.Tensor | None
@@ -125,10 +125,10 @@ def _at_size(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 class PixelRelevancy:
-    """A view's maps on the pixel path: every pixel's decoded geodesic (`DecodedView`) scored by the engine;
+    """A view's maps on the pixel path: every pixel's decoded geodesic (`DecodedGeodesics`) scored by the engine;
     the step relevancies of a prompt are computed once for all protocols that share its negatives."""
 
-    def __init__(self, engine: QueryEngine, decoded: DecodedView):
+    def __init__(self, engine: QueryEngine, decoded: DecodedGeodesics):
         self.engine, self.decoded = engine, decoded
 
     def prompt_group(self) -> int:
@@ -153,7 +153,7 @@ class PixelRelevancy:
 
 def score_view(view: LabelledView, relevancy: Any, protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
     """IoU and localisation hit of every prompt of one view, for each protocol, from the view's maps
-    (`relevancy`: a `PixelRelevancy`, or the Gaussian path's `CompositedView`)."""
+    (`relevancy`: a `PixelRelevancy`, or the Gaussian path's `CameraRelevancy`)."""
     group = relevancy.prompt_group()
     scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
     for start in range(0, len(view.prompts), group):
@@ -263,7 +263,7 @@ def evaluate_field(store: RunStore, config: Config, kind: str, variant: str | No
     language = renders_language(store, name)
     engine, one_off, source = engine_for(store, config.query), None, None
     if takes_gaussian_path(config.query, field, f"the {name} field", language):
-        gaussians = cached_gaussian_view(store, name, field, engine)
+        gaussians = cached_decoded_gaussians(store, name, field, engine)
         scorer = GaussianScorer(engine, field, gaussians)
         one_off = {"gaussian_decode_s": gaussians.seconds, "gaussian_decode_cached": gaussians.cached,
                    "gaussians": gaussians.count}

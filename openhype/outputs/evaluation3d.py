@@ -28,8 +28,8 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.outputs.protocol import summarise
 from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
-from openhype.query.composited import cached_gaussian_view
 from openhype.query.engine import engine_for, renders_language
+from openhype.query.gaussian_path import cached_decoded_gaussians
 from openhype.query.gaussians import gaussian_relevancies, selected
 from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, seen, visibility
 from representations.base import has_gaussians
@@ -120,7 +120,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
     opaque = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy()
     started = time.perf_counter()
-    view = cached_gaussian_view(store, kind, field, engine, write=False)  # the Gaussian query path's, if cached
+    view = cached_decoded_gaussians(store, kind, field, engine, write=False)  # the Gaussian query path's, if cached
     prompts = scene_prompts(scene)
     relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
     seconds = time.perf_counter() - started

@@ -41,8 +41,8 @@ from openhype.outputs.segments import (
     tree_nodes,
 )
 from openhype.outputs.walks import scene_phrases
-from openhype.query.composited import cached_gaussian_view
 from openhype.query.engine import engine_for, renders_language
+from openhype.query.gaussian_path import cached_decoded_gaussians
 from openhype.query.gaussians import gaussian_relevancies
 from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians
@@ -71,7 +71,7 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     phrases = scene_phrases(scene, phrases)
     spans = [level_span(level, len(levels.segments), engine.config.steps) for level in range(len(levels.segments))]
     if phrases:
-        view = cached_gaussian_view(store, kind, field, engine)
+        view = cached_decoded_gaussians(store, kind, field, engine)
         label_nodes(nodes, [gaussian_relevancies(engine, view, phrases, span=span).cpu() for span in spans], phrases)
     else:
         for node in nodes:

@@ -29,7 +29,7 @@ from openhype.outputs.walks import scene_phrases, step_negatives
 
 if TYPE_CHECKING:
     from openhype.core.data import Frame, Scene
-    from openhype.query.engine import DecodedView, QueryEngine
+    from openhype.query.engine import DecodedGeodesics, QueryEngine
 
 PER_REGION = 8  # pixels drawn per labelled region and view: ~200 points a view, a fraction of a second
 SEED = 0
@@ -74,8 +74,8 @@ def summarise_walks(best: np.ndarray, part: np.ndarray, whole: np.ndarray) -> di
             "coarsest_is_object": 100.0 * float(on_object[:, -1].mean())}
 
 
-def _best_of(engine: QueryEngine, view: DecodedView, phrases: list[str]) -> np.ndarray:
-    """A DecodedView of N x 1 points -> (N, T) index into `phrases` of the best phrase at every step."""
+def _best_of(engine: QueryEngine, view: DecodedGeodesics, phrases: list[str]) -> np.ndarray:
+    """A DecodedGeodesics of N x 1 points -> (N, T) index into `phrases` of the best phrase at every step."""
     relevancy = engine.step_relevancies(view, phrases, step_negatives(engine))[:, :, 0, :]  # (M, N, T)
     return relevancy.argmax(dim=0).cpu().numpy()
 
@@ -91,10 +91,10 @@ def best_labels(engine: QueryEngine, tangents: torch.Tensor, phrases: list[str])
 def best_decoded_labels(engine: QueryEngine, features: torch.Tensor, phrases: list[str]) -> np.ndarray:
     """(N, T, F) unit features already decoded (T points each) -> (N, T) index into `phrases` of the best
     phrase of each, scored as `best_labels` scores a walk's steps."""
-    from openhype.query.engine import DecodedView
+    from openhype.query.engine import DecodedGeodesics
 
     features = features.float().to(engine.device)
-    view = DecodedView(len(features), 1, features.half(), features @ engine._canonical.T, {}, None)
+    view = DecodedGeodesics(len(features), 1, features.half(), features @ engine._canonical.T, {}, None)
     return _best_of(engine, view, phrases)
 
 

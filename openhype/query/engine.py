@@ -11,7 +11,7 @@ the default), once after aggregating the prompt's and each phrase's similarities
 (aggregated), or not at all (none: the aggregated similarity itself).
 
 The decoded features of a view and their canonical-phrase similarities do not depend on the prompt: a
-`DecodedView` holds them, so every prompt of a view costs one matrix-vector product. Each distinct feature
+`DecodedGeodesics` holds them, so every prompt of a view costs one matrix-vector product. Each distinct feature
 is traversed and decoded once: pixels whose tangent vectors agree to `query.quantum` (a grid in tangent
 units, so the error of a coordinate is at most half of it) share one representative, and every score is
 computed per representative and spread back to the pixels (`query.exact` decodes every pixel on its
@@ -66,7 +66,7 @@ def aggregate(relevancy: torch.Tensor, name: str) -> torch.Tensor:
 
 
 @dataclasses.dataclass
-class DecodedView:
+class DecodedGeodesics:
     """The prompt-independent part of a view's query.
 
     decoded: (K, T, F) float16 unit features along the geodesic of each of K representatives;
@@ -118,8 +118,8 @@ class QueryEngine:
         return torch.stack([self._text_cache[p] for p in prompts])
 
     @torch.no_grad()
-    def decode_view(self, tangent_map: torch.Tensor) -> DecodedView:
-        """(H, W, D) tangent map -> DecodedView (traversal and decoding in batches of pixels)."""
+    def decode_view(self, tangent_map: torch.Tensor) -> DecodedGeodesics:
+        """(H, W, D) tangent map -> DecodedGeodesics (traversal and decoding in batches of pixels)."""
         if tangent_map.ndim != 3:
             raise InputError(f"feature map must be (H, W, D), got {tuple(tangent_map.shape)}")
         if not torch.isfinite(tangent_map).all():
@@ -154,27 +154,27 @@ class QueryEngine:
                 torch.matmul(features, self._canonical.T, out=canonical[at])
                 decoded[at].copy_(features)
             decoding_s += time.perf_counter() - started
-        return DecodedView(height, width, decoded, canonical, {"traversal_s": traversal_s, "decoding_s": decoding_s},
-                           index)
+        return DecodedGeodesics(height, width, decoded, canonical,
+                                {"traversal_s": traversal_s, "decoding_s": decoding_s}, index)
 
     @torch.no_grad()
-    def language_view(self, feature_map: torch.Tensor) -> DecodedView:
+    def language_view(self, feature_map: torch.Tensor) -> DecodedGeodesics:
         """(H, W, F) features already in the encoder's space (a field trained on `train.target=clip`) ->
-        a DecodedView of one step: no traversal, no decoding."""
+        a DecodedGeodesics of one step: no traversal, no decoding."""
         if feature_map.ndim != 3 or feature_map.shape[-1] != self._canonical.shape[-1]:
             raise InputError(f"feature map must be (H, W, {self._canonical.shape[-1]}), got {tuple(feature_map.shape)}")
         height, width, _ = feature_map.shape
         features = torch.nn.functional.normalize(feature_map.reshape(height * width, 1, -1).float().to(self.device),
                                                  dim=-1)
-        return DecodedView(height, width, features.half(), features @ self._canonical.T,
-                           {"traversal_s": 0.0, "decoding_s": 0.0})
+        return DecodedGeodesics(height, width, features.half(), features @ self._canonical.T,
+                                {"traversal_s": 0.0, "decoding_s": 0.0})
 
-    def view(self, feature_map: torch.Tensor, language: bool = False) -> DecodedView:
+    def view(self, feature_map: torch.Tensor, language: bool = False) -> DecodedGeodesics:
         """`language_view` for language features, else `decode_view` (hyperbolic tangent features)."""
         return self.language_view(feature_map) if language else self.decode_view(feature_map)
 
     @torch.no_grad()
-    def similarities(self, view: DecodedView, prompts: list[str]) -> torch.Tensor:
+    def similarities(self, view: DecodedGeodesics, prompts: list[str]) -> torch.Tensor:
         """(K, T, M) cosine similarity of every representative's steps to each of M prompts: one pass over
         the view's decoded features serves every prompt (converting them from float16 dominates)."""
         texts = self.text_features(prompts)  # (M, F)
@@ -191,13 +191,14 @@ class QueryEngine:
             torch.mm(converted, texts.T, out=similarity[start:start + len(chunk)])
         return similarity.reshape(view.representatives, -1, len(prompts))
 
-    def _as_maps(self, values: torch.Tensor, view: DecodedView) -> torch.Tensor:
+    def _as_maps(self, values: torch.Tensor, view: DecodedGeodesics) -> torch.Tensor:
         """(K, ..., M) per representative -> (M, H, W, ...) per pixel."""
         values = values[view.index]
         return values.movedim(-1, 0).reshape(values.shape[-1], view.height, view.width, *values.shape[1:-1])
 
     @torch.no_grad()
-    def step_relevancies(self, view: DecodedView, prompts: list[str], negatives: str | None = None) -> torch.Tensor:
+    def step_relevancies(self, view: DecodedGeodesics, prompts: list[str],
+                         negatives: str | None = None) -> torch.Tensor:
         """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first
         (negatives "stepwise": against the canonical phrases at each step; "none": the similarity)."""
         negatives = negatives or self.config.negatives
@@ -212,7 +213,7 @@ class QueryEngine:
         return self._as_maps(relevancy, view)
 
     @torch.no_grad()
-    def relevancies(self, view: DecodedView, prompts: list[str], aggregation: str | None = None,
+    def relevancies(self, view: DecodedGeodesics, prompts: list[str], aggregation: str | None = None,
                     negatives: str | None = None) -> torch.Tensor:
         """(M, H, W) aggregated relevancy of each of M prompts (see the module docstring for `negatives`)."""
         aggregation, negatives = aggregation or self.config.aggregation, negatives or self.config.negatives
@@ -223,11 +224,11 @@ class QueryEngine:
         strongest = canonical.max(dim=-1).values.reshape(view.height, view.width)
         return torch.sigmoid(self.config.relevancy_temperature * (prompt_score - strongest))
 
-    def step_relevancy(self, view: DecodedView, prompt: str) -> torch.Tensor:
+    def step_relevancy(self, view: DecodedGeodesics, prompt: str) -> torch.Tensor:
         """(H, W, T) relevancy of `prompt` at every geodesic step, finest level first."""
         return self.step_relevancies(view, [prompt])[0]
 
-    def relevancy(self, view: DecodedView, prompt: str, aggregation: str | None = None) -> torch.Tensor:
+    def relevancy(self, view: DecodedGeodesics, prompt: str, aggregation: str | None = None) -> torch.Tensor:
         """(H, W) aggregated relevancy of `prompt`."""
         return self.relevancies(view, [prompt], aggregation)[0]
 
@@ -253,11 +254,11 @@ def renders_language(store: RunStore, name: str) -> bool:
 
 @dataclasses.dataclass
 class ViewQuery:
-    """A rendered and decoded view: rgb (H, W, 3) float in [0, 1] on the CPU, its `DecodedView`, and the
+    """A rendered and decoded view: rgb (H, W, 3) float in [0, 1] on the CPU, its `DecodedGeodesics`, and the
     render time in seconds."""
 
     rgb: np.ndarray
-    decoded: DecodedView
+    decoded: DecodedGeodesics
     render_s: float
 
 

@@ -2,7 +2,7 @@
 
 Convention: each Gaussian's feature parameter is a tangent vector at the origin (what the splat
 composites per pixel), so the traversal of `openhype.query.engine` runs on the Gaussians themselves: T points on
-each Gaussian's geodesic, decoded once (`GaussianView`), then any number of prompts are scored from that
+each Gaussian's geodesic, decoded once (`DecodedGaussians`), then any number of prompts are scored from that
 with the same relevancy and aggregation as a rendered view. Relevancies are (M, N) for M prompts and N
 Gaussians. `step` chooses one geodesic step instead of the aggregate, `span` = (first, last) aggregates
 over those steps only: 1 is the finest (at the boundary), T the coarsest (next to the origin). The
@@ -19,15 +19,15 @@ import torch
 
 from openhype.core.errors import InputError
 from openhype.core.scaling import upper_half
-from openhype.query.engine import DecodedView, QueryEngine
+from openhype.query.engine import DecodedGeodesics, QueryEngine
 
 
 @dataclasses.dataclass
-class GaussianView:
-    """The decoded geodesics of N Gaussians (a `DecodedView` of N x 1 "pixels"), the seconds it took and
-    whether it came from the run's cache (`openhype.query.composited.cached_gaussian_view`)."""
+class DecodedGaussians:
+    """The decoded geodesics of N Gaussians (a `DecodedGeodesics` of N x 1 "pixels"), the seconds it took and
+    whether it came from the run's cache (`openhype.query.gaussian_path.cached_decoded_gaussians`)."""
 
-    decoded: DecodedView
+    decoded: DecodedGeodesics
     seconds: float
     cached: bool = False
 
@@ -36,13 +36,13 @@ class GaussianView:
         return self.decoded.height
 
 
-def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> GaussianView:
+def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaussians:
     """(N, D) tangent features -> their decoded geodesics."""
     if features.ndim != 2:
         raise InputError(f"Gaussian features must be (N, D), got {tuple(features.shape)}")
     started = time.perf_counter()
     decoded = engine.decode_view(features.detach()[:, None, :])
-    return GaussianView(decoded, time.perf_counter() - started)
+    return DecodedGaussians(decoded, time.perf_counter() - started)
 
 
 def check_step(step: int | None, steps: int) -> None:
@@ -51,7 +51,7 @@ def check_step(step: int | None, steps: int) -> None:
 
 
 @torch.no_grad()
-def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[str],
+def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: list[str],
                          step: int | None = None, span: tuple[int, int] | None = None) -> torch.Tensor:
     """(M, N) relevancy of each prompt on each Gaussian: aggregated over the geodesic (the config's
     aggregation and negatives), over its steps `span` = (first, last) only, or at geodesic `step` (1 =
@@ -69,10 +69,10 @@ def gaussian_relevancies(engine: QueryEngine, view: GaussianView, prompts: list[
     return engine.relevancies(_steps(view.decoded, *span), prompts)[:, :, 0]
 
 
-def _steps(decoded: DecodedView, first: int, last: int) -> DecodedView:
+def _steps(decoded: DecodedGeodesics, first: int, last: int) -> DecodedGeodesics:
     """The geodesic steps first .. last (1 = finest) of a decoded view."""
-    return DecodedView(decoded.height, decoded.width, decoded.decoded[:, first - 1:last],
-                       decoded.canonical[:, first - 1:last], decoded.timings, decoded.index)
+    return DecodedGeodesics(decoded.height, decoded.width, decoded.decoded[:, first - 1:last],
+                            decoded.canonical[:, first - 1:last], decoded.timings, decoded.index)
 
 
 def normalised(relevancy: torch.Tensor) -> torch.Tensor:

@@ -102,12 +102,12 @@ def run(args: argparse.Namespace) -> None:
         check_step(args.step, engine.config.steps)
         field = store.load_field(kind, engine.device)
         how = ""
-        from openhype.query.composited import GaussianScorer, cached_gaussian_view, takes_gaussian_path
+        from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians, takes_gaussian_path
 
         if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
             import torch
 
-            gaussians = cached_gaussian_view(store, kind, field, engine)
+            gaussians = cached_decoded_gaussians(store, kind, field, engine)
             composited = GaussianScorer(engine, field, gaussians).view(frame.camera)
             relevancy = composited.relevancy(args.prompt, args.step).cpu().numpy()
             with torch.no_grad():

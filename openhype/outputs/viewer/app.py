@@ -35,9 +35,9 @@ from openhype.core.errors import InputError
 from openhype.outputs.pictures import to_uint8
 from openhype.outputs.viewer.cameras import browser_camera, look_at_point, pixel_at, pose_of, up_direction, vertical_fov
 from openhype.outputs.viewer.scoring import (
+    BrowserRender,
     GaussianScores,
     PromptEncoder,
-    RenderedView,
     Selection,
     render_view,
     view_relevancy,
@@ -45,14 +45,14 @@ from openhype.outputs.viewer.scoring import (
 from openhype.outputs.viewer.splats import SHOW_MODES, SplatArrays, coloured, splat_arrays
 from openhype.outputs.viewer.worker import LatestWorker
 from openhype.outputs.walks import markdown, scene_phrases, split_phrases, walk
-from openhype.query.composited import GaussianScorer, takes_gaussian_path
+from openhype.query.gaussian_path import GaussianScorer, takes_gaussian_path
 
 if TYPE_CHECKING:
     from openhype.core.config import Config
     from openhype.core.run_store import RunStore
     from openhype.outputs.segmentation import LoadedSegments
     from openhype.query.engine import QueryEngine
-    from openhype.query.gaussians import GaussianView
+    from openhype.query.gaussians import DecodedGaussians
     from representations.base import SceneField
 
 SETTLE_S = 0.25  # a camera is rendered once it has been still this long (dragging sends many poses)
@@ -77,7 +77,7 @@ GRANULARITY_NOTE = "*Granularity picks one geodesic step: untick **Aggregate** t
 
 
 @dataclasses.dataclass(frozen=True)
-class BrowserView:
+class BrowserCamera:
     """A client's camera when it last moved."""
 
     client_id: int
@@ -93,7 +93,7 @@ class BrowserView:
 @dataclasses.dataclass(frozen=True)
 class Job:
     selection: Selection
-    view: BrowserView | None
+    view: BrowserCamera | None
     submitted: float
     screen: tuple[float, float] | None = None  # a click
     typed: bool = False  # a keystroke in Prompt: run once typing pauses
@@ -120,7 +120,7 @@ class Viewer:
     handle of a splat field (None for a NeRF)."""
 
     def __init__(self, store: RunStore, kind: str, field: SceneField, engine: QueryEngine, *,
-                 gaussians: tuple[SplatArrays, GaussianView] | None, host: str, port: int, prompt: str = "",
+                 gaussians: tuple[SplatArrays, DecodedGaussians] | None, host: str, port: int, prompt: str = "",
                  map_width: int = 128, render_width: int = 192, log: Callable[[str], None] = print,
                  segments: LoadedSegments | None = None):
         import viser
@@ -140,9 +140,9 @@ class Viewer:
         self._coloured_for: Selection | None = None  # the selection the Gaussians' colours show now
         self.last_hierarchy: list | None = None
         self.last_segment: tuple[int, int] | None = None
-        self._view: BrowserView | None = None
-        self._rendered: tuple[BrowserView, RenderedView] | None = None
-        self._nerf_rgb: tuple[BrowserView, np.ndarray] | None = None
+        self._view: BrowserCamera | None = None
+        self._rendered: tuple[BrowserCamera, BrowserRender] | None = None
+        self._nerf_rgb: tuple[BrowserCamera, np.ndarray] | None = None
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         if port and self.server.get_port() != port:  # viser moves on to the next free port; we do not
             self.server.stop()
@@ -163,7 +163,7 @@ class Viewer:
         self.refresh()
 
     # -- the scene -------------------------------------------------------------------------------
-    def _add_scene(self, gaussians: tuple[SplatArrays, GaussianView] | None) -> None:
+    def _add_scene(self, gaussians: tuple[SplatArrays, DecodedGaussians] | None) -> None:
         frames = self.scene.frames
         init = self.scene.scene_init()
         self.scores: GaussianScores | None = None
@@ -279,17 +279,17 @@ class Viewer:
     # -- clients and their cameras ---------------------------------------------------------------
     def _connected(self, client: Any) -> None:
         def moved(camera: Any) -> None:
-            self._view = BrowserView(client.client_id, tuple(float(v) for v in camera.wxyz),
-                                     tuple(float(v) for v in camera.position), float(camera.fov),
-                                     float(camera.aspect))
+            self._view = BrowserCamera(client.client_id, tuple(float(v) for v in camera.wxyz),
+                                       tuple(float(v) for v in camera.position), float(camera.fov),
+                                       float(camera.aspect))
             self._view_worker.submit("map", Job(self.selection(), self._view, time.perf_counter()))
 
         client.camera.on_update(moved)
 
     def _clicked(self, event: Any) -> None:
         camera = event.client.camera
-        view = BrowserView(event.client.client_id, tuple(float(v) for v in camera.wxyz),
-                           tuple(float(v) for v in camera.position), float(camera.fov), float(camera.aspect))
+        view = BrowserCamera(event.client.client_id, tuple(float(v) for v in camera.wxyz),
+                             tuple(float(v) for v in camera.position), float(camera.fov), float(camera.aspect))
         self._view_worker.submit("click", Job(self.selection(), view, time.perf_counter(),
                                               tuple(float(v) for v in event.screen_pos)))
 
@@ -320,7 +320,7 @@ class Viewer:
         self.log(f"view: '{selection.prompt}' ({what}) recoloured {len(colouring.colours)} Gaussians in "
                  f"{seconds:.3f} s (scoring {colouring.relevancy_s:.3f} s, colours {colouring.colour_s:.3f} s)")
 
-    def _rendered_view(self, view: BrowserView, wait: bool) -> RenderedView | None:
+    def _rendered_view(self, view: BrowserCamera, wait: bool) -> BrowserRender | None:
         """The decoded render of `view` (cached per camera); None when the camera moved on while waiting."""
         if self._rendered is not None and self._rendered[0] == view:
             return self._rendered[1]
@@ -363,7 +363,7 @@ class Viewer:
         self.log(f"view: {where} in {seconds:.2f} s (render {rendered.render_s:.2f} s, decode "
                  f"{rendered.decode_s:.2f} s)" if fresh else f"view: {where} rescored in {seconds:.3f} s")
 
-    def _background(self, view: BrowserView, picture: np.ndarray) -> None:
+    def _background(self, view: BrowserCamera, picture: np.ndarray) -> None:
         client = self.server.get_clients().get(view.client_id)
         if client is not None:
             client.scene.set_background_image(to_uint8(picture), format="jpeg")
@@ -459,8 +459,8 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         import viser  # noqa: F401
     except ImportError:
         raise InputError("openhype view needs viser: pip install viser==1.1.1") from None
-    from openhype.query.composited import cached_gaussian_view
     from openhype.query.engine import engine_for, renders_language
+    from openhype.query.gaussian_path import cached_decoded_gaussians
     from openhype.stages.lifting import gaussian_features
     from representations.base import has_gaussians
 
@@ -475,7 +475,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
         splats = field.to_gaussians(features)
         arrays = splat_arrays(splats)
-        view = cached_gaussian_view(store, kind, field, engine)
+        view = cached_decoded_gaussians(store, kind, field, engine)
         made = "loaded the decoded geodesics from the run's cache" if view.cached else "decoded the geodesics"
         log(f"view: {made} of {len(arrays)} Gaussians in {view.seconds:.1f} s")
         gaussians = (arrays, view)

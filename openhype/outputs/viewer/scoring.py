@@ -3,7 +3,7 @@
 Convention: a `Selection` is what the GUI asks for: a prompt (empty: no relevancy), one geodesic step
 (1 = finest, at the boundary .. T = coarsest, next to the origin) or None for the aggregate over all
 steps, and a `Show` mode (`splats.SHOW_MODES`). The Gaussians are decoded once (from the run's cache:
-`openhype.query.composited.cached_gaussian_view`); a selection then costs `gaussian_relevancies` and a
+`openhype.query.gaussian_path.cached_decoded_gaussians`); a selection then costs `gaussian_relevancies` and a
 recolour (`GaussianScores.colours`, timed). A browser view is rendered by the field and, on the pixel path,
 decoded once per camera (`render_view`, slow: seconds on a CPU); any selection is then scored on that cache
 (`view_relevancy`). On the Gaussian path (`query.path=gaussians`) nothing is decoded per view: the map is
@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from openhype.outputs.viewer.splats import coloured
-from openhype.query.composited import GaussianScorer
-from openhype.query.engine import DecodedView, QueryEngine
+from openhype.query.engine import DecodedGeodesics, QueryEngine
+from openhype.query.gaussian_path import GaussianScorer
 from representations.base import Camera, SceneField
 
 
@@ -86,7 +86,7 @@ class GaussianScores:
 
 
 @dataclasses.dataclass
-class RenderedView:
+class BrowserRender:
     """One browser view rendered (and decoded on the pixel path): its camera, rgb (H, W, 3) in [0, 1],
     tangent (H, W, D), depth (H, W), the decoded geodesics (None on the Gaussian path) and the seconds of
     rendering and decoding."""
@@ -95,23 +95,23 @@ class RenderedView:
     rgb: np.ndarray
     tangent: torch.Tensor
     depth: torch.Tensor
-    decoded: DecodedView | None
+    decoded: DecodedGeodesics | None
     render_s: float
     decode_s: float
 
 
 @torch.no_grad()
-def render_view(field: SceneField, engine: QueryEngine, camera: Camera, decode: bool = True) -> RenderedView:
+def render_view(field: SceneField, engine: QueryEngine, camera: Camera, decode: bool = True) -> BrowserRender:
     started = time.perf_counter()
     out = field.render(camera)
     rendered = time.perf_counter()
     decoded = engine.decode_view(out.feature) if decode else None
-    return RenderedView(camera, out.rgb.clamp(0, 1).cpu().numpy(), out.feature.cpu(), out.depth.cpu(), decoded,
-                        rendered - started, time.perf_counter() - rendered)
+    return BrowserRender(camera, out.rgb.clamp(0, 1).cpu().numpy(), out.feature.cpu(), out.depth.cpu(), decoded,
+                         rendered - started, time.perf_counter() - rendered)
 
 
 @torch.no_grad()
-def view_relevancy(encoder: PromptEncoder, view: RenderedView, selection: Selection,
+def view_relevancy(encoder: PromptEncoder, view: BrowserRender, selection: Selection,
                    scorer: GaussianScorer | None = None) -> np.ndarray | None:
     """(H, W) relevancy of the selection on a rendered view (None without a prompt): from its decoded pixels,
     or, with `scorer` (the Gaussian path), the composite of the Gaussians' relevancies at its camera."""

@@ -9,8 +9,8 @@ import torch
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
-from openhype.query.composited import GaussianScorer, cached_gaussian_view
 from openhype.query.engine import engine_for
+from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians
 from openhype.studies.compare import compare_units
 
 GAUSSIAN_PATH = ["--set", "query.path=gaussians"]
@@ -32,11 +32,11 @@ def test_eval_on_the_gaussian_path_names_it_and_caches_the_decode(run_copy):
 def test_the_cache_is_rebuilt_when_the_field_changes(run_copy):
     store, config = RunStore(run_copy), load_config(overrides=["query.path=gaussians"])
     engine = engine_for(store, config.query)
-    cached_gaussian_view(store, "splat", store.load_field("splat"), engine)
-    assert cached_gaussian_view(store, "splat", store.load_field("splat"), engine).cached
+    cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
+    assert cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine).cached
     assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet", "--force"]) == 0
     store = RunStore(run_copy)
-    again = cached_gaussian_view(store, "splat", store.load_field("splat"), engine)
+    again = cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
     assert not again.cached and again.count == store.load_field("splat").num_gaussians
 
 
@@ -45,7 +45,7 @@ def test_a_composite_of_equal_relevancies_is_that_relevancy_everywhere(tiny_run)
     store = RunStore(tiny_run)
     field = store.load_field("splat")
     engine = engine_for(store, load_config().query)
-    scorer = GaussianScorer(engine, field, cached_gaussian_view(store, "splat", field, engine))
+    scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
     camera = store.scene().split("test")[0].camera
     maps = scorer.composite(camera, torch.full((2, field.num_gaussians), 0.3), torch.full((2,), 0.3))
     assert maps.shape == (2, camera.height, camera.width)

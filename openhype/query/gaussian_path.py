@@ -26,8 +26,8 @@ import torch
 from openhype.core.config import QueryConfig
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore, stamp_key
-from openhype.query.engine import DecodedView, QueryEngine
-from openhype.query.gaussians import GaussianView, decode_gaussians
+from openhype.query.engine import DecodedGeodesics, QueryEngine
+from openhype.query.gaussians import DecodedGaussians, decode_gaussians
 from openhype.stages.lifting import gaussian_features
 from representations.base import Camera, GaussianField, SceneField, has_gaussians
 
@@ -44,8 +44,8 @@ def takes_gaussian_path(config: QueryConfig, field: SceneField, where: str, lang
     return has_gaussians(field) and not language
 
 
-def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
-                         write: bool = True) -> GaussianView:
+def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
+                             write: bool = True) -> DecodedGaussians:
     """The decoded geodesics of field NAME's Gaussians: from the run's cache when it was made from this field,
     auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the decode's, or the
     load's. The cache holds N x T x F float16 values (0.7 GB for the demo's 60k Gaussians, 20 steps, F = 384)."""
@@ -61,10 +61,11 @@ def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engin
     cached = store.decoded_gaussians(name, source, key)
     if cached is not None and cached["index"].shape == (len(features),):
         device = engine.device
-        decoded = DecodedView(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
-                              torch.from_numpy(cached["canonical"]).to(device), {"traversal_s": 0.0, "decoding_s": 0.0},
-                              torch.from_numpy(cached["index"]).to(device))
-        return GaussianView(decoded, time.perf_counter() - started, cached=True)
+        decoded = DecodedGeodesics(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
+                                   torch.from_numpy(cached["canonical"]).to(device),
+                                   {"traversal_s": 0.0, "decoding_s": 0.0},
+                                   torch.from_numpy(cached["index"]).to(device))
+        return DecodedGaussians(decoded, time.perf_counter() - started, cached=True)
     view = decode_gaussians(engine, features)
     if not write:
         return view
@@ -77,7 +78,7 @@ def cached_gaussian_view(store: RunStore, name: str, field: GaussianField, engin
 class GaussianScorer:
     """Per-Gaussian relevancies of prompts (computed once per prompt and setting) and their composites."""
 
-    def __init__(self, engine: QueryEngine, field: GaussianField, gaussians: GaussianView):
+    def __init__(self, engine: QueryEngine, field: GaussianField, gaussians: DecodedGaussians):
         if not has_gaussians(field):
             raise TypeError(f"GaussianScorer needs a field with Gaussians, not {type(field).__name__}")
         self.engine, self.field, self.gaussians = engine, field, gaussians
@@ -132,11 +133,11 @@ class GaussianScorer:
         maps = (image + behind).reshape(camera.height, camera.width, shape[0], -1)
         return maps.permute(2, 0, 1, 3).reshape(shape[0], camera.height, camera.width, *shape[2:])
 
-    def view(self, camera: Camera) -> CompositedView:
-        return CompositedView(self, camera)
+    def view(self, camera: Camera) -> CameraRelevancy:
+        return CameraRelevancy(self, camera)
 
 
-class CompositedView:
+class CameraRelevancy:
     """One camera's maps on the Gaussian path (what `openhype.outputs.evaluation.score_view` scores); `seconds`
     accumulates the scoring and compositing time."""
 
