@@ -20,8 +20,8 @@ import torch
 from openhype.core.config_loader import config_from_dict
 from openhype.core.errors import InputError, run_script
 from openhype.core.run_store import RunStore
-from openhype.outputs.evaluation3d import OPAQUE
-from openhype.outputs.segmentation import gaussian_truth, run_levels
+from openhype.outputs.evaluation3d import OPAQUE, gaussian_truth
+from openhype.outputs.segment_run import run_levels
 from openhype.outputs.segments import SegmentLevels, segment_by_features, segment_metric, split_segments
 from openhype.stages.lifting import gaussian_features
 

@@ -79,6 +79,16 @@ def gaussian_membership(means: np.ndarray, surface: SurfacePoints, cut: float) -
     return object_ids, part_ids
 
 
+def gaussian_truth(scene, gaussians, surface: SurfacePoints | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:
+    """A synthetic scene's ground truth of the Gaussians, as the 3D metric assigns it: object ids (N,), part ids
+    (N,) (0: the room, -1: beyond the cut) and each part's object; `surface`: its labelled surface, when made."""
+    surface = ground_truth_points(scene) if surface is None else surface
+    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface,
+                                               CUT_SHARE * scene.scene_init().scene_scale)
+    return object_ids, part_ids, {part.id: part.object_id for part in scene.synthetic.parts}
+
+
 def scene_prompts(scene) -> list[tuple[str, str, int]]:
     """(label, kind, id) of every object and part of a synthetic scene."""
     info = scene.synthetic
@@ -117,7 +127,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
     gaussians = field.to_gaussians(features)
     cut = CUT_SHARE * scene.scene_init().scene_scale
-    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface, cut)
+    object_ids, part_ids, _ = gaussian_truth(scene, gaussians, surface)
     opaque = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy()
     started = time.perf_counter()
     view = cached_decoded_gaussians(store, kind, field, engine, write=False)  # the Gaussian query path's, if cached

@@ -11,6 +11,7 @@ write is atomic (`openhype.core.atomic`).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,6 +24,7 @@ from openhype.core.config import Config
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.core.scaling import min_max
+from openhype.outputs.segments import SegmentLevels
 from openhype.query.engine import engine_for, query_view, renders_language
 
 
@@ -353,3 +355,56 @@ def write_run_pictures(store: RunStore, config: Config, kind: str, prompts: list
         write_png(path, picture)
         written.append(path)
     return written
+
+
+def segment_colours(segments: np.ndarray) -> np.ndarray:
+    """(N,) segment ids -> (N, 3) colours in [0, 1]: a distinct hue per segment, grey for none (-1)."""
+    from matplotlib import colormaps
+
+    palette = colormaps["tab20"](np.arange(20))[:, :3]
+    colours = palette[np.maximum(segments, 0) % 20]
+    colours[segments < 0] = 0.5
+    return colours
+
+
+@torch.no_grad()
+def write_segments_picture(path: Path, field, device: torch.device, scene, levels: SegmentLevels,
+                           nodes: list[dict[str, Any]]) -> None:
+    """`openhype segment`'s picture: a test view's render beside its segments at each level, and the tree (its
+    largest segments with their best phrase) in the segments' colours."""
+    from matplotlib.patches import Rectangle
+
+    frame = scene.split("test")[0] if scene.split("test") else scene.frames[0]
+    rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
+    maps = []
+    for segments in levels.segments:
+        values = torch.from_numpy(segment_colours(segments)).float().to(device)
+        colour, alpha = field.composite_values(frame.camera, values)
+        shown = colour.cpu().numpy() + (1 - alpha.cpu().numpy()[..., None]) * 0.15  # the background dark
+        maps.append(np.clip(shown, 0, 1))
+    figure = _new_figure(14, 4.2, 100)
+    grid = figure.add_gridspec(1, 4, width_ratios=[1, 1, 1, 1.3], left=0.01, right=0.99, top=0.86, bottom=0.02,
+                               wspace=0.05)
+    titles = ["render", "level 0 (objects)", "level 1 (parts)"]
+    for column, (picture, title) in enumerate(zip([rgb, *maps], titles)):
+        axis = figure.add_subplot(grid[0, column])
+        axis.imshow(to_uint8(picture))
+        axis.set_title(title, fontsize=8)
+        axis.set_axis_off()
+    axis = figure.add_subplot(grid[0, 3])
+    axis.set_axis_off()
+    lines = []
+    for node in sorted((n for n in nodes if n["level"] == 0), key=lambda n: -len(n["gaussians"]))[:12]:
+        lines.append((0, node))
+        children = sorted((n for n in nodes if n["parent"] == node["id"]), key=lambda n: -len(n["gaussians"]))
+        lines += [(1, child) for child in children[:3]]
+    for row, (depth, node) in enumerate(lines[:36]):
+        y = 1 - (row + 0.5) / 36
+        colour = segment_colours(np.array([node["segment"]]))[0]  # as its level's panel shows it
+        axis.add_patch(Rectangle((0.02 + 0.06 * depth, y - 0.01), 0.03, 0.02, color=colour, transform=axis.transAxes))
+        label = node["labels"][0][0] if node["labels"] else "(no phrase)"
+        axis.text(0.07 + 0.06 * depth, y, f"{label}  ({len(node['gaussians'])} Gaussians)", fontsize=6,
+                  va="center", transform=axis.transAxes)
+    axis.set_title("the tree (largest segments; best phrase)", fontsize=8)
+    figure.suptitle(f"segments of the Gaussians, test view {frame.name}: level 0 and level 1 (grey: none)", fontsize=8)
+    write_png(path, figure_to_array(figure))

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> None:
         kind = chosen_kind(args, config)
         out = Path(args.out) if args.out else store.segments_dir
         check_writable(out)
-        from openhype.outputs.segmentation import segment_run
+        from openhype.outputs.segment_run import segment_run
         from openhype.outputs.walks import split_phrases
 
         tree = segment_run(store, config, kind, split_phrases(args.phrases), out)

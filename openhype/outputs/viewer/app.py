@@ -50,7 +50,7 @@ from openhype.query.gaussian_path import GaussianScorer, takes_gaussian_path
 if TYPE_CHECKING:
     from openhype.core.config import Config
     from openhype.core.run_store import RunStore
-    from openhype.outputs.segmentation import LoadedSegments
+    from openhype.outputs.segment_run import LoadedSegments
     from openhype.query.engine import QueryEngine
     from openhype.query.gaussians import DecodedGaussians
     from representations.base import SceneField
@@ -481,7 +481,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         gaussians = (arrays, view)
     segments = None
     if gaussians is not None:
-        from openhype.outputs.segmentation import load_segments
+        from openhype.outputs.segment_run import load_segments
 
         segments = load_segments(store.segments_dir, len(gaussians[0]), store.current_field_stamp(kind).digest)
         if segments is not None:

@@ -72,7 +72,7 @@ class GaussianScores:
     def colours(self, selection: Selection) -> Colouring:
         started = time.perf_counter()
         if selection.segments is not None and self.segment_levels is not None:
-            from openhype.outputs.segmentation import segment_colours
+            from openhype.outputs.pictures import segment_colours
 
             return Colouring(segment_colours(self.segment_levels[selection.segments]), None, 0.0,
                              time.perf_counter() - started)

@@ -205,7 +205,7 @@ def test_segment_writes_the_tree_the_ply_and_the_picture(run_copy, tmp_path, cap
     # the picture: the render and both levels' panels, and the tree's legend in its segments' colours
     from PIL import Image
 
-    from openhype.outputs.segmentation import segment_colours
+    from openhype.outputs.pictures import segment_colours
 
     picture = np.asarray(Image.open(out / "segments.png").convert("RGB"))
     assert picture.shape == (420, 1400, 3)
@@ -228,7 +228,7 @@ def test_bad_segment_requests_exit_2(run_copy, tmp_path, capsys, extra, expected
 
 
 def test_a_written_tree_reads_back_and_a_damaged_or_stale_one_does_not(tmp_path):
-    from openhype.outputs.segmentation import load_segments
+    from openhype.outputs.segment_run import load_segments
 
     assert load_segments(tmp_path, 5) is None  # no tree yet
     tree = {"gaussians": 5, "nodes": [{"id": 0, "parent": None, "level": 0, "segment": 0, "gaussians": [0, 1, 2]},

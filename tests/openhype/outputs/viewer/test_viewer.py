@@ -310,7 +310,7 @@ def test_bad_view_input_exits_2_with_one_line(tiny_run, run_copy, tmp_path, caps
 
 @pytest.mark.browser
 def test_the_segments_mode_colours_by_segment_and_a_click_names_one(segmented_run):
-    from openhype.outputs.segmentation import segment_colours
+    from openhype.outputs.pictures import segment_colours
 
     lines = []
     viewer = load_viewer(RunStore(segmented_run), load_config(), "splat", host="127.0.0.1", port=0,

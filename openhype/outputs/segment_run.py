@@ -6,8 +6,9 @@ score], ...]}], with the level rules, the geodesic steps that name each level, t
 synthetic scenes the metric of the tree, with the share of regions its labels name, and of the
 geometry-only baseline), `segments.ply` (the export's 3DGS PLY with one int property per level,
 `segment_0`, `segment_1`; -1 where a Gaussian is in no segment) and `segments.png` (a test view's render
-beside its segments at each level, and the tree). The segmentation and the metric are
-`openhype.outputs.segments`'; each file is written atomically.
+beside its segments at each level, and the tree: `pictures.write_segments_picture`). The segmentation and
+the metric are `openhype.outputs.segments`'; each file is written atomically. `load_segments` reads the tree
+back (the viewer's Segments control).
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from openhype.core import atomic
 from openhype.core.config import Config
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
-from openhype.outputs.evaluation3d import CUT_SHARE, OPAQUE, gaussian_membership, ground_truth_points
+from openhype.outputs.evaluation3d import OPAQUE, gaussian_truth
 from openhype.outputs.export import feature_comments, write_exported_ply
+from openhype.outputs.pictures import write_segments_picture
 from openhype.outputs.segments import (
     PART_DIMS,
     SegmentLevels,
@@ -95,7 +97,7 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
                 "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}
     write_exported_ply(out / "segments.ply", table, comments)
     atomic.write_json(out / "tree.json", tree)
-    _write_picture(out / "segments.png", field, engine.device, scene, levels, nodes)
+    write_segments_picture(out / "segments.png", field, engine.device, scene, levels, nodes)
     return tree
 
 
@@ -107,15 +109,6 @@ def run_levels(store: RunStore) -> tuple[list[float], int]:
     return level_cuts(latents.targets, parents_of, latents.offsets), parts_per_parent(parents_of)
 
 
-def gaussian_truth(scene, gaussians) -> tuple[np.ndarray, np.ndarray, dict[int, int]]:
-    """A synthetic scene's ground truth of the Gaussians, as the 3D metric assigns it: object ids (N,),
-    part ids (N,) (0: none) and each part's object."""
-    surface = ground_truth_points(scene)
-    object_ids, part_ids = gaussian_membership(gaussians.means.double().numpy(), surface,
-                                               CUT_SHARE * scene.scene_init().scene_scale)
-    return object_ids, part_ids, {part.id: part.object_id for part in scene.synthetic.parts}
-
-
 def _metrics(scene, gaussians, levels: SegmentLevels, nodes: list[dict[str, Any]]) -> dict[str, Any]:
     object_ids, part_ids, object_of_part = gaussian_truth(scene, gaussians)
     colours = sh0_to_rgb(gaussians.sh0[:, 0, :].double()).numpy()
@@ -125,59 +118,6 @@ def _metrics(scene, gaussians, levels: SegmentLevels, nodes: list[dict[str, Any]
     objects_named, parts_named = naming_metric(levels, nodes, [object_ids, part_ids], names)
     metric["named"] = {"objects": objects_named, "parts": parts_named}
     return {"metric": metric, "geometry_baseline": segment_metric(baseline, object_ids, part_ids, object_of_part)}
-
-
-def segment_colours(segments: np.ndarray) -> np.ndarray:
-    """(N,) segment ids -> (N, 3) colours in [0, 1]: a distinct hue per segment, grey for none (-1)."""
-    from matplotlib import colormaps
-
-    palette = colormaps["tab20"](np.arange(20))[:, :3]
-    colours = palette[np.maximum(segments, 0) % 20]
-    colours[segments < 0] = 0.5
-    return colours
-
-
-@torch.no_grad()
-def _write_picture(path: Path, field, device: torch.device, scene, levels: SegmentLevels,
-                   nodes: list[dict[str, Any]]) -> None:
-    from matplotlib.patches import Rectangle
-
-    from openhype.outputs.pictures import _new_figure, figure_to_array, to_uint8, write_png
-
-    frame = scene.split("test")[0] if scene.split("test") else scene.frames[0]
-    rgb = field.render(frame.camera).rgb.clamp(0, 1).cpu().numpy()
-    maps = []
-    for segments in levels.segments:
-        values = torch.from_numpy(segment_colours(segments)).float().to(device)
-        colour, alpha = field.composite_values(frame.camera, values)
-        shown = colour.cpu().numpy() + (1 - alpha.cpu().numpy()[..., None]) * 0.15  # the background dark
-        maps.append(np.clip(shown, 0, 1))
-    figure = _new_figure(14, 4.2, 100)
-    grid = figure.add_gridspec(1, 4, width_ratios=[1, 1, 1, 1.3], left=0.01, right=0.99, top=0.86, bottom=0.02,
-                               wspace=0.05)
-    titles = ["render", "level 0 (objects)", "level 1 (parts)"]
-    for column, (picture, title) in enumerate(zip([rgb, *maps], titles)):
-        axis = figure.add_subplot(grid[0, column])
-        axis.imshow(to_uint8(picture))
-        axis.set_title(title, fontsize=8)
-        axis.set_axis_off()
-    axis = figure.add_subplot(grid[0, 3])
-    axis.set_axis_off()
-    lines = []
-    for node in sorted((n for n in nodes if n["level"] == 0), key=lambda n: -len(n["gaussians"]))[:12]:
-        lines.append((0, node))
-        children = sorted((n for n in nodes if n["parent"] == node["id"]), key=lambda n: -len(n["gaussians"]))
-        lines += [(1, child) for child in children[:3]]
-    for row, (depth, node) in enumerate(lines[:36]):
-        y = 1 - (row + 0.5) / 36
-        colour = segment_colours(np.array([node["segment"]]))[0]  # as its level's panel shows it
-        axis.add_patch(Rectangle((0.02 + 0.06 * depth, y - 0.01), 0.03, 0.02, color=colour, transform=axis.transAxes))
-        label = node["labels"][0][0] if node["labels"] else "(no phrase)"
-        axis.text(0.07 + 0.06 * depth, y, f"{label}  ({len(node['gaussians'])} Gaussians)", fontsize=6,
-                  va="center", transform=axis.transAxes)
-    axis.set_title("the tree (largest segments; best phrase)", fontsize=8)
-    figure.suptitle(f"segments of the Gaussians, test view {frame.name}: level 0 and level 1 (grey: none)", fontsize=8)
-    write_png(path, figure_to_array(figure))
 
 
 @dataclasses.dataclass
