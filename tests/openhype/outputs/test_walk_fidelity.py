@@ -10,7 +10,7 @@ import torch
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
-from openhype.outputs.walk_fidelity import best_labels, sample_points, summarise_walks
+from openhype.outputs.walk_fidelity import best_labels, labelled_pixels, sample_points, summarise_walks
 from openhype.outputs.walks import scene_phrases, walk
 from openhype.query.engine import engine_for
 
@@ -61,6 +61,22 @@ def test_eval_writes_the_walks_of_the_field_and_of_the_2d_baseline(run_copy, cap
         for key in ("steps_on_branch", "clean", "finest_is_part", "coarsest_is_object"):
             assert 0.0 <= walks[key] <= 100.0, (field, key, walks[key])
         assert "walks of" in out and "clean" in out
+    # the field's share of steps on the branch, counted again from the walks `query --pixel` prints
+    store = RunStore(run_copy)
+    engine, field = engine_for(store, load_config().query), store.load_field("splat")
+    scene = store.scene()
+    phrases = scene_phrases(scene)
+    on_branch = total = 0
+    for frame, pixels, parts, objects, _ in labelled_pixels(scene, phrases):
+        with torch.no_grad():
+            tangents = field.render(frame.camera, pixels=torch.from_numpy(pixels)).feature
+        for tangent, part, whole in zip(tangents, parts, objects):
+            named = [phrases.index(step.top[0][0]) for step in walk(engine, tangent, phrases)]
+            on_branch += sum(index in (part, whole) for index in named)
+            total += len(named)
+    splat = json.loads((run_copy / "eval" / "splat" / "results.json").read_text())["walks"]
+    assert total == splat["points"] * splat["steps"]
+    assert splat["steps_on_branch"] == pytest.approx(100.0 * on_branch / total)
 
 
 def test_a_sampled_pixel_walks_as_query_pixel_prints_it(tiny_run):
