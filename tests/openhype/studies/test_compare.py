@@ -30,7 +30,17 @@ def test_compare_writes_one_row_per_field_and_variant(tmp_path):
     assert saved["config"]["feature_dim"] == 384  # a clip field renders the encoder's width
     assert table["seeds"] == 2 and all(len(v) == 2 for v in table["per_seed"].values())
     splat = table["rows"][0]
-    assert 0 <= splat["part_miou"]["mean"] <= 100 and splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0
+    assert splat["psnr"]["mean"] > 0 and splat["train_s"]["mean"] > 0
+    # each seed's row is what `openhype eval` scores on that seed's run; the row is their mean and population std
+    seeds = [row["part_miou"] for row in table["per_seed"]["splat"]]
+    assert splat["part_miou"]["mean"] == pytest.approx(sum(seeds) / 2)
+    assert splat["part_miou"]["std"] == pytest.approx(abs(seeds[0] - seeds[1]) / 2)
+    for seed, value in enumerate(seeds):
+        run = out / f"seed-{seed}"
+        (run / "eval" / "splat" / "results.json").unlink(missing_ok=True)
+        assert main(["eval", str(run), "--field", "splat", "--quiet"]) == 0
+        results = json.loads((run / "eval" / "splat" / "results.json").read_text())
+        assert results["summary"]["part"]["miou"] == pytest.approx(value, abs=1e-9)
     assert table["rows"][-2]["psnr"] is None  # the 2D baseline renders nothing
     markdown = (out / "compare.md").read_text()
     assert markdown.count("\n| ") == len(names) + 1 and "±" in markdown
@@ -105,7 +115,12 @@ def test_the_default_merges_the_views_features_the_ablations_their_targets_or_no
     assert [row["name"] for row in table["rows"]] == ["splat", "splat (extrapolated-tangent-mse)",
                                                       "splat (target-consensus)", "nerf",
                                                       "nerf (extrapolated-tangent-mse)", "nerf (target-consensus)"]
-    assert all(0 <= row["overall_miou"]["mean"] <= 100 for row in table["rows"])
+    # the default's row is what `openhype eval` scores on the run's splat
+    run = out / "seed-0"
+    (run / "eval" / "splat" / "results.json").unlink(missing_ok=True)
+    assert main(["eval", str(run), "--field", "splat", "--quiet"]) == 0
+    results = json.loads((run / "eval" / "splat" / "results.json").read_text())
+    assert table["rows"][0]["overall_miou"]["mean"] == pytest.approx(results["summary"]["overall"]["miou"], abs=1e-9)
     for kind in ("splat", "nerf"):
         fields = out / "seed-0" / "field"
         merged = json.loads((fields / kind / "train.json").read_text())
