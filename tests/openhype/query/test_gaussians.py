@@ -10,7 +10,7 @@ from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
-from openhype.outputs.evaluation3d import evaluate_3d, gaussian_membership, ground_truth_points
+from openhype.outputs.evaluation3d import evaluate_3d, gaussian_membership, gaussian_truth, ground_truth_points
 from openhype.query.engine import engine_for
 from openhype.query.gaussians import decode_gaussians, gaussian_relevancies, selected
 
@@ -113,5 +113,24 @@ def test_the_3d_metric_scores_every_prompt_of_the_scene(tiny_run):
     scored = evaluate_3d(store, load_config(), "splat")
     info = store.scene().synthetic
     assert len(scored["prompts"]) == len(info.objects) + len(info.parts)
-    assert all(0 <= p["iou"] <= 100 for p in scored["prompts"]) and scored["gaussians_on_the_surface"] > 0
+    assert scored["gaussians_on_the_surface"] > 0
     assert set(scored["summary"]) == {"overall", "object", "part"}
+    # every prompt's IoU counted again: the Gaussians whose relevancy, min-max normalised (x2 - 1), is above
+    # the threshold, against the ones the ground truth gives that prompt's object or part
+    config = load_config()
+    engine = engine_for(store, config.query)
+    field = store.load_field("splat")
+    features = field.lifted_features()[0]
+    object_ids, part_ids, _ = gaussian_truth(store.scene(), field.to_gaussians(features))
+    labels = [p["prompt"] for p in scored["prompts"]]
+    relevancies = gaussian_relevancies(engine, decode_gaussians(engine, features), labels).double().numpy()
+    regions = {**{(o.label, "object"): o.id for o in info.objects}, **{(q.label, "part"): q.id for q in info.parts}}
+    for prompt, relevancy in zip(scored["prompts"], relevancies):
+        scaled = np.clip(2 * (relevancy - relevancy.min()) / (relevancy.max() - relevancy.min() + 1e-9) - 1, 0, 1)
+        chosen = scaled > config.query.threshold
+        truth = (object_ids if prompt["kind"] == "object" else part_ids) == regions[(prompt["prompt"], prompt["kind"])]
+        union = (chosen | truth).sum()
+        expected = 0.0 if union == 0 else 100.0 * (chosen & truth).sum() / union
+        assert prompt["iou"] == pytest.approx(expected, abs=1e-6), prompt["prompt"]
+    objects = [p["iou"] for p in scored["prompts"] if p["kind"] == "object"]
+    assert scored["summary"]["object"]["miou"] == pytest.approx(float(np.mean(objects)))
