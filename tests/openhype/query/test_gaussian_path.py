@@ -59,13 +59,48 @@ def test_a_composite_of_equal_relevancies_is_that_relevancy_everywhere(tiny_run)
     assert float(maps[0, ..., [0, 1, 3]].abs().max()) == 0.0
 
 
+def expected_picture(run, prompt: str, view: int) -> tuple[np.ndarray, np.ndarray]:
+    """The render and the relevancy map of test view `view` on the Gaussian path, made from the pieces: each
+    Gaussian's aggregated relevancy (`gaussian_relevancies`) composited by the rasteriser, and the origin's
+    relevancy behind them."""
+    from openhype.query.gaussians import decode_gaussians, gaussian_relevancies
+
+    store = RunStore(run)
+    engine = engine_for(store, load_config(overrides=["query.path=gaussians"]).query)
+    field = store.load_field("splat")
+    camera = store.scene().split("test")[view].camera
+    features = field.lifted_features()[0]
+    per = gaussian_relevancies(engine, decode_gaussians(engine, features), [prompt])[0]
+    origin = engine.relevancy(engine.decode_view(torch.zeros(1, 1, features.shape[1])), prompt)[0, 0]
+    image, alpha = field.composite_values(camera, per[:, None].float())
+    relevancy = (image[..., 0] + (1 - alpha) * origin).numpy()
+    with torch.no_grad():
+        rgb = field.render(camera).rgb.clamp(0, 1).numpy()
+    return rgb, relevancy
+
+
 def test_query_on_the_gaussian_path_writes_its_picture(run_copy, tmp_path, capsys):
+    from PIL import Image
+
+    from openhype.outputs.pictures import heat
+
     out = tmp_path / "q.png"
-    assert main(["query", str(run_copy), "red chair", "--view", "0", "--field", "splat", "--out", str(out),
+    assert main(["query", str(run_copy), "red chair", "--view", "1", "--field", "splat", "--out", str(out),
                  *GAUSSIAN_PATH]) == 0
-    assert out.exists() and "gaussian path" in capsys.readouterr().out
-    assert main(["query", str(run_copy), "red chair", "--step", "1", "--field", "splat", "--out", str(out),
-                 *GAUSSIAN_PATH]) == 0
+    assert "gaussian path" in capsys.readouterr().out
+    picture = np.asarray(Image.open(out).convert("RGB")).astype(np.float64) / 255
+    rgb, relevancy = expected_picture(run_copy, "red chair", 1)
+    height, width = rgb.shape[:2]
+    assert picture.shape == (height, 3 * width + 4, 3)  # render | relevancy over it | the mask, 2-pixel gaps
+    np.testing.assert_allclose(picture[:, :width], rgb, atol=1 / 255 + 1e-6)
+    overlay = picture[:, width + 2:2 * width + 2]
+    np.testing.assert_allclose(overlay, 0.4 * rgb + 0.6 * heat(relevancy), atol=2 / 255)
+    assert relevancy.max() - relevancy.min() > 1e-3  # the map shows something
+    # the same prompt at geodesic step 1 is another map
+    step = tmp_path / "step.png"
+    assert main(["query", str(run_copy), "red chair", "--view", "1", "--step", "1", "--field", "splat", "--out",
+                 str(step), *GAUSSIAN_PATH]) == 0
+    assert not np.array_equal(np.asarray(Image.open(step)), np.asarray(Image.open(out)))
 
 
 def test_a_field_without_gaussians_has_no_gaussian_path(tiny_run, capsys):
