@@ -4,6 +4,7 @@ relevancy scored per Gaussian and composited per view."""
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from openhype.cli import main
@@ -22,7 +23,19 @@ def test_eval_on_the_gaussian_path_names_it_and_caches_the_decode(run_copy):
     first = json.loads(store.results_file("splat").read_text())
     assert "relevancy composited" in first["protocol"]["decoding"]
     assert first["timings"]["gaussian_decode_cached"] is False and first["timings"]["gaussians"] > 0
-    assert all(0 <= p["iou"] <= 100 for p in first["prompts"])
+    # the first prompts of test view 1 scored again on the map made from its pieces (`expected_picture`)
+    from openhype.core.labels.types import boxes_of
+    from openhype.outputs.evaluation import native_views
+    from openhype.outputs.protocol import Protocol, score_map
+
+    view = native_views(store.scene())[1]
+    protocol = Protocol.for_width(view.size[1], load_config(overrides=["query.path=gaussians"]).query)
+    stored = {(p["prompt"], p["view"]): p["iou"] for p in first["prompts"]}
+    for prompt in view.prompts[:4]:
+        _, relevancy = expected_picture(run_copy, prompt.prompt, 1)
+        assert relevancy.shape == view.size
+        iou, _ = score_map(relevancy, prompt.mask, boxes_of(prompt), protocol)
+        assert stored[(prompt.prompt, view.frame.name)] == pytest.approx(iou, abs=1e-6), prompt.prompt
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", *GAUSSIAN_PATH]) == 0
     second = json.loads(store.results_file("splat").read_text())
     assert second["timings"]["gaussian_decode_cached"] is True
