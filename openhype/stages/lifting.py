@@ -51,6 +51,13 @@ def visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
     return largest
 
 
+def recorded_visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
+    """(N,) the visibility the lift recorded, or, for a field lifted before it was, the same maximum over
+    `cameras` (the train views)."""
+    largest = field.lifted_visibility()
+    return visibility(field, cameras) if largest is None else largest
+
+
 def lift_targets(field: GaussianField, supervision: FeatureSupervision, cameras: dict[str, Camera]) -> dict[str, Any]:
     """Lift the supervision's targets onto the field's Gaussians and keep them in the field with each Gaussian's
     visibility over the train views (`set_lifted_features`); returns what it did: seconds, Gaussians, unseen (no

@@ -33,7 +33,7 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr
 from openhype.stages.supervision import build_supervision
-from openhype.stages.training import consensus_and_lift
+from openhype.stages.training import consensus_and_lift, load_images, resized
 from representations.splat.field import SplatField
 from representations.splat.formats import read_splat_file
 from representations.splat.gaussians import Gaussians, similarity_transformed
@@ -80,9 +80,7 @@ def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
         camera = frame.camera
         if camera.width > CHECK_WIDTH:
             camera = camera.scaled(CHECK_WIDTH / camera.width)
-        image = torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0
-        target = torch.nn.functional.interpolate(image.permute(2, 0, 1)[None], size=(camera.height, camera.width),
-                                                 mode="area")[0].permute(1, 2, 0)
+        target = resized(load_images(scene, [frame])[frame.name], camera)
         rendered.append(psnr(field.render_rgb(camera).rgb.cpu(), target))
         flat.append(psnr(target.mean(dim=(0, 1)).expand_as(target), target))
     return {"psnr": float(np.mean(rendered)), "flat_psnr": float(np.mean(flat)), "views": len(picked)}
@@ -106,6 +104,8 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     autoencoder = store.autoencoder_stamp()
     if autoencoder is None:
         raise InputError(f"{store.autoencoder_dir}: missing or unfinished; run `openhype train-ae {store.root}` first")
+    if config.train.target == "clip":
+        raise InputError("train.target=clip is queried on rendered features, which an imported splat has none of")
     if not path.is_file():
         raise InputError(f"{path}: no such splat file")
     if transforms is not None and not transforms.is_file():
@@ -126,9 +126,8 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
         raise InputError(str(error)) from None
     if transforms is not None:
         gaussians = in_capture_frame(gaussians, transforms)
-    if config.train.target == "clip":
-        raise InputError("train.target=clip is queried on rendered features, which an imported splat has none of")
-    supervision = build_supervision(store.mask_data(), store.latents(), config.train)
+    mask_data = store.mask_data()
+    supervision = build_supervision(mask_data, store.latents(), config.train)
     dim = supervision.targets.shape[1]
     splat_config = dataclasses.replace(config.field.of(KIND), sh_degree=gaussians.sh_degree, feature_dim=dim,
                                        densify=False)
@@ -148,8 +147,8 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     print(f"import: {len(gaussians):,} Gaussians ({file_format}, SH degree {gaussians.sh_degree}); renders of "
           f"{check['views']} train views: PSNR {check['psnr']:.1f} dB (mean colours: {check['flat_psnr']:.1f} dB)",
           file=sys.stderr)
-    cameras = {record.name: scene.frame(record.name).camera for record in store.mask_data().train}
-    found, lift = consensus_and_lift(store, config, field, supervision, cameras, progress)
+    cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}
+    found, lift = consensus_and_lift(store, config, field, mask_data, supervision, cameras, progress)
     summary = {"kind": KIND, "steps": 0, "train_s": time.perf_counter() - started, "device": str(device),
                "rgb_only": True, "imported": {"file": str(path.resolve()), "format": file_format, "digest": digest,
                                                "transforms": None if transforms is None else str(transforms.resolve()),

@@ -34,6 +34,7 @@ from openhype.core.data import Frame, Scene
 from openhype.core.device import resolve_device
 from openhype.core.errors import InputError
 from openhype.core.latents import encode_masks
+from openhype.core.mask_data import MaskData
 from openhype.core.progress import progress_bar
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr, ssim
@@ -43,7 +44,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneField
 from representations.registry import build_field, kind_has_gaussians
 
 
-def _resized(image: torch.Tensor, camera: Camera) -> torch.Tensor:
+def resized(image: torch.Tensor, camera: Camera) -> torch.Tensor:
     """(H, W, C) float image at the camera's resolution (area averaging)."""
     if image.shape[:2] == (camera.height, camera.width):
         return image
@@ -138,7 +139,7 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             out = field.render_rgb(camera, pixels)
         else:
             out = field.render(camera, pixels, feature_energy=True) if anchored else field.render(camera, pixels)
-        target_rgb = _select(_resized(images[frame.name], camera), pixels)
+        target_rgb = _select(resized(images[frame.name], camera), pixels)
         loss = RGB_LOSSES[field.rgb_loss](out.rgb, target_rgb)
         history["rgb_loss"].append(float(loss.detach()))
         index_map = None if supervision is None else supervision.index_maps.get(frame.name)
@@ -210,15 +211,16 @@ def target_encoder(store: RunStore, config: Config) -> Callable[[torch.Tensor], 
     return encode
 
 
-def consensus_and_lift(store: RunStore, config: Config, field: GaussianField, supervision: FeatureSupervision,
-                       cameras: dict[str, Camera], progress: bool = True
+def consensus_and_lift(store: RunStore, config: Config, field: GaussianField, mask_data: MaskData,
+                       supervision: FeatureSupervision, cameras: dict[str, Camera], progress: bool = True
                        ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """The features of a splat whose features are not trained (`train.rgb_only`, an imported splat): the
-    consensus of the targets through its depth (`train.consensus`) and the lift of the result onto its
-    Gaussians. Returns what the consensus found (None without it) and what the lift did."""
+    consensus of the targets (built from the run's `mask_data`) through its depth (`train.consensus`) and the
+    lift of the result onto its Gaussians. Returns what the consensus found (None without it) and what the
+    lift did."""
     found = None
     if config.train.consensus == "matched":
-        targets, found = matched_targets(field, list(cameras.values()), store.mask_data(), supervision.targets,
+        targets, found = matched_targets(field, list(cameras.values()), mask_data, supervision.targets,
                                          config.train, progress, target_encoder(store, config))
         supervision = dataclasses.replace(supervision, targets=targets.to(supervision.targets.device))
     return found, lift_targets(field, supervision, cameras)
@@ -305,7 +307,8 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
     lift = None
     if rgb_only:  # the consensus through the trained geometry, then the lift
         field.mark_features_untrained()
-        history["retarget"], lift = consensus_and_lift(store, config, field, supervision, cameras, progress)
+        history["retarget"], lift = consensus_and_lift(store, config, field, mask_data, supervision, cameras,
+                                                       progress)
     elif has_gaussians(field):  # per-Gaussian features from the targets training ended with
         final = dataclasses.replace(supervision, targets=history.pop("final_targets"))
         lift = lift_targets(field, final, cameras)

@@ -133,6 +133,12 @@ def read_ply_header(path: Path) -> PlyHeader:
     return PlyHeader(typed, offset, comments)
 
 
+def _sh_rest_count(count: int) -> bool:
+    """Whether `count` f_rest properties are an SH degree's 0-3 higher bands (0, 9, 24 or 45)."""
+    bases = count // 3 + 1
+    return count % 3 == 0 and round(math.sqrt(bases)) ** 2 == bases and bases <= 16
+
+
 def _finite(path: Path, name: str, values: np.ndarray) -> np.ndarray:
     bad = ~np.isfinite(values)
     if bad.any():
@@ -163,8 +169,7 @@ def _ply_gaussians(path: Path, header: PlyHeader) -> Gaussians:
         raise ValueError(f"{path}: the PLY holds no Gaussians")
     names = vertex.dtype.names
     n_rest = sum(name.startswith("f_rest_") for name in names)
-    bases = n_rest // 3 + 1
-    if n_rest % 3 or round(math.sqrt(bases)) ** 2 != bases or bases > 16:
+    if not _sh_rest_count(n_rest):
         raise ValueError(f"{path}: {n_rest} f_rest properties; SH degrees 0-3 have 0, 9, 24 or 45")
     n_features = sum(name.startswith(FEATURE_PREFIX) for name in names)
     n = len(vertex)
@@ -241,8 +246,7 @@ def _compressed_gaussians(path: Path, header: PlyHeader) -> Gaussians:
     if "sh" in header.elements:
         sh = header.element(path, "sh")
         names = [name for name in (sh.dtype.names or ()) if name.startswith("f_rest_")]
-        bases = len(names) // 3 + 1
-        if len(sh) != n or len(names) % 3 or round(math.sqrt(bases)) ** 2 != bases or bases > 16:
+        if len(sh) != n or not _sh_rest_count(len(names)):
             raise ValueError(f"{path}: the sh element has {len(sh):,} rows of {len(names)} f_rest properties "
                              f"for {n:,} Gaussians (SH degrees 0-3 have 0, 9, 24 or 45)")
         quantised = np.stack([np.asarray(sh[f"f_rest_{i}"], dtype=np.float32) for i in range(len(names))], -1)

@@ -12,7 +12,7 @@ import shutil
 import pytest
 import torch
 
-from benchmarks.bench_import import FORMATS, LEFT_OUT, write_nerfstudio_export, write_with_gsplat
+from benchmarks.bench_import import FORMATS, fresh_copy, write_nerfstudio_export, write_with_gsplat
 from openhype.cli import main
 from openhype.core.run_store import RunStore
 from openhype.stages.image_metrics import psnr
@@ -58,10 +58,7 @@ def exported(rgb_only_run, tmp_path_factory):
 
 def fresh(run, tmp_path):
     """A copy of `run` without its fields and what was made from them."""
-    copy = tmp_path / "fresh"
-    shutil.copytree(run, copy, ignore=lambda folder, names: [n for n in names if n in LEFT_OUT] if
-                    folder == str(run) else [])
-    return copy
+    return fresh_copy(run, tmp_path / "fresh")
 
 
 def test_rgb_only_training_renders_its_lifted_features(rgb_only_run):
