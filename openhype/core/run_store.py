@@ -230,8 +230,8 @@ class RunStore:
         advisory `flock`, released when the process ends (also by a crash or a kill). The file stays (an
         unlinked lock file could be held by one command while a third locks a new one), except that a command
         that wrote nothing into an otherwise empty run removes the lock file it made (and the run folder, if it
-        made that too). A run that cannot be written at all
-        (a read-only mount) is read under no lock: no writer can change it."""
+        made that too). A run that cannot be written at all (a read-only mount) is read under no lock: no writer
+        can change it."""
         if not shared:
             atomic.check_writable(self.root)  # a read-only run answers now, not after the work
         created = not self.root.exists()

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from representations.sh import num_sh_bases, rgb_to_sh0, sh_rotation
 
@@ -59,35 +60,6 @@ class Gaussians:
         return {name: getattr(self, name) for name in PARAMETER_NAMES}
 
 
-def quaternion_of(rotation: torch.Tensor) -> torch.Tensor:
-    """(3, 3) rotation matrix -> (4,) unit quaternion wxyz (Shepperd's method: the largest diagonal term first)."""
-    r = rotation.to(torch.float64)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    candidates = torch.stack([trace, r[0, 0], r[1, 1], r[2, 2]])
-    largest = int(candidates.argmax())
-    if largest == 0:
-        s = 2.0 * torch.sqrt(1.0 + trace)
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif largest == 1:
-        s = 2.0 * torch.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif largest == 2:
-        s = 2.0 * torch.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = 2.0 * torch.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    return torch.stack(q)
-
-
-def quaternion_product(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton products a b of wxyz quaternions (..., 4) (the rotation of b, then a)."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
-
-
 def similarity_transformed(gaussians: Gaussians, rotation: torch.Tensor, translation: torch.Tensor,
                            scale: float) -> Gaussians:
     """`gaussians` moved by x -> scale R x + t (R (3, 3) a rotation, t (3,), scale > 0): means, orientations,
@@ -95,7 +67,8 @@ def similarity_transformed(gaussians: Gaussians, rotation: torch.Tensor, transla
     cameras as it rendered from the old ones."""
     r = rotation.to(torch.float64)
     means = scale * gaussians.means.double() @ r.T + translation.to(torch.float64)
-    quats = quaternion_product(quaternion_of(r), gaussians.quats.double())
+    turned = Rotation.from_matrix(r.numpy()) * Rotation.from_quat(gaussians.quats.double().numpy(), scalar_first=True)
+    quats = torch.from_numpy(turned.as_quat(scalar_first=True))
     sh_matrix = sh_rotation(r.T, gaussians.sh_degree)  # the colour along d is the old colour along R^T d
     coefficients = torch.cat([gaussians.sh0, gaussians.shN], dim=1).double()
     rotated = torch.einsum("jk,nkc->njc", sh_matrix, coefficients).float()

@@ -1,5 +1,6 @@
-"""Moving Gaussians by a similarity (`similarity_transformed`): poses against SciPy's rotations, and the render
-from the moved camera equal to the render before the move, view-dependent colour (the rotated SH bands) included."""
+"""Moving Gaussians by a similarity (`similarity_transformed`): positions, sizes and orientations (as the
+rasteriser reads them), and the render from the moved camera equal to the render before the move,
+view-dependent colour (the rotated SH bands) included."""
 
 import math
 
@@ -10,7 +11,8 @@ from scipy.spatial.transform import Rotation
 from representations.base import Camera
 from representations.splat.config import SplatConfig
 from representations.splat.field import SplatField
-from representations.splat.gaussians import Gaussians, quaternion_of, similarity_transformed
+from representations.splat.gaussians import Gaussians, similarity_transformed
+from representations.splat.projection import quaternion_to_rotation
 
 TURN = Rotation.from_euler("xyz", [100.0, -20.0, 35.0], degrees=True)
 SHIFT, SCALE = torch.tensor([0.3, -1.2, 0.5], dtype=torch.float64), 0.37
@@ -24,19 +26,16 @@ def blob(n=300, seed=0):
                      shN=0.4 * torch.randn(n, 15, 3, generator=g), features=torch.zeros(n, 2))
 
 
-def test_poses_follow_scipys_rotation():
+def test_positions_sizes_and_orientations_follow_the_similarity():
     gaussians = blob()
     rotation = torch.from_numpy(TURN.as_matrix())
     moved = similarity_transformed(gaussians, rotation, SHIFT, SCALE)
     expected = SCALE * gaussians.means.double().numpy() @ TURN.as_matrix().T + SHIFT.numpy()
     np.testing.assert_allclose(moved.means.numpy(), expected, atol=1e-5)
-    wxyz = gaussians.quats.numpy() / np.linalg.norm(gaussians.quats.numpy(), axis=1, keepdims=True)
-    turned = (TURN * Rotation.from_quat(wxyz[:, [1, 2, 3, 0]])).as_matrix()
-    ours = Rotation.from_quat(moved.quats.double().numpy()[:, [1, 2, 3, 0]]).as_matrix()
-    np.testing.assert_allclose(ours, turned, atol=1e-5)
+    # orientations as the rasteriser reads them (its own quaternion -> matrix): turned by R
+    before, after = quaternion_to_rotation(gaussians.quats.double()), quaternion_to_rotation(moved.quats.double())
+    np.testing.assert_allclose(after.numpy(), (rotation @ before).numpy(), atol=1e-5)
     np.testing.assert_allclose(moved.log_scales.numpy(), gaussians.log_scales.numpy() + math.log(SCALE), atol=1e-6)
-    q = quaternion_of(rotation)
-    assert abs(float(q.norm()) - 1) < 1e-12
 
 
 def test_the_moved_splat_renders_from_the_moved_camera_as_before():
