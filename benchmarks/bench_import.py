@@ -9,7 +9,7 @@ seconds, the PSNR of its test renders against the original's (the loss of the fo
 mIoU rendered and in 3D, the walks. The nerfstudio file is also imported without its transforms, which must be
 refused (the frame check's PSNR is printed). Everything goes to OUT/VARIANT; a variant already done is kept.
 
-Usage: python benchmarks/bench_import.py RUN OUT
+Usage: python -m benchmarks.bench_import RUN OUT
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_stability import metrics_of
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 
@@ -91,19 +92,11 @@ def openhype(*args: str) -> subprocess.CompletedProcess:
                           stderr=subprocess.STDOUT, text=True)
 
 
-def figures_of(run: Path) -> dict[str, float]:
-    results = json.loads((run / "eval" / "splat" / "results.json").read_text())
-    summary, three_d = results["summary"], results["3d"]["summary"]
-    return {"object": summary["object"]["miou"], "part": summary["part"]["miou"],
-            "3d object": three_d["object"]["miou"], "3d part": three_d["part"]["miou"],
-            "walks": results["walks"]["steps_on_branch"], "psnr": results["psnr"]}
-
-
 def evaluated(run: Path) -> dict[str, float]:
     done = openhype("eval", str(run), "--field", "splat", "--3d", "--quiet")
     if done.returncode != 0:
         raise InputError(f"{run}: eval failed (exit {done.returncode}):\n{done.stdout[-3000:]}")
-    return figures_of(run)
+    return metrics_of(json.loads((run / "eval" / "splat" / "results.json").read_text()))
 
 
 def render_agreement(original: Path, imported: Path) -> float:

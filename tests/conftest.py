@@ -2,7 +2,9 @@
 
 `tiny_run` is synth (4 train, 2 test views, 48x36) -> preprocess -> train-ae (5 epochs) -> every registered
 field trained for 2 steps with its registry smoke settings. Tests that change a run take `run_copy`
-(a private copy of it), so the shared one stays as built.
+(a private copy of it), so the shared one stays as built. `trained_run` is a run trained far enough to
+score above chance (12 train, 4 test views, 96x72; the auto-encoder's default epochs; a splat of 1,500
+steps; about 2 minutes): the quality floors and the Gaussian path's margin (slow tests) read it.
 
 Markers (pyproject.toml): `slow` (a test of more than about 10 s), `browser` (drives chromium), `ray` (starts
 a local Ray), `gpu` (runs the CUDA path where torch sees a GPU, and checks the refusal where it does not).
@@ -82,6 +84,19 @@ def tiny_run(tiny_scene) -> Path:
     for kind in registered_fields():
         assert main(["train", str(run), "--field", kind, "--steps", "2", "--quiet", *smoke_overrides(kind)]) == 0
     return run
+
+
+TRAINED_SCENE = ["--train-views", "12", "--test-views", "4", "--width", "96", "--height", "72"]
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("trained")
+    assert main(["synth", str(root / "scene"), *TRAINED_SCENE, "--quiet"]) == 0
+    assert main(["preprocess", str(root / "scene"), str(root / "run"), "--quiet"]) == 0
+    assert main(["train-ae", str(root / "run"), "--quiet"]) == 0
+    assert main(["train", str(root / "run"), "--field", "splat", "--steps", "1500", "--quiet"]) == 0
+    return root / "run"
 
 
 @pytest.fixture

@@ -45,6 +45,7 @@ class SplatField(GaussianField):
         self.register_buffer("lift_weight", torch.zeros(0))
         self.register_buffer("lift_visibility", torch.zeros(0))
         self.register_buffer("features_trained", torch.tensor(True))
+        self._features_trained = True  # the buffer's value on the host: reading a CUDA buffer per render syncs
 
     @property
     def num_gaussians(self) -> int:
@@ -68,11 +69,12 @@ class SplatField(GaussianField):
         return self.gaussians["features"].detach()
 
     def has_learned_features(self) -> bool:
-        return bool(self.features_trained)
+        return self._features_trained
 
     def mark_features_untrained(self) -> None:
         """Record that the feature parameters were never trained (RGB-only training, an imported splat)."""
         self.features_trained.fill_(False)
+        self._features_trained = False
 
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         if self.lifted.shape[0] != self.num_gaussians or self.num_gaussians == 0:
@@ -238,6 +240,7 @@ class SplatField(GaussianField):
             setattr(self, name, torch.empty_like(value, device=getattr(self, name).device))
         state_dict.setdefault("features_trained", torch.tensor(True))  # fields saved before RGB-only training
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self._features_trained = bool(self.features_trained)
         self.strategy_state = self.strategy.initialize_state(self.num_gaussians, self.scene_scale, self.config.seed,
                                                              self.gaussians["means"].device)
         return result

@@ -10,9 +10,18 @@ import torch
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
-from openhype.outputs.walk_fidelity import best_labels, labelled_pixels, sample_points, summarise_walks
+from openhype.outputs.evaluation3d import OPAQUE, gaussian_truth
+from openhype.outputs.walk_fidelity import (
+    PER_REGION,
+    SEED,
+    best_labels,
+    labelled_pixels,
+    sample_points,
+    summarise_walks,
+)
 from openhype.outputs.walks import scene_phrases, walk
 from openhype.query.engine import engine_for
+from openhype.stages.lifting import gaussian_features, seen
 
 PART, OBJECT, OTHER, OTHER_PART = 0, 1, 2, 3
 
@@ -97,6 +106,39 @@ def test_eval_3d_walks_the_gaussians_on_objects(run_copy, capsys):
     assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--3d"]) == 0
     walks = json.loads((run_copy / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
     assert walks["points"] > 0 and walks["background"] > 0
-    for key in ("steps_on_branch", "clean", "coarsest_is_object"):
-        assert 0.0 <= walks[key] <= 100.0
     assert "Gaussians on objects" in capsys.readouterr().out
+    # counted again: the opaque, lifted Gaussians on objects, drawn as the metric draws them, each walked as
+    # `query --pixel` walks a point
+    store = RunStore(run_copy)
+    config = load_config()
+    engine, field, scene = engine_for(store, config.query), store.load_field("splat"), store.scene()
+    features = gaussian_features(field, config.query.gaussian_features, "test")
+    gaussians = field.to_gaussians(features)
+    object_ids, part_ids, _ = gaussian_truth(scene, gaussians)
+    counted = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy() & seen(features).numpy()
+    assert walks["background"] == int((counted & (object_ids <= 0)).sum())
+    objects = np.where(counted, object_ids, 0)
+    parts = np.where(counted & (object_ids > 0), np.maximum(part_ids, 0), 0)
+    draw = PER_REGION * len(scene.split("test"))
+    chosen, _, _, _ = sample_points(np.maximum(objects, 0), parts, draw, np.random.default_rng(SEED))
+    phrases = scene_phrases(scene)
+    info = scene.synthetic
+    on_branch = total = 0
+    for index in chosen:
+        named = [step.top[0][0] for step in walk(engine, features[index], phrases)]
+        branch = [info.object(int(objects[index])).label]
+        branch += [info.part(int(parts[index])).label] if parts[index] else []
+        on_branch += sum(label in branch for label in named)
+        total += len(named)
+    assert walks["points"] == len(chosen) and walks["steps"] * len(chosen) == total
+    assert walks["steps_on_branch"] == pytest.approx(100.0 * on_branch / total)
+
+
+@pytest.mark.slow
+def test_the_walks_of_a_trained_run_stay_on_their_branch(trained_run):
+    # measured on the trained run (AMD EPYC; 2 threads, 1 thread): 39.1%, 39.8% of the steps on the branch, step 20
+    # names the object 31.2%, 31.6%; a walk naming labels at random stays on its branch 2 steps of 27 (7.4%)
+    assert main(["eval", str(trained_run), "--field", "splat", "--quiet"]) == 0
+    walks = json.loads((trained_run / "eval" / "splat" / "results.json").read_text())["walks"]
+    assert walks["phrases"] == 27
+    assert walks["steps_on_branch"] >= 30.0 and walks["coarsest_is_object"] >= 20.0, walks
