@@ -102,14 +102,16 @@ def test_a_sampled_pixel_walks_as_query_pixel_prints_it(tiny_run):
         assert [phrases[i] for i in row] == [step.top[0][0] for step in walk(engine, tangent, phrases)]
 
 
-def test_eval_3d_walks_the_gaussians_on_objects(run_copy, capsys):
-    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--3d"]) == 0
-    walks = json.loads((run_copy / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
+@pytest.mark.slow
+def test_eval_3d_walks_the_gaussians_on_objects(trained_run, capsys):
+    # the trained run: the tiny run's Gaussians all walk alike, so a walk given to the wrong Gaussian passed there
+    assert main(["eval", str(trained_run), "--field", "splat", "--quiet", "--3d"]) == 0
+    walks = json.loads((trained_run / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
     assert walks["points"] > 0 and walks["background"] > 0
     assert "Gaussians on objects" in capsys.readouterr().out
     # counted again: the opaque, lifted Gaussians on objects, drawn as the metric draws them, each walked as
     # `query --pixel` walks a point
-    store = RunStore(run_copy)
+    store = RunStore(trained_run)
     config = load_config()
     engine, field, scene = engine_for(store, config.query), store.load_field("splat"), store.scene()
     features = gaussian_features(field, config.query.gaussian_features, "test")
