@@ -70,6 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"openhype {args.verb}: interrupted", file=sys.stderr)
         return 130
+    except (MemoryError, RuntimeError) as error:  # an allocator's failure: one line; the writes are atomic
+        from openhype.core.memory_limits import out_of_memory, out_of_memory_line
+
+        if not out_of_memory(error):
+            raise
+        print(f"openhype {args.verb}: error: {out_of_memory_line(error)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except OSError as error:  # a full disk, a read-only or forbidden place: one line, the writes are atomic
         if error.errno not in STORAGE_ERRORS:
             raise

@@ -101,7 +101,9 @@ def trained_run(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def run_copy(tiny_run, tmp_path) -> Path:
-    """A private copy of `tiny_run` (same scene) that a test may change."""
+    """A private copy of `tiny_run` (same scene) that a test may change, without the decoded cache other tests
+    may have left in the shared run (a test of the cache starts without one)."""
     copy = tmp_path / "run"
-    shutil.copytree(tiny_run, copy, ignore=shutil.ignore_patterns(".lock"))
+    shutil.copytree(tiny_run, copy, ignore=lambda folder, names: [".lock"] + (["cache"] if Path(folder) == tiny_run
+                                                                              else []))
     return copy

@@ -236,6 +236,13 @@ class QueryConfig:
     # auto: gaussians for a field that has them, else pixels (docs/results/per-gaussian-features.md: within 1
     # point of the exact path over 3 seeds on two scenes, at a tenth of its time)
     path: Literal["auto", "pixels", "gaussians"] = "auto"
+    # the Gaussian path decodes at most this many geodesics: more Gaussians than this are clustered into this
+    # many centres (k-means of their features; `openhype.query.codebook`), so the cache is codebook x steps x
+    # the feature width whatever the Gaussians' count (252 MB at 20 steps, F = 384); 0: every distinct feature
+    codebook: int = setting(16384, minimum=0)
+    # the working memory (MB) of the Gaussian path's scoring and compositing: relevancies are spread to the
+    # Gaussians and composited this much at a time, and prompts grouped so a group's maps fit in it
+    memory_mb: int = setting(2048, minimum=16)
     device: Device = "auto"  # auto: CUDA when available
 
 

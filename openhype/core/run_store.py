@@ -492,7 +492,8 @@ class RunStore:
         if stamp is None or stamp.key != key:
             return None
         try:
-            return {part: np.load(folder / f"{part}.npy", allow_pickle=False) for part in CACHED_PARTS}
+            # memory-mapped copy-on-write: pages are read as scoring reaches them, and nothing writes back
+            return {part: np.load(folder / f"{part}.npy", mmap_mode="c", allow_pickle=False) for part in CACHED_PARTS}
         except (OSError, ValueError):  # a damaged cache is only a cache: decode again
             return None
 

@@ -197,32 +197,43 @@ class QueryEngine:
         return values.movedim(-1, 0).reshape(values.shape[-1], view.height, view.width, *values.shape[1:-1])
 
     @torch.no_grad()
-    def step_relevancies(self, view: DecodedGeodesics, prompts: list[str],
-                         negatives: str | None = None) -> torch.Tensor:
-        """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first
-        (negatives "stepwise": against the canonical phrases at each step; "none": the similarity)."""
+    def representative_step_relevancies(self, view: DecodedGeodesics, prompts: list[str],
+                                        negatives: str | None = None) -> torch.Tensor:
+        """(K, T, M) relevancy of each of M prompts at every geodesic step of each representative, finest
+        level first (negatives "stepwise": against the canonical phrases at each step; "none": the
+        similarity)."""
         negatives = negatives or self.config.negatives
         if negatives == "aggregated":
             raise InputError("query.negatives: aggregated combines the phrases after aggregation; it has no "
                              "per-step relevancy (use stepwise or none)")
         similarity = self.similarities(view, prompts)
         if negatives == "none":
-            return self._as_maps(similarity, view)
+            return similarity
         # min_j softmax(tau [s_p, s_j])[0] = sigmoid(tau (s_p - max_j s_j))
-        relevancy = torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max[..., None]))
-        return self._as_maps(relevancy, view)
+        return torch.sigmoid(self.config.relevancy_temperature * (similarity - view.canonical_max[..., None]))
 
     @torch.no_grad()
-    def relevancies(self, view: DecodedGeodesics, prompts: list[str], aggregation: str | None = None,
-                    negatives: str | None = None) -> torch.Tensor:
-        """(M, H, W) aggregated relevancy of each of M prompts (see the module docstring for `negatives`)."""
+    def representative_relevancies(self, view: DecodedGeodesics, prompts: list[str], aggregation: str | None = None,
+                                   negatives: str | None = None) -> torch.Tensor:
+        """(K, M) aggregated relevancy of each of M prompts on each representative (see the module docstring for
+        `negatives`): a pixel's is its representative's, so nothing is spread before the steps are aggregated."""
         aggregation, negatives = aggregation or self.config.aggregation, negatives or self.config.negatives
         if negatives != "aggregated":
-            return aggregate(self.step_relevancies(view, prompts, negatives), aggregation)
-        prompt_score = aggregate(self._as_maps(self.similarities(view, prompts), view), aggregation)  # (M, H, W)
-        canonical = aggregate(view.canonical.transpose(1, 2), aggregation)[view.index]  # (H*W, J)
-        strongest = canonical.max(dim=-1).values.reshape(view.height, view.width)
-        return torch.sigmoid(self.config.relevancy_temperature * (prompt_score - strongest))
+            return aggregate(self.representative_step_relevancies(view, prompts, negatives).transpose(1, 2),
+                             aggregation)
+        prompt_score = aggregate(self.similarities(view, prompts).transpose(1, 2), aggregation)  # (K, M)
+        strongest = aggregate(view.canonical.transpose(1, 2), aggregation).max(dim=-1).values  # (K,)
+        return torch.sigmoid(self.config.relevancy_temperature * (prompt_score - strongest[:, None]))
+
+    def step_relevancies(self, view: DecodedGeodesics, prompts: list[str],
+                         negatives: str | None = None) -> torch.Tensor:
+        """(M, H, W, T) relevancy of each of M prompts at every geodesic step, finest level first."""
+        return self._as_maps(self.representative_step_relevancies(view, prompts, negatives), view)
+
+    def relevancies(self, view: DecodedGeodesics, prompts: list[str], aggregation: str | None = None,
+                    negatives: str | None = None) -> torch.Tensor:
+        """(M, H, W) aggregated relevancy of each of M prompts."""
+        return self._as_maps(self.representative_relevancies(view, prompts, aggregation, negatives), view)
 
     def step_relevancy(self, view: DecodedGeodesics, prompt: str) -> torch.Tensor:
         """(H, W, T) relevancy of `prompt` at every geodesic step, finest level first."""

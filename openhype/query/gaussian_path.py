@@ -25,6 +25,7 @@ import torch
 
 from openhype.core.config import QueryConfig
 from openhype.core.errors import InputError
+from openhype.core.memory_limits import require
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.query.engine import DecodedGeodesics, QueryEngine
 from openhype.query.gaussians import DecodedGaussians, decode_gaussians
@@ -48,12 +49,14 @@ def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, e
                              write: bool = True) -> DecodedGaussians:
     """The decoded geodesics of field NAME's Gaussians: from the run's cache when it was made from this field,
     auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the decode's, or the
-    load's. The cache holds N x T x F float16 values (0.7 GB for the demo's 60k Gaussians, 20 steps, F = 384)."""
+    load's. The cache holds the codebook's K x T x F float16 values (`query.codebook`: at most 252 MB at 20
+    steps, F = 384, whatever the Gaussians' count) and an (N,) int32 index, memory-mapped when loaded."""
     config = engine.config
     source = config.gaussian_features
     features = gaussian_features(field, source, str(store.field_dir(name)))
     inputs = {"field": store.current_field_stamp(name).digest, "autoencoder": store.autoencoder_stamp().digest}
     settings = {"features": source, "steps": config.steps, "exact": config.exact, "quantum": config.quantum,
+                "codebook": config.codebook,
                 "canonical_phrases": list(config.canonical_phrases),
                 "encoder": store.mask_data(splits=()).encoder_name}
     key = stamp_key(settings, inputs)
@@ -64,7 +67,7 @@ def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, e
         decoded = DecodedGeodesics(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
                                    torch.from_numpy(cached["canonical"]).to(device),
                                    {"traversal_s": 0.0, "decoding_s": 0.0},
-                                   torch.from_numpy(cached["index"]).to(device))
+                                   torch.from_numpy(cached["index"]).to(device, torch.int32))
         return DecodedGaussians(decoded, time.perf_counter() - started, cached=True)
     view = decode_gaussians(engine, features)
     if not write:
@@ -76,19 +79,25 @@ def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, e
 
 
 class GaussianScorer:
-    """Per-Gaussian relevancies of prompts (computed once per prompt and setting) and their composites."""
+    """Per-representative relevancies of prompts (computed once per prompt and setting) and their composites.
+
+    Relevancies are kept per decoded representative (K of them: the codebook's centres), not per Gaussian:
+    (M, K) aggregated, (M, K, T) per step. They are spread to the N Gaussians only to be composited, a group
+    of channels at a time under `query.memory_mb`."""
 
     def __init__(self, engine: QueryEngine, field: GaussianField, gaussians: DecodedGaussians):
         if not has_gaussians(field):
             raise TypeError(f"GaussianScorer needs a field with Gaussians, not {type(field).__name__}")
         self.engine, self.field, self.gaussians = engine, field, gaussians
+        budget = engine.config.memory_mb
+        require(budget * 2**20, "the Gaussian path's working memory", f"query.memory_mb (now {budget})")
         # the zero vector: what shows where no Gaussian covers a pixel (one decode)
         self.origin = engine.decode_view(torch.zeros(1, 1, field.feature_dim, device=engine.device))
         self._kept: dict[tuple, torch.Tensor] = {}
 
     def _per(self, where: str, texts: list[str], key: tuple, compute) -> torch.Tensor:
-        """(M, K, ...) relevancies of `texts` on the Gaussians or the origin (`where`), each text computed once
-        per `key`."""
+        """(M, K, ...) relevancies of `texts` on the representatives or the origin (`where`), each text computed
+        once per `key`."""
         view = self.gaussians.decoded if where == "gaussians" else self.origin
         missing = [text for text in dict.fromkeys(texts) if (where, text, key) not in self._kept]
         if missing:
@@ -97,25 +106,23 @@ class GaussianScorer:
         return torch.stack([self._kept[(where, text, key)] for text in texts])
 
     def step_relevancies(self, texts: list[str], negatives: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """(M, N, T) per Gaussian and (M, T) at the origin."""
+        """(M, K, T) per representative and (M, T) at the origin."""
         def compute(view, missing):
-            return self.engine.step_relevancies(view, missing, negatives)[:, :, 0, :]
+            return self.engine.representative_step_relevancies(view, missing, negatives).permute(2, 0, 1)
 
         key = ("steps", negatives)
         return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
 
     def relevancies(self, texts: list[str], aggregation: str, negatives: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """(M, N) aggregated per Gaussian and (M,) at the origin."""
+        """(M, K) aggregated per representative and (M,) at the origin."""
         def compute(view, missing):
-            return self.engine.relevancies(view, missing, aggregation, negatives)[:, :, 0]
+            return self.engine.representative_relevancies(view, missing, aggregation, negatives).T
 
         key = ("aggregated", aggregation, negatives)
         return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
 
-    def gaussian_relevancy(self, prompt: str, step: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N,) one prompt's relevancy per Gaussian and () at the origin: aggregated (the engine's settings), or at
-        geodesic `step` (1 = finest). Kept per prompt and setting: the viewer's colours and its map of the
-        same selection are scored once."""
+    def representative_relevancy(self, prompt: str, step: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K,) and (): one prompt, aggregated or at geodesic `step`."""
         config = self.engine.config
         if step is None:
             per, origin = self.relevancies([prompt], config.aggregation, config.negatives)
@@ -124,11 +131,29 @@ class GaussianScorer:
             per, origin = per[..., step - 1], origin[..., step - 1]
         return per[0], origin[0]
 
-    def composite(self, camera: Camera, per_gaussian: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
-        """(M, N, ...) relevancies per Gaussian, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
-        shape = per_gaussian.shape
-        values = per_gaussian.reshape(shape[0], shape[1], -1).permute(1, 0, 2).reshape(shape[1], -1)
-        image, alpha = self.field.composite_values(camera, values)
+    def gaussian_relevancy(self, prompt: str, step: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N,) one prompt's relevancy per Gaussian and () at the origin: aggregated (the engine's settings), or at
+        geodesic `step` (1 = finest). Kept per prompt and setting: the viewer's colours and its map of the
+        same selection are scored once."""
+        per, origin = self.representative_relevancy(prompt, step)
+        return per[self.gaussians.decoded.index.long()], origin
+
+    def channels_at_once(self) -> int:
+        """How many channels are spread to the Gaussians and composited at a time: an (N, C) float32 block and the
+        rasteriser's copy of it within `query.memory_mb`."""
+        return max(1, self.engine.config.memory_mb * 2**20 // (8 * max(1, self.gaussians.count)))
+
+    def composite(self, camera: Camera, per_representative: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+        """(M, K, ...) relevancies per representative, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
+        shape = per_representative.shape
+        channels = per_representative.reshape(shape[0], shape[1], -1).permute(1, 0, 2).reshape(shape[1], -1)  # (K, C)
+        index = self.gaussians.decoded.index.long().to(channels.device)
+        step = self.channels_at_once()
+        images, alpha = [], None
+        for start in range(0, channels.shape[1], step):
+            image, alpha = self.field.composite_values(camera, channels[:, start:start + step][index])
+            images.append(image)
+        image = images[0] if len(images) == 1 else torch.cat(images, dim=-1)
         behind = (1.0 - alpha)[..., None] * origin.reshape(1, 1, -1).to(image.device)
         maps = (image + behind).reshape(camera.height, camera.width, shape[0], -1)
         return maps.permute(2, 0, 1, 3).reshape(shape[0], camera.height, camera.width, *shape[2:])
@@ -145,7 +170,10 @@ class CameraRelevancy:
         self.scorer, self.camera, self.seconds = scorer, camera, 0.0
 
     def prompt_group(self) -> int:
-        return 64  # maps are (M, H, W[, T]) of one view: small
+        """Prompts scored at a time: their per-step maps (M, H, W, T) float32 take at most half of `query.memory_mb`."""
+        config = self.scorer.engine.config
+        per_prompt = 4 * self.camera.height * self.camera.width * config.steps
+        return int(min(64, max(1, config.memory_mb * 2**20 // (2 * per_prompt))))
 
     @torch.no_grad()
     def maps(self, texts: list[str], protocols: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -164,7 +192,7 @@ class CameraRelevancy:
     def relevancy(self, prompt: str, step: int | None = None) -> torch.Tensor:
         """(H, W) one prompt's map: aggregated (the engine's settings), or at geodesic `step` (1 = finest)."""
         started = time.perf_counter()
-        per, origin = self.scorer.gaussian_relevancy(prompt, step)
+        per, origin = self.scorer.representative_relevancy(prompt, step)
         result = self.scorer.composite(self.camera, per[None], origin[None])[0]
         self.seconds += time.perf_counter() - started
         return result

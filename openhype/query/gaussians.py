@@ -18,7 +18,9 @@ import time
 import torch
 
 from openhype.core.errors import InputError
+from openhype.core.memory_limits import require
 from openhype.core.scaling import upper_half
+from openhype.query.codebook import feature_codebook
 from openhype.query.engine import DecodedGeodesics, QueryEngine
 
 
@@ -37,11 +39,19 @@ class DecodedGaussians:
 
 
 def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaussians:
-    """(N, D) tangent features -> their decoded geodesics."""
+    """(N, D) tangent features -> their decoded geodesics: those of their codebook's centres (at most
+    `query.codebook`, `openhype.query.codebook`), each Gaussian indexing its centre's."""
     if features.ndim != 2:
         raise InputError(f"Gaussian features must be (N, D), got {tuple(features.shape)}")
     started = time.perf_counter()
-    decoded = engine.decode_view(features.detach()[:, None, :])
+    config = engine.config
+    centres = min(len(features), config.codebook or len(features))
+    require(centres * config.steps * (2 * engine.autoencoder.spec.input_dim + 4 * len(config.canonical_phrases)),
+            f"the decoded geodesics of {centres:,} Gaussians", f"query.codebook (now {config.codebook})")
+    codebook = feature_codebook(features.detach(), config.codebook)
+    centres = engine.decode_view(codebook.centres[:, None, :])  # centres that agree to the quantum share one
+    index = centres.index[codebook.index.to(centres.index.device).long()].to(torch.int32)
+    decoded = DecodedGeodesics(len(features), 1, centres.decoded, centres.canonical, centres.timings, index)
     return DecodedGaussians(decoded, time.perf_counter() - started)
 
 
@@ -59,6 +69,8 @@ def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: l
     if not prompts or any(not p.strip() for p in prompts):
         raise InputError("prompts: an empty prompt")
     check_step(step, engine.config.steps)
+    require(8 * len(prompts) * view.count, f"the relevancies of {len(prompts)} prompts on {view.count:,} Gaussians",
+            "the prompts' count")
     if step is not None:
         # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
         return engine.step_relevancies(_steps(view.decoded, step, step), prompts)[:, :, 0, 0]

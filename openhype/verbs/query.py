@@ -134,7 +134,8 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
 
     from openhype.outputs.export import write_relevancy_ply
     from openhype.query.engine import engine_for
-    from openhype.query.gaussians import check_step, decode_gaussians, gaussian_relevancies, selected
+    from openhype.query.gaussian_path import cached_decoded_gaussians
+    from openhype.query.gaussians import check_step, gaussian_relevancies, selected
     from openhype.stages.lifting import gaussian_features
 
     check_step(args.step, config.query.steps)  # what the arguments alone decide, before the decode
@@ -143,7 +144,7 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
     features = gaussian_features(field, config.query.gaussian_features, f"--gaussians: {store.field_dir(kind)}")
     gaussians = field.to_gaussians(features)
     started = time.perf_counter()
-    view = decode_gaussians(engine, gaussians.features)
+    view = cached_decoded_gaussians(store, kind, field, engine)  # the features above, decoded once per run
     relevancy = gaussian_relevancies(engine, view, [args.prompt], args.step)[0].cpu()
     seconds = time.perf_counter() - started
     threshold = config.query.threshold if args.threshold is None else args.threshold
@@ -152,7 +153,7 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
             else f"{config.query.aggregation} aggregate over {config.query.steps} geodesic steps")
     written = write_relevancy_ply(args.gaussians, store, gaussians, relevancy, keep, args.prompt, what)
     print(f"query: '{args.prompt}' on {view.count} Gaussians ({config.query.gaussian_features} features; "
-          f"{what}) in {seconds:.2f} s (decoding "
+          f"{what}) in {seconds:.2f} s ({'loading' if view.cached else 'decoding'} "
           f"{view.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
           f"wrote {written} Gaussians to {args.gaussians}")
 

@@ -59,17 +59,45 @@ def test_a_composite_of_equal_relevancies_is_that_relevancy_everywhere(tiny_run)
     field = store.load_field("splat")
     engine = engine_for(store, load_config().query)
     scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
+    representatives = scorer.gaussians.decoded.representatives
     camera = store.scene().split("test")[0].camera
-    maps = scorer.composite(camera, torch.full((2, field.num_gaussians), 0.3), torch.full((2,), 0.3))
+    maps = scorer.composite(camera, torch.full((2, representatives), 0.3), torch.full((2,), 0.3))
     assert maps.shape == (2, camera.height, camera.width)
     np.testing.assert_allclose(maps.numpy(), 0.3, atol=1e-5)
     # and one Gaussian's relevancy shows exactly where it is composited
-    per = torch.zeros(1, field.num_gaussians, 4)
+    per = torch.zeros(1, representatives, 4)
     per[0, :, 2] = 1.0
     maps = scorer.composite(camera, per, torch.zeros(1, 4))
     _, alpha = field.composite_values(camera, torch.ones(field.num_gaussians, 1))
     np.testing.assert_allclose(maps[0, ..., 2].numpy(), alpha.numpy(), atol=1e-5)
     assert float(maps[0, ..., [0, 1, 3]].abs().max()) == 0.0
+
+
+def test_a_composite_in_groups_of_channels_is_the_composite_in_one_pass(tiny_run, monkeypatch):
+    store = RunStore(tiny_run)
+    field = store.load_field("splat")
+    engine = engine_for(store, load_config().query)
+    scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
+    camera = store.scene().split("test")[1].camera
+    per = torch.rand(3, scorer.gaussians.decoded.representatives, 4, generator=torch.Generator().manual_seed(0))
+    origin = torch.rand(3, 4)
+    assert scorer.channels_at_once() >= 12  # the tiny run fits in one pass under the default budget
+    whole = scorer.composite(camera, per, origin)
+    monkeypatch.setattr(scorer, "channels_at_once", lambda: 5)  # 12 channels: groups of 5, 5 and 2
+    np.testing.assert_allclose(scorer.composite(camera, per, origin).numpy(), whole.numpy(), atol=1e-6)
+
+
+def test_the_budget_sets_the_channels_at_once_and_a_budget_beyond_the_machine_is_refused(run_copy, capsys):
+    store = RunStore(run_copy)
+    field = store.load_field("splat")
+    config = load_config(overrides=["query.memory_mb=64"]).query
+    engine = engine_for(store, config)
+    scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
+    assert scorer.channels_at_once() == 64 * 2**20 // (8 * field.num_gaussians)
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.memory_mb=100000000"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "out of memory" in err and "query.memory_mb (now 100000000)" in err
+    assert not (run_copy / "eval" / "splat").exists()
 
 
 def expected_picture(run, prompt: str, view: int) -> tuple[np.ndarray, np.ndarray]:

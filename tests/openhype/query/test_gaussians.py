@@ -57,7 +57,7 @@ def test_query_gaussians_writes_a_3dgs_ply_with_the_relevancy(tiny_run, tmp_path
     out = tmp_path / "chair.ply"
     assert main(["query", str(tiny_run), "red chair", "--field", "splat", "--gaussians", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "Gaussians" in printed and " s (decoding" in printed
+    assert "Gaussians" in printed and (" s (decoding" in printed or " s (loading" in printed)
     vertex = PlyData.read(str(out))["vertex"]
     names = [p.name for p in vertex.properties]
     count = len(RunStore(tiny_run).load_field("splat").to_gaussians())

@@ -1,0 +1,214 @@
+"""The query side at real size: splats of ~250k, 1M and 3M Gaussians over the synthetic room, each command's
+seconds and peak memory.
+
+A size S is RUN's splat with each Gaussian replicated k = ceil(S / N) times (the first S kept): the copies are
+drawn inside the Gaussian's own ellipsoid (offsets of a third of its scales, turned by its rotation), each
+with the opacity that makes k of them as opaque as the one (1 - (1 - a)^(1/k)), and its lifted feature
+jittered by `JITTER` so that copies do not share one decode. It is saved into a copy of RUN through the run
+store (`RunStore.save_field`), so every verb reads it as a trained field; the synthetic ground truth is the
+room's, as for RUN. Per size, each command runs alone in its own process:
+- eval: `openhype eval COPY --field splat` (the Gaussian path; builds the decoded cache);
+- query: `openhype query COPY "red chair" --view 0` (one view, from the cache);
+- prompt: `openhype query COPY "PROMPT" --gaussians OUT.ply` (a new prompt scored on every Gaussian);
+- export: `openhype export COPY OUT.ply`; segment: `openhype segment COPY`;
+- view: `openhype view COPY --port 0` until it prints its address (then stopped).
+Seconds and peak RSS come from `/usr/bin/time -f "%e %M"`; with `--memory-gb G` each command runs in a
+cgroup-v1 memory group of G GiB (`/sys/fs/cgroup/memory`, as root), so a command that needs more is killed
+(exit 137) where a laptop's would be. The table goes to OUT/scale.md and OUT/scale.json, with the growth of
+each figure between sizes; a size's copy already built is kept, and the cache size on disk is reported.
+
+Usage: python -m benchmarks.bench_scale RUN OUT [--sizes 250000,1000000,3000000] [--memory-gb 16]
+       [--commands eval,query,prompt,export,segment,view]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from openhype.core import atomic
+from openhype.core.errors import InputError, run_script
+
+JITTER = 2e-3  # per coordinate of a copy's lifted feature (tangent units)
+SEED = 0
+COMMANDS = ("eval", "query", "prompt", "export", "segment", "view")
+LEFT_OUT = ("field", "eval", "cache", "compare", "pictures", "segments", ".lock")
+CGROUP = Path("/sys/fs/cgroup/memory/openhype-bench-scale")
+NEW_PROMPT = "a wooden leg under the seat"
+
+
+def replicated_run(run: Path, target: Path, size: int) -> int:
+    """A copy of `run` at `target` whose splat holds `size` Gaussians (module docstring); the count."""
+    import torch
+
+    from openhype.core.run_store import RunStore, stamp_key
+    from representations.splat.field import SplatField
+    from representations.splat.projection import quaternion_to_rotation
+
+    if (target / "field" / "splat").exists():
+        return size
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(run, partial, ignore=lambda folder, names: [n for n in names if n in LEFT_OUT]
+                    if Path(folder) == run else [])
+    source = RunStore(run)
+    field = source.load_field("splat")
+    lifted = field.lifted_features()
+    if lifted is None:
+        raise InputError(f"{run}: its splat has no lifted features (train it with this version)")
+    copies = math.ceil(size / field.num_gaussians)
+    keep = torch.arange(size) // copies  # the Gaussian each copy comes from
+    g = {name: value.detach() for name, value in field.gaussians.items()}
+    generator = torch.Generator().manual_seed(SEED)
+    offsets = torch.randn(size, 3, generator=generator) * torch.exp(g["log_scales"][keep]) / 3.0
+    rotation = quaternion_to_rotation(torch.nn.functional.normalize(g["quats"][keep], dim=-1))
+    opacity = torch.sigmoid(g["opacity_logits"][keep])
+    opacity = (1.0 - (1.0 - opacity).clamp_min(1e-6) ** (1.0 / copies)).clamp(1e-6, 1 - 1e-6)
+    features, weight = lifted
+    jitter = torch.randn(size, features.shape[1], generator=generator) * JITTER
+    seen = (weight[keep] > 0)[:, None]
+    from representations.splat.gaussians import Gaussians
+
+    big = Gaussians(means=g["means"][keep] + torch.einsum("nij,nj->ni", rotation, offsets), quats=g["quats"][keep],
+                    log_scales=g["log_scales"][keep], opacity_logits=torch.logit(opacity), sh0=g["sh0"][keep],
+                    shN=g["shN"][keep], features=g["features"][keep])
+    grown = SplatField(field.config, big, field.scene_scale)
+    grown.set_lifted_features(torch.where(seen, features[keep] + jitter, features[keep]), weight[keep],
+                              None if field.lifted_visibility() is None else field.lifted_visibility()[keep])
+    if not field.has_learned_features():
+        grown.mark_features_untrained()
+    store = RunStore(partial)
+    summary = {**source.train_info("splat"), "replicated": {"from": str(run), "copies": copies, "jitter": JITTER}}
+    from openhype.core.config_loader import to_dict
+
+    stamp = source.field_stamp("splat")
+    store.save_field("splat", "splat", to_dict(field.config), grown, summary,
+                     stamp_key({"replicated": size, "copies": copies}, {"field": stamp.digest}), stamp.inputs)
+    partial.rename(target)
+    return size
+
+
+def command_line(name: str, run: Path, out: Path) -> list[str]:
+    cli = [sys.executable, "-m", "openhype.cli"]
+    return {"eval": [*cli, "eval", str(run), "--field", "splat", "--quiet"],
+            "query": [*cli, "query", str(run), "red chair", "--view", "0", "--field", "splat",
+                      "--out", str(out / "query.png")],
+            "prompt": [*cli, "query", str(run), NEW_PROMPT, "--field", "splat", "--gaussians",
+                       str(out / "prompt.ply")],
+            "export": [*cli, "export", str(run), str(out / "export.ply"), "--field", "splat"],
+            "segment": [*cli, "segment", str(run), "--field", "splat"],
+            "view": [*cli, "view", str(run), "--port", "0", "--field", "splat"]}[name]
+
+
+def capped(command: list[str], memory_gb: float | None) -> list[str]:
+    """`command` under /usr/bin/time, in the benchmark's memory group when a cap is asked."""
+    timed = ["/usr/bin/time", "-f", "TIME %e %M", *command]
+    if memory_gb is None:
+        return timed
+    CGROUP.mkdir(exist_ok=True)
+    (CGROUP / "memory.limit_in_bytes").write_text(str(int(memory_gb * 2**30)))
+    return ["sh", "-c", f'echo $$ > {CGROUP}/cgroup.procs && exec "$@"', "capped", *timed]
+
+
+def measured(name: str, run: Path, out: Path, memory_gb: float | None) -> dict:
+    """Seconds, peak RSS (GiB) and exit code of one command (the viewer: until it serves)."""
+    command = capped(command_line(name, run, out), memory_gb)
+    started = time.perf_counter()
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines, ready = [], None
+    for line in process.stdout:
+        lines.append(line)
+        if name == "view" and line.startswith("view: ") and " at http" in line:
+            ready = time.perf_counter() - started
+            # the viewer under /usr/bin/time (the process `sh` became): stop it, and time reports its peak
+            for child in Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split():
+                os.kill(int(child), signal.SIGTERM)
+    process.wait()
+    timing = [line for line in lines if line.startswith("TIME ")]
+    seconds, peak = (float(timing[-1].split()[1]), int(timing[-1].split()[2]) / 2**20) if timing else (None, None)
+    code = process.returncode
+    if name == "view":
+        seconds, code = ready, (0 if ready is not None else process.returncode or 1)
+    return {"seconds": seconds, "peak_gib": peak, "exit": code,
+            "tail": "".join(line for line in lines if not line.startswith("TIME "))[-600:]}
+
+
+def cache_bytes(run: Path) -> int:
+    return sum(f.stat().st_size for f in (run / "cache").rglob("*") if f.is_file()) if (run / "cache").exists() else 0
+
+
+def table(record: dict) -> str:
+    sizes = sorted(record["sizes"], key=int)
+    rows = ["| Gaussians | " + " | ".join(record["commands"]) + " | RUN/cache |",
+            "|---|" + "---|" * (len(record["commands"]) + 1)]
+    for size in sizes:
+        cells = []
+        for name in record["commands"]:
+            entry = record["sizes"][size].get(name)
+            if entry is None:
+                cells.append("")
+            elif entry["exit"] != 0 or entry["seconds"] is None:
+                cells.append(f"exit {entry['exit']}" + (f", {entry['peak_gib']:.1f} GiB" if entry["peak_gib"] else ""))
+            else:
+                cells.append(f"{entry['seconds']:.1f} s, {entry['peak_gib']:.2f} GiB")
+        cache = record["sizes"][size].get("cache_bytes", 0) / 1e9
+        rows.append(f"| {int(size):,} | " + " | ".join(cells) + f" | {cache:.2f} GB |")
+    growth = []
+    for small, large in zip(sizes, sizes[1:]):
+        ratio = int(large) / int(small)
+        parts = []
+        for name in record["commands"]:
+            a, b = record["sizes"][small].get(name), record["sizes"][large].get(name)
+            if a and b and a["exit"] == 0 and b["exit"] == 0 and a["seconds"] and b["seconds"]:
+                parts.append(f"{name} {b['seconds'] / a['seconds']:.2f}x time, "
+                             f"{b['peak_gib'] / a['peak_gib']:.2f}x memory")
+        growth.append(f"- {int(small):,} -> {int(large):,} ({ratio:.1f}x Gaussians): " + "; ".join(parts))
+    return "\n".join(rows + ["", *growth])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run", type=Path)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--sizes", default="250000,1000000,3000000")
+    parser.add_argument("--memory-gb", type=float, default=None)
+    parser.add_argument("--commands", default=",".join(COMMANDS))
+    args = parser.parse_args(argv)
+    sizes = [int(size) for size in args.sizes.split(",")]
+    commands = [name for name in args.commands.split(",") if name]
+    unknown = [name for name in commands if name not in COMMANDS]
+    if unknown:
+        raise InputError(f"--commands: unknown {', '.join(unknown)} (choose {', '.join(COMMANDS)})")
+    args.out.mkdir(parents=True, exist_ok=True)
+    record_file = args.out / "scale.json"
+    record = json.loads(record_file.read_text()) if record_file.exists() else {"sizes": {}}
+    record.update({"run": str(args.run), "commands": commands, "memory_gb": args.memory_gb,
+                   "cpu": platform.processor() or platform.machine(), "threads": os.environ.get("OMP_NUM_THREADS")})
+    for size in sizes:
+        copy = args.out / f"gaussians-{size}"
+        started = time.perf_counter()
+        replicated_run(args.run, copy, size)
+        print(f"bench_scale: {size:,} Gaussians in {copy} ({time.perf_counter() - started:.0f} s)", flush=True)
+        entry = record["sizes"].setdefault(str(size), {})
+        for name in commands:
+            entry[name] = measured(name, copy, copy, args.memory_gb)
+            got = entry[name]
+            print(f"  {name}: exit {got['exit']}, {got['seconds']} s, peak {got['peak_gib']} GiB", flush=True)
+            if name == "eval":
+                entry["cache_bytes"] = cache_bytes(copy)
+            atomic.write_json(record_file, record)
+    atomic.write_text(args.out / "scale.md", table(record) + "\n")
+    print(table(record))
+
+
+if __name__ == "__main__":
+    run_script(main)
