@@ -115,7 +115,8 @@ def _load_torch(path: Path, what: str, rerun: str) -> Any:
     import torch
 
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
+        # memory-mapped: the tensors are read from the file as they are copied into the field, not held twice
+        return torch.load(path, map_location="cpu", weights_only=False, mmap=True)
     except FileNotFoundError:
         raise InputError(f"{path}: missing; run `{rerun}` first") from None
     except Exception as error:  # torch raises RuntimeError, pickle and zip errors for damaged files
@@ -467,7 +468,9 @@ class RunStore:
 
             torch.manual_seed(0)  # a builder may draw; its draws are overwritten by the state dict
             field = build_field(kind, field_config, self.scene().scene_init())
-            field.load_state_dict(state)
+            # assigned, not copied: the field's tensors are the file's pages (read as they are used), so a
+            # large splat is not held twice while it loads
+            field.load_state_dict(state, assign=True)
         except (KeyError, TypeError, RuntimeError) as error:
             raise InputError(f"{path}: not a trained field of this run ({type(error).__name__}: {error}); train "
                              "it again") from None

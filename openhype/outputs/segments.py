@@ -3,12 +3,13 @@
 Convention: the Gaussians counted are those with a feature (lifted: seen by a train view) and an opacity
 above `evaluation3d.OPAQUE`; every other Gaussian is in no segment (-1) at every level. Their feature
 directions (the per-Gaussian features of `query.gaussian_features`, unit length) are clustered by one
-average-linkage dendrogram of cosine distances, built over a seeded sample of at most `SAMPLE` of them;
-every counted Gaussian joins the clusters of its nearest sampled one. Level 0 (the coarsest, objects) cuts
-the dendrogram at the median cosine distance between sibling train masks' targets (masks with one parent
-in a view's mask tree). Level 1 (parts) splits every level-0 segment by k-means into as many parts as a
-train mask with children has (the median count), on its Gaussians' directions projected onto the
-segment's `PART_DIMS` leading principal directions, each scaled to unit spread: sibling parts differ in
+average-linkage dendrogram of cosine distances, built over a seeded sample of `SAMPLE` of them, grown (to
+at most `SAMPLE_MAX`) until every counted Gaussian lies within the level-0 cut of a sampled one
+(`covering_sample`); every counted Gaussian joins the clusters of its nearest sampled one. Level 0 (the
+coarsest, objects) cuts the dendrogram at the median cosine distance between sibling train masks' targets
+(masks with one parent in a view's mask tree). Level 1 (parts) splits every level-0 segment by k-means into
+as many parts as a train mask with children has (the median count), on its Gaussians' directions projected
+onto the segment's `PART_DIMS` leading principal directions, each scaled to unit spread: sibling parts differ in
 directions of small spread, which cosine distances drown in the few directions of the largest spread.
 Both rules read the run's own masks, no prompt and no ground truth, and every level-1 segment lies inside
 one level-0 segment. (`benchmarks/bench_segments.py` also cuts the dendrogram at the median distance
@@ -41,7 +42,10 @@ import torch
 from openhype.core.errors import InputError
 from openhype.stages.lifting import seen
 
-SAMPLE = 6000  # Gaussians in the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
+SAMPLE = 6000  # Gaussians drawn for the dendrogram: average linkage is quadratic in memory (6000: 0.14 GB)
+SAMPLE_MAX = 9000  # ... with those added to cover every region (`covering_sample`): 0.32 GB
+COVER_DRAW = 1000  # uncovered Gaussians added per round
+QUERY_BLOCK = 262_144  # Gaussians looked up in the sample's tree at a time
 SEED = 0
 PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
 RESTARTS = 10  # k-means runs from seeded greedy k-means++ starts (scikit-learn's n_init); the best is kept
@@ -102,19 +106,40 @@ def parts_per_parent(parents_of: list[list[list[int]]]) -> int:
     return max(2, int(round(float(np.median(counts)))))
 
 
-def _dendrogram_levels(points: np.ndarray, metric: str, cuts: list[float], counts: list[int],
-                       seed: int) -> list[np.ndarray]:
-    """(M, F) points -> per level (M,) cluster ids: one average-linkage dendrogram over a sample, cut at
-    each of the heights `cuts`, then into each of `counts` clusters; every point takes the clusters of its
-    nearest sampled one."""
-    from scipy.cluster.hierarchy import fcluster, linkage
+def covering_sample(points: np.ndarray, radius: float | None, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sample indices, each point's nearest sampled one) of (M, F) points: a seeded draw of `SAMPLE`, then, while
+    some points lie farther than `radius` (Euclidean) from every sampled one and the sample is under
+    `SAMPLE_MAX`, up to `COVER_DRAW` of them drawn and added: a region too small for the draw to reach (a small
+    object among millions of Gaussians) gets its own samples. `radius` None: the draw alone."""
     from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    sample = rng.choice(len(points), size=min(SAMPLE, len(points)), replace=False)
+    while True:
+        tree = cKDTree(points[sample])
+        distance, nearest = np.empty(len(points)), np.empty(len(points), dtype=np.int64)
+        for start in range(0, len(points), QUERY_BLOCK):  # the tree queries in float64: a block at a time
+            block = slice(start, start + QUERY_BLOCK)
+            distance[block], nearest[block] = tree.query(points[block], k=1)
+        far = np.flatnonzero(distance > radius) if radius is not None else np.zeros(0, dtype=np.int64)
+        room = SAMPLE_MAX - len(sample)
+        if not len(far) or room <= 0:
+            return sample, nearest
+        sample = np.concatenate([sample, far[rng.choice(len(far), size=min(len(far), COVER_DRAW, room),
+                                                        replace=False)]])
+
+
+def _dendrogram_levels(points: np.ndarray, metric: str, cuts: list[float], counts: list[int],
+                       seed: int, cover: float | None = None) -> list[np.ndarray]:
+    """(M, F) points -> per level (M,) cluster ids: one average-linkage dendrogram over a sample (covering every
+    point within `cover`, `covering_sample`), cut at each of the heights `cuts`, then into each of `counts`
+    clusters; every point takes the clusters of its nearest sampled one."""
+    from scipy.cluster.hierarchy import fcluster, linkage
 
     if len(points) < 2:
         return [np.zeros(len(points), dtype=np.int64) for _ in [*cuts, *counts]]
-    sample = np.random.default_rng(seed).choice(len(points), size=min(SAMPLE, len(points)), replace=False)
+    sample, nearest = covering_sample(points, cover, seed)
     tree = linkage(points[sample], method="average", metric=metric)
-    _, nearest = cKDTree(points[sample]).query(points, k=1)
     rules = [(cut, "distance") for cut in cuts] + [(count, "maxclust") for count in counts]
     return [_renumbered(fcluster(tree, value, criterion=criterion)[nearest]) for value, criterion in rules]
 
@@ -143,14 +168,16 @@ def segment_by_features(features: torch.Tensor, opacity: torch.Tensor, cuts: lis
     cuts, counts = list(cuts or []), list(counts or [])
     if not cuts and not counts:
         raise ValueError("give cuts, counts or both")
-    values = features.detach().double().cpu().numpy()
+    values = features.detach().float().cpu().numpy()  # float32: 128 bytes a Gaussian at D = 32
     norms = np.linalg.norm(values, axis=1)
     counted = seen(features.detach().cpu()).numpy() & (opacity.detach().cpu().numpy() > opaque)
     if not counted.any():
         raise InputError("segment: no Gaussian has a feature and an opacity above "
                          f"{opaque} (was the field lifted? `openhype train` lifts it)")
     directions = values[counted] / norms[counted, None]
-    levels = _dendrogram_levels(directions, "cosine", cuts, counts, seed)
+    # every direction within the finest cut of a sampled one: |a - b|^2 = 2 (1 - cos) for unit vectors
+    cover = float(np.sqrt(2.0 * min(cuts))) if cuts else None
+    levels = _dendrogram_levels(directions, "cosine", cuts, counts, seed, cover)
     return _spread(levels, counted, [*cuts, *[None] * len(counts)])
 
 
@@ -184,14 +211,14 @@ def split_segments(features: torch.Tensor, segments: np.ndarray, parts: int, see
     """Level 1 (module docstring): every segment of `segments` (N,) (-1: none) split by k-means into `parts`
     clusters of its Gaussians' `features` (N, D), whitened over `PART_DIMS` principal directions; (N,) ids
     0 .. K-1 in order of each part's first Gaussian, -1 where `segments` is."""
-    directions = _unit_rows(features.detach().double().cpu().numpy())
+    directions = _unit_rows(features.detach().float().cpu().numpy())
     split = np.full(len(segments), -1, dtype=np.int64)
     offset = 0
     for segment in np.unique(segments[segments >= 0]):
         members = np.flatnonzero(segments == segment)
         labels = np.zeros(len(members), dtype=np.int64)
         if len(members) > parts:
-            labels = _kmeans(_whitened(directions[members], PART_DIMS), parts, seed)
+            labels = _kmeans(_whitened(directions[members].astype(np.float64), PART_DIMS), parts, seed)
         labels = _renumbered(labels)
         split[members] = labels + offset
         offset += int(labels.max()) + 1
@@ -250,9 +277,9 @@ def level_span(level: int, levels: int, steps: int) -> tuple[int, int]:
 def label_nodes(nodes: list[dict[str, Any]], relevancies: list[torch.Tensor], phrases: list[str], top: int = 3) -> None:
     """Give every node its `top` phrases by the mean, over its Gaussians, of its level's relevancies
     (`relevancies[level]`: M phrases x N Gaussians)."""
-    values = [relevancy.detach().double().cpu().numpy() for relevancy in relevancies]
+    values = [relevancy.detach().float().cpu().numpy() for relevancy in relevancies]
     for node in nodes:
-        mean = values[node["level"]][:, node["gaussians"]].mean(axis=1)
+        mean = values[node["level"]][:, node["gaussians"]].mean(axis=1, dtype=np.float64)
         order = np.argsort(-mean)[:top]
         node["labels"] = [[phrases[int(i)], float(mean[i])] for i in order]
 

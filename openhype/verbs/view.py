@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="address to listen on (default 127.0.0.1; 0.0.0.0 for other machines)")
     parser.add_argument("--field", help=field_help("field to view"))
     parser.add_argument("--prompt", default="", help="the Prompt to start with")
+    parser.add_argument("--max-splats", type=int, default=None,
+                        help="Gaussians sent to the browser at most, the most visible (opacity x size; default "
+                             "1,000,000); all of them are scored")
     parser.add_argument("--map-width", type=int, default=128,
                         help="width in pixels of the current view's relevancy map (default 128)")
 
@@ -38,13 +41,16 @@ def run(args: argparse.Namespace) -> None:
 
     if not 16 <= args.map_width <= 1024:
         raise InputError(f"--map-width {args.map_width}: choose 16..1024 pixels")
+    if args.max_splats is not None and args.max_splats < 1:
+        raise InputError(f"--max-splats {args.max_splats}: send at least one Gaussian")
     store, config = open_run(args)
     kind = chosen_kind(args, config)
     from openhype.outputs.viewer.app import load_viewer
 
     with store.lock("view", shared=True):  # while it decodes into RUN/cache; not while it serves
         viewer = load_viewer(store, config, kind, host=args.host, port=args.port, prompt=args.prompt,
-                             map_width=args.map_width, log=lambda line: print(line, flush=True))
+                             map_width=args.map_width, log=lambda line: print(line, flush=True),
+                             **({} if args.max_splats is None else {"max_splats": args.max_splats}))
     stopped = threading.Event()
     # Ctrl-C and SIGTERM both set the event: a process started with SIGINT ignored (inherited from its
     # parent, e.g. a test runner after Ray) gets no KeyboardInterrupt, so SIGINT is handled explicitly.

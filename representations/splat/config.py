@@ -28,6 +28,8 @@ class StrategyConfig:
     reset_every: int = setting(3000, minimum=1)
     reset_opacity: float = setting(0.01, above=0, below=1)
     split_scale_divisor: float = setting(1.6, above=1)
+    # densification stops growing at this many Gaussians (a warning says when it first cuts, and
+    # strategy_state["capped"] counts the growths refused); an imported splat is not capped
     max_gaussians: int = setting(1_000_000, minimum=1)
 
 

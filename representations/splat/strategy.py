@@ -13,6 +13,7 @@ on every device.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import torch
@@ -95,6 +96,11 @@ class DefaultStrategy(StrategyConfig):
             chosen = is_split.nonzero().squeeze(1)
             for key in ("grad2d", "count"):
                 state[key] = torch.cat([state[key][rest], state[key][chosen].repeat(2)])
+        refused = int(high.sum()) - n_dupli - n_split
+        if refused and not state.get("capped"):
+            warnings.warn(f"densification reached field.splat.strategy.max_gaussians={self.max_gaussians:,}: "
+                          f"{refused:,} Gaussians that would grow did not (raise it for a larger splat)", stacklevel=2)
+        state["capped"] = state.get("capped", 0) + refused
         return n_dupli, n_split
 
     def _prune(self, params, optimizer, state: dict, step: int) -> int:

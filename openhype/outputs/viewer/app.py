@@ -12,6 +12,8 @@ pauses (`TYPING_PAUSE_S`), not at every keystroke, and not again when the browse
 starts at the first test camera's pose.
 Where `openhype segment` wrote RUN/segments/ for this field, `Segments` (off | level 0 | level 1 ...)
 colours the Gaussians by segment, and a click names the segment under it (its tree node's labels).
+A splat of more than `max_splats` Gaussians sends the browser only that many, the most visible (opacity x size,
+`splats.shown_subset`); every Gaussian is scored, and the hierarchy and maps read them all.
 The map of the current view (`map_width` wide, the camera of the client that moved last) and the
 hierarchy of a clicked pixel are computed by a background worker, so the GUI stays responsive;
 Gaussian recolouring has its own worker. `timings` records every update: ("colours", seconds from the
@@ -42,7 +44,7 @@ from openhype.outputs.viewer.scoring import (
     render_view,
     view_relevancy,
 )
-from openhype.outputs.viewer.splats import SHOW_MODES, SplatArrays, coloured, splat_arrays
+from openhype.outputs.viewer.splats import SHOW_MODES, SplatArrays, coloured, shown_subset, splat_arrays, subset
 from openhype.outputs.viewer.worker import LatestWorker
 from openhype.outputs.walks import markdown, scene_phrases, split_phrases, walk
 from openhype.query.gaussian_path import GaussianScorer, takes_gaussian_path
@@ -56,6 +58,9 @@ if TYPE_CHECKING:
     from representations.base import SceneField
 
 SETTLE_S = 0.25  # a camera is rendered once it has been still this long (dragging sends many poses)
+# Gaussians sent to the browser at most (the most visible; every Gaussian is still scored): a laptop's browser
+# sorts and draws about a million at interactive rates
+MAX_SPLATS = 1_000_000
 TYPING_PAUSE_S = 0.4  # a typed prompt is scored once typing has paused this long (every keystroke sends it)
 # viser 1.1.1 flies the camera on arrow keys unless the focused element is an input, textarea or select (its
 # isFormElement); a slider's thumb is none of those, so the keys moved both. This page script, run once from
@@ -122,7 +127,7 @@ class Viewer:
     def __init__(self, store: RunStore, kind: str, field: SceneField, engine: QueryEngine, *,
                  gaussians: tuple[SplatArrays, DecodedGaussians] | None, host: str, port: int, prompt: str = "",
                  map_width: int = 128, render_width: int = 192, log: Callable[[str], None] = print,
-                 segments: LoadedSegments | None = None):
+                 segments: LoadedSegments | None = None, max_splats: int = MAX_SPLATS):
         import viser
 
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
@@ -134,6 +139,8 @@ class Viewer:
         self.scorer = self.gaussian_scorer if on_gaussians else None
         self.scene = store.scene()
         self.map_width, self.render_width = map_width, render_width
+        self.max_splats = max_splats
+        self.shown: np.ndarray | None = None  # the Gaussians sent to the browser (None: all); all are scored
         self.steps = engine.config.steps
         self.encoder = PromptEncoder(engine)
         self.timings: list[tuple[str, float, float]] = []
@@ -172,9 +179,14 @@ class Viewer:
             arrays, view = gaussians
             self.scores = GaussianScores(self.encoder, self.gaussian_scorer, arrays.rgbs,
                                          self.segments.levels if self.segments is not None else None)
+            self.shown = shown_subset(arrays, self.max_splats)
+            sent = subset(arrays, self.shown)
+            if self.shown is not None:
+                self.log(f"view: the browser is sent {len(sent):,} of {len(arrays):,} Gaussians, the most visible "
+                         "(opacity x size; --max-splats N), all of them scored")
             self.splats = self.server.scene.add_gaussian_splats(
-                "/gaussians", centers=arrays.centers, covariances=arrays.covariances, rgbs=arrays.rgbs,
-                opacities=arrays.opacities)
+                "/gaussians", centers=sent.centers, covariances=sent.covariances, rgbs=sent.rgbs,
+                opacities=sent.opacities)
             centre = np.median(arrays.centers, axis=0)
         elif self.scene.points is not None and len(self.scene.points):
             centre = np.median(self.scene.points, axis=0)
@@ -300,7 +312,7 @@ class Viewer:
         if job.typed and job.selection == self._coloured_for:
             return  # the browser resent the prompt shown already (a repeated message, a key that left it alike)
         colouring = self.scores.colours(job.selection)
-        self.splats.rgbs = colouring.colours
+        self.splats.rgbs = colouring.colours if self.shown is None else colouring.colours[self.shown]
         self._coloured_for = job.selection
         seconds = time.perf_counter() - job.submitted
         self.timings.append(("colours", seconds, colouring.relevancy_s))
@@ -453,7 +465,7 @@ def _resized(relevancy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: int, prompt: str = "",
-                map_width: int = 128, log: Callable[[str], None] = print) -> Viewer:
+                map_width: int = 128, log: Callable[[str], None] = print, max_splats: int = MAX_SPLATS) -> Viewer:
     """Load field KIND of a run (decoding a splat's Gaussians once) and start its viewer."""
     try:
         import viser  # noqa: F401
@@ -473,8 +485,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     gaussians = None
     if has_gaussians(field):
         features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
-        splats = field.to_gaussians(features)
-        arrays = splat_arrays(splats)
+        arrays = splat_arrays(field.to_gaussians(features))
         view = cached_decoded_gaussians(store, kind, field, engine)
         made = "loaded the decoded geodesics from the run's cache" if view.cached else "decoded the geodesics"
         log(f"view: {made} of {len(arrays)} Gaussians in {view.seconds:.1f} s")
@@ -487,4 +498,4 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
         if segments is not None:
             log(f"view: the segments of {segments.path} (the Segments control)")
     return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,
-                  map_width=map_width, log=log, segments=segments)
+                  map_width=map_width, log=log, segments=segments, max_splats=max_splats)

@@ -59,6 +59,23 @@ def splat_arrays(gaussians: Gaussians) -> SplatArrays:
                        opacities.float().numpy())
 
 
+def shown_subset(arrays: SplatArrays, budget: int) -> np.ndarray | None:
+    """The indices (sorted) of the at most `budget` Gaussians sent to the browser, the most visible first:
+    opacity x size (the cube root of the covariance's determinant, a length); None when all fit."""
+    if len(arrays) <= budget:
+        return None
+    size = np.cbrt(np.maximum(np.linalg.det(arrays.covariances.astype(np.float64)), 0.0)) ** 0.5
+    visible = arrays.opacities[:, 0].astype(np.float64) * size
+    return np.sort(np.argpartition(-visible, budget - 1)[:budget])
+
+
+def subset(arrays: SplatArrays, shown: np.ndarray | None) -> SplatArrays:
+    """The arrays of the Gaussians `shown` (all when None)."""
+    if shown is None:
+        return arrays
+    return SplatArrays(arrays.centers[shown], arrays.covariances[shown], arrays.rgbs[shown], arrays.opacities[shown])
+
+
 def scaled(relevancy: np.ndarray) -> np.ndarray:
     """Min-max scaled relevancy in [0, 1] (0 everywhere when it is flat)."""
     return min_max(relevancy.astype(np.float64))

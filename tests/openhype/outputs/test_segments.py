@@ -258,3 +258,25 @@ def test_the_segments_of_a_trained_run_find_its_objects_and_parts(trained_run):
     assert metric["objects"]["miou"] >= 40.0 and metric["parts"]["miou"] >= 30.0, metric
     assert metric["objects"]["miou"] >= baseline["objects"]["miou"] + 15.0, (metric, baseline)
     assert metric["parts_under_their_object"] >= 70.0, metric
+
+
+def test_the_sample_grows_until_every_small_region_has_its_own_sampled_gaussians(monkeypatch):
+    from scipy.spatial import cKDTree
+
+    import openhype.outputs.segments as segments
+
+    monkeypatch.setattr(segments, "SAMPLE", 100)
+    monkeypatch.setattr(segments, "COVER_DRAW", 10)
+    rng = np.random.default_rng(3)
+    centres = rng.normal(size=(30, 8)) * 10  # 30 small regions of 3 points, far apart, beside 20,000 in one blob
+    points = np.concatenate([rng.normal(size=(20000, 8)) * 0.01, np.repeat(centres, 3, axis=0)
+                             + rng.normal(size=(90, 8)) * 0.01])
+    drawn, _ = segments.covering_sample(points, None, 0)
+    assert len(drawn) == 100
+    radius = 0.5
+    assert (cKDTree(points[drawn]).query(points[20000:])[0] > radius).sum() > 60  # the draw alone misses most
+    sample, nearest = segments.covering_sample(points, radius, 0)
+    assert len(sample) <= segments.SAMPLE_MAX and len(set(sample.tolist())) == len(sample)
+    assert (np.linalg.norm(points - points[sample][nearest], axis=1) <= radius).all()
+    regions = {int(i - 20000) // 3 for i in sample if i >= 20000}
+    assert regions == set(range(30))

@@ -103,6 +103,21 @@ def test_growth_on_schedule_small_duplicate_large_split():
     assert_consistent(field, optimizer)
 
 
+def test_growth_stops_at_max_gaussians_and_says_so_once():
+    strategy = DefaultStrategy(refine_start_iter=0, refine_every=10, reset_every=10_000, max_gaussians=36)
+    field = tiny_field()
+    optimizer = adam_with_state(field)
+    with torch.no_grad():
+        field.gaussians["log_scales"][:] = math.log(1e-4)  # all small: duplicated
+    state = strategy.initialize_state(30, scene_scale=math.sqrt(3))
+    grad_scale = torch.zeros(30, 2)
+    grad_scale[:20] = 1.0  # 20 would grow; room for 6
+    with pytest.warns(UserWarning, match=r"max_gaussians=36: 14 Gaussians that would grow did not"):
+        report = strategy.step_post_backward(field.gaussians, optimizer, state, 10, fake_meta(field, grad_scale))
+    assert report["duplicated"] == 6 and field.num_gaussians == 36 and state["capped"] == 14
+    assert_consistent(field, optimizer)
+
+
 def test_prune_low_opacity_and_reset_fires():
     strategy = DefaultStrategy(refine_start_iter=0, refine_every=10, reset_every=20, grow_grad2d=1e9)
     field = tiny_field()

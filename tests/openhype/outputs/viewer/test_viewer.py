@@ -301,7 +301,8 @@ def test_bad_view_input_exits_2_with_one_line(tiny_run, run_copy, tmp_path, caps
     cases = [(["view", str(run_copy), "--field", "nerf", "--port", str(_free_port())], "no trained field"),
              (["view", str(tmp_path / "missing"), "--port", str(_free_port())], "no such run directory"),
              (["view", str(tiny_run), "--port", "70000"], "not a port number"),
-             (["view", str(tiny_run), "--map-width", "4"], "--map-width")]
+             (["view", str(tiny_run), "--map-width", "4"], "--map-width"),
+             (["view", str(tiny_run), "--max-splats", "0"], "--max-splats")]
     for argv, message in cases:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
@@ -342,5 +343,29 @@ def test_the_segments_mode_colours_by_segment_and_a_click_names_one(segmented_ru
             label = viewer.segments.nodes[(1, segment)]["labels"][0][0]
             assert label in viewer.hierarchy.content
             page.get_by_text(f"Segment {segment} of level 1", exact=False).wait_for(timeout=30_000)
+    finally:
+        viewer.stop()
+
+
+def test_a_budget_sends_the_browser_the_most_visible_gaussians_and_scores_them_all(splat_run):
+    import torch
+
+    lines = []
+    viewer = load_viewer(RunStore(splat_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
+                         log=lines.append, max_splats=200)
+    try:
+        total = len(viewer.scores.rgbs)
+        assert total > 200 and len(viewer.shown) == 200 and (np.diff(viewer.shown) > 0).all()
+        field = viewer.field.to_gaussians()
+        visible = torch.sigmoid(field.opacity_logits) * torch.exp(field.log_scales.double().mean(-1))
+        np.testing.assert_array_equal(viewer.shown, np.sort(torch.topk(visible, 200).indices.numpy()))
+        assert any(f"sent 200 of {total:,} Gaussians" in line for line in lines)
+        viewer.prompt.value = "table"
+        viewer.refresh()
+        assert viewer.wait_idle(30)
+        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["table"])[0].numpy()
+        assert len(relevancy) == total  # every Gaussian scored; the browser gets the colours of those it has
+        expected = coloured(viewer.scores.rgbs, relevancy, viewer.show.value)[viewer.shown]
+        np.testing.assert_allclose(_sent_colours(viewer) / 255.0, expected, atol=1 / 255 + 1e-6)  # viser sends uint8
     finally:
         viewer.stop()
