@@ -46,17 +46,6 @@ def vertex_table(columns: dict[str, np.ndarray], dtypes: dict[str, str] | None =
     return table
 
 
-def with_columns(table: np.ndarray, columns: dict[str, np.ndarray]) -> np.ndarray:
-    """A copy of vertex `table` with `columns` (name -> (N,) array, its dtype kept) appended in order."""
-    extended = np.empty(len(table), dtype=table.dtype.descr + [(name, values.dtype.str) for name, values in
-                                                               columns.items()])
-    for name in table.dtype.names:
-        extended[name] = table[name]
-    for name, values in columns.items():
-        extended[name] = values
-    return extended
-
-
 def comment_lines(comments: dict[str, object]) -> list[str]:
     """`openhype key=value` header lines; a key with spaces or '=' or a value with a newline is refused."""
     lines = []

@@ -23,7 +23,7 @@ from openhype.core.device import resolve_device
 from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from representations.base import ExportOptions
-from representations.ply import check_output_path, with_columns, write_ply
+from representations.ply import check_output_path, write_ply
 from representations.registry import export_field, field_kind
 
 
@@ -110,11 +110,16 @@ def write_relevancy_ply(out: str | Path, store: RunStore, gaussians, relevancy, 
     index = torch.nonzero(torch.as_tensor(keep)).squeeze(-1)
     if len(index) == 0:
         raise InputError(f"'{prompt}': no Gaussian is above the threshold; lower --threshold")
-    chosen = Gaussians(means=gaussians.means[index], quats=gaussians.quats[index],
-                       log_scales=gaussians.log_scales[index], opacity_logits=gaussians.opacity_logits[index],
-                       sh0=rgb_to_sh0(colours[index])[:, None, :], shN=torch.zeros_like(gaussians.shN[index]),
-                       features=gaussians.features[index])
-    table = with_columns(splat_table(chosen), {"relevancy": values[index.numpy()].astype("<f4")})
+    every = len(index) == len(values)  # no copy of every Gaussian's parameters when all are written
+
+    def pick(tensor: torch.Tensor) -> torch.Tensor:
+        return tensor if every else tensor[index]
+
+    chosen = Gaussians(means=pick(gaussians.means), quats=pick(gaussians.quats),
+                       log_scales=pick(gaussians.log_scales), opacity_logits=pick(gaussians.opacity_logits),
+                       sh0=rgb_to_sh0(pick(colours))[:, None, :], shN=torch.zeros(len(index), *gaussians.shN.shape[1:]),
+                       features=pick(gaussians.features))
+    table = splat_table(chosen, {"relevancy": values[index.numpy()].astype("<f4")})
     comments = {**feature_comments(store, "splat", "splat"), "format": "3dgs", "query": prompt,
                 "relevancy": what, "colour": "turbo colour map of the min-max scaled relevancy (f_dc; f_rest zero)"}
     write_exported_ply(out, table, comments)

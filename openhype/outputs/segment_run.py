@@ -48,7 +48,6 @@ from openhype.query.gaussian_path import cached_decoded_gaussians
 from openhype.query.gaussians import gaussian_relevancies
 from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians
-from representations.ply import with_columns
 from representations.sh import sh0_to_rgb
 
 
@@ -91,7 +90,7 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     if scene.synthetic is not None:
         tree.update(_metrics(scene, gaussians, levels, nodes))
     tree["seconds"] = time.perf_counter() - started
-    table = with_columns(splat_table(gaussians), {f"segment_{level}": segments.astype("<i4")
+    table = splat_table(gaussians, {f"segment_{level}": segments.astype("<i4")
                                                   for level, segments in enumerate(levels.segments)})
     comments = {**feature_comments(store, kind, kind), "format": "3dgs",
                 "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}

@@ -12,6 +12,7 @@ C x T x F float16 values whatever N is (20 steps, F = 384: 15 KB per centre, 252
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import torch
@@ -39,13 +40,16 @@ def feature_codebook(features: torch.Tensor, size: int) -> Codebook:
     if size == 0 or count <= size:
         return Codebook(features.float(), torch.arange(count, dtype=torch.int32))
     from sklearn.cluster import KMeans
+    from sklearn.exceptions import ConvergenceWarning
 
     values = features.detach().float().cpu().numpy()
     rng = np.random.default_rng(SEED)
     fitted_on = values[np.sort(rng.choice(count, min(count, FIT_SHARE * size), replace=False))]
     start = fitted_on[np.sort(rng.choice(len(fitted_on), size, replace=False))]
     kmeans = KMeans(n_clusters=size, init=start, n_init=1, max_iter=FIT_ITERATIONS, random_state=SEED)
-    kmeans.fit(fitted_on)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # Gaussians that coincide: fewer distinct centres
+        kmeans.fit(fitted_on)
     index = kmeans.predict(values).astype(np.int32)
     centres = torch.from_numpy(kmeans.cluster_centers_.astype(np.float32)).to(features.device)
     return Codebook(centres, torch.from_numpy(index))

@@ -52,14 +52,15 @@ class SplatField(GaussianField):
         return self.gaussians["means"].shape[0]
 
     def to_gaussians(self, features: torch.Tensor | None = None) -> Gaussians:
-        """A detached CPU copy of the current Gaussians (for PLY export), with `features` (N, D) in place of
-        the learned feature parameters when given (e.g. the lifted ones)."""
-        copied = {name: p.detach().cpu().clone() for name, p in self.gaussians.items()}
+        """The current Gaussians, detached, on the CPU (for export, the metrics, the viewer), with `features` (N, D)
+        in place of the learned feature parameters when given (e.g. the lifted ones). A field on the CPU shares
+        its tensors (read them, do not write them): a copy of 3M Gaussians would take another 1.1 GB."""
+        copied = {name: p.detach().cpu() for name, p in self.gaussians.items()}
         if features is not None:
             if tuple(features.shape) != tuple(copied["features"].shape):
                 raise ValueError(f"features must have shape {tuple(copied['features'].shape)}, "
                                  f"got {tuple(features.shape)}")
-            copied["features"] = features.detach().cpu().clone()
+            copied["features"] = features.detach().cpu()
         return Gaussians(**copied)
 
     def learned_features(self) -> torch.Tensor:

@@ -17,7 +17,7 @@ from typing import BinaryIO
 import numpy as np
 import torch
 
-from representations.ply import FEATURE_PREFIX, vertex_table, write_ply
+from representations.ply import FEATURE_PREFIX, write_ply
 from representations.splat.gaussians import Gaussians
 
 
@@ -29,19 +29,30 @@ def property_names(sh_degree: int, feature_dim: int) -> list[str]:
             + [f"rot_{i}" for i in range(4)] + [f"{FEATURE_PREFIX}{i}" for i in range(feature_dim)])
 
 
-def splat_table(gaussians: Gaussians) -> np.ndarray:
-    """The vertex table of `gaussians` in the INRIA layout plus f_hyp_* (see the module docstring)."""
+def splat_table(gaussians: Gaussians, extra: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """The vertex table of `gaussians` in the INRIA layout plus f_hyp_* (see the module docstring), then the
+    `extra` columns (name -> (N,) array, its dtype kept). Filled column by column: no (N, properties) copy
+    beside the table (at 3M Gaussians, SH degree 3: 1.1 GB each)."""
     n = len(gaussians)
-    rest = gaussians.shN.detach().cpu().float().transpose(1, 2).reshape(n, -1)  # (N, 3 (K-1)) channel-major
-    columns = torch.cat([
-        gaussians.means.detach().cpu().float(), torch.zeros(n, 3),
-        gaussians.sh0.detach().cpu().float().reshape(n, 3), rest,
-        gaussians.opacity_logits.detach().cpu().float()[:, None],
-        gaussians.log_scales.detach().cpu().float(), gaussians.quats.detach().cpu().float(),
-        gaussians.features.detach().cpu().float(),
-    ], dim=1).numpy()
     names = property_names(gaussians.sh_degree, gaussians.features.shape[1])
-    return vertex_table({name: columns[:, index] for index, name in enumerate(names)})
+    extra = extra or {}
+    table = np.empty(n, dtype=[(name, "<f4") for name in names] + [(name, v.dtype.str) for name, v in extra.items()])
+
+    def values(tensor: torch.Tensor) -> np.ndarray:
+        return tensor.detach().cpu().float().reshape(n, -1).numpy()
+
+    shN = gaussians.shN.detach().cpu().float()  # (N, K-1, 3); f_rest is channel-major: R bands, then G, then B
+    blocks = [values(gaussians.means), np.zeros((n, 3), np.float32), values(gaussians.sh0),
+              *[shN[:, :, channel].numpy() for channel in range(3)], values(gaussians.opacity_logits),
+              values(gaussians.log_scales), values(gaussians.quats), values(gaussians.features)]
+    column = 0
+    for block in blocks:
+        for index in range(block.shape[1]):
+            table[names[column]] = block[:, index]
+            column += 1
+    for name, value in extra.items():
+        table[name] = value
+    return table
 
 
 def write_splat_ply(target: str | Path | BinaryIO, gaussians: Gaussians,
