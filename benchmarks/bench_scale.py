@@ -12,7 +12,9 @@ room's, as for RUN. Per size, each command runs alone in its own process:
 - prompt: `openhype query COPY "PROMPT" --gaussians OUT.ply` (a new prompt scored on every Gaussian);
 - export: `openhype export COPY OUT.ply`; segment: `openhype segment COPY`;
 - view: `openhype view COPY --port 0` until it prints its address (then stopped).
-Seconds and peak RSS come from `/usr/bin/time -f "%e %M"`; with `--memory-gb G` each command runs in a
+With `--keep-opacity` the copies keep their Gaussian's opacity (OUT/gaussians-SIZE-opaque): denser, but
+segment and the 3D metric, which count opacities above 0.1, then count nearly every copy. Seconds and peak
+RSS come from `/usr/bin/time -f "%e %M"`; with `--memory-gb G` each command runs in a
 cgroup-v1 memory group of G GiB (`/sys/fs/cgroup/memory`, as root), so a command that needs more is killed
 (exit 137) where a laptop's would be. The table goes to OUT/scale.md and OUT/scale.json, with the growth of
 each figure between sizes; a size's copy already built is kept, and the cache size on disk is reported.
@@ -46,8 +48,10 @@ CGROUP = Path("/sys/fs/cgroup/memory/openhype-bench-scale")
 NEW_PROMPT = "a wooden leg under the seat"
 
 
-def replicated_run(run: Path, target: Path, size: int) -> int:
-    """A copy of `run` at `target` whose splat holds `size` Gaussians (module docstring); the count."""
+def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = False) -> int:
+    """A copy of `run` at `target` whose splat holds `size` Gaussians (module docstring); the count.
+    `keep_opacity`: every copy keeps its Gaussian's opacity (denser than the original, but every copy of an
+    opaque Gaussian is counted by segment and the 3D metric, which leave out opacities of 0.1 and below)."""
     import torch
 
     from openhype.core.run_store import RunStore, stamp_key
@@ -72,7 +76,8 @@ def replicated_run(run: Path, target: Path, size: int) -> int:
     offsets = torch.randn(size, 3, generator=generator) * torch.exp(g["log_scales"][keep]) / 3.0
     rotation = quaternion_to_rotation(torch.nn.functional.normalize(g["quats"][keep], dim=-1))
     opacity = torch.sigmoid(g["opacity_logits"][keep])
-    opacity = (1.0 - (1.0 - opacity).clamp_min(1e-6) ** (1.0 / copies)).clamp(1e-6, 1 - 1e-6)
+    if not keep_opacity:
+        opacity = (1.0 - (1.0 - opacity).clamp_min(1e-6) ** (1.0 / copies)).clamp(1e-6, 1 - 1e-6)
     features, weight = lifted
     jitter = torch.randn(size, features.shape[1], generator=generator) * JITTER
     seen = (weight[keep] > 0)[:, None]
@@ -142,6 +147,18 @@ def measured(name: str, run: Path, out: Path, memory_gb: float | None) -> dict:
             "tail": "".join(line for line in lines if not line.startswith("TIME "))[-600:]}
 
 
+def cpu_name() -> str:
+    """The CPU's model name and the vector extensions that change torch's kernels."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.machine()
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    kept = [flag for flag in ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile") if flag in flags]
+    return f"{model or platform.machine()} ({', '.join(kept) or 'no AVX2'})"
+
+
 def cache_bytes(run: Path) -> int:
     return sum(f.stat().st_size for f in (run / "cache").rglob("*") if f.is_file()) if (run / "cache").exists() else 0
 
@@ -182,6 +199,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sizes", default="250000,1000000,3000000")
     parser.add_argument("--memory-gb", type=float, default=None)
     parser.add_argument("--commands", default=",".join(COMMANDS))
+    parser.add_argument("--keep-opacity", action="store_true",
+                        help="copies keep their Gaussian's opacity (so segment and the 3D metric count them all)")
     args = parser.parse_args(argv)
     sizes = [int(size) for size in args.sizes.split(",")]
     commands = [name for name in args.commands.split(",") if name]
@@ -192,11 +211,11 @@ def main(argv: list[str] | None = None) -> None:
     record_file = args.out / "scale.json"
     record = json.loads(record_file.read_text()) if record_file.exists() else {"sizes": {}}
     record.update({"run": str(args.run), "commands": commands, "memory_gb": args.memory_gb,
-                   "cpu": platform.processor() or platform.machine(), "threads": os.environ.get("OMP_NUM_THREADS")})
+                   "cpu": cpu_name(), "threads": os.environ.get("OMP_NUM_THREADS")})
     for size in sizes:
-        copy = args.out / f"gaussians-{size}"
+        copy = args.out / f"gaussians-{size}{'-opaque' if args.keep_opacity else ''}"
         started = time.perf_counter()
-        replicated_run(args.run, copy, size)
+        replicated_run(args.run, copy, size, args.keep_opacity)
         print(f"bench_scale: {size:,} Gaussians in {copy} ({time.perf_counter() - started:.0f} s)", flush=True)
         entry = record["sizes"].setdefault(str(size), {})
         for name in commands:

@@ -73,7 +73,8 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     spans = [level_span(level, len(levels.segments), engine.config.steps) for level in range(len(levels.segments))]
     if phrases:
         view = cached_decoded_gaussians(store, kind, field, engine)
-        label_nodes(nodes, [gaussian_relevancies(engine, view, phrases, span=span).cpu() for span in spans], phrases)
+        for level, span in enumerate(spans):  # one level's (M, N) relevancies at a time
+            label_nodes(nodes, {level: gaussian_relevancies(engine, view, phrases, span=span).cpu()}, phrases)
     else:
         for node in nodes:
             node["labels"] = []
@@ -95,6 +96,7 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     comments = {**feature_comments(store, kind, kind), "format": "3dgs",
                 "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}
     write_exported_ply(out / "segments.ply", table, comments)
+    del table  # 0.4 KB a Gaussian, not held while the picture renders
     atomic.write_json(out / "tree.json", tree)
     write_segments_picture(out / "segments.png", field, engine.device, scene, levels, nodes)
     return tree

@@ -71,14 +71,17 @@ def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: l
     check_step(step, engine.config.steps)
     require(8 * len(prompts) * view.count, f"the relevancies of {len(prompts)} prompts on {view.count:,} Gaussians",
             "the prompts' count")
+    decoded = view.decoded
     if step is not None:
         # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
-        return engine.step_relevancies(_steps(view.decoded, step, step), prompts)[:, :, 0, 0]
-    if span is None:
-        return engine.relevancies(view.decoded, prompts)[:, :, 0]
-    for end in span:
-        check_step(end, engine.config.steps)
-    return engine.relevancies(_steps(view.decoded, *span), prompts)[:, :, 0]
+        per = engine.representative_step_relevancies(_steps(decoded, step, step), prompts)[:, 0, :]  # (K, M)
+    elif span is None:
+        per = engine.representative_relevancies(decoded, prompts)
+    else:
+        for end in span:
+            check_step(end, engine.config.steps)
+        per = engine.representative_relevancies(_steps(decoded, *span), prompts)
+    return per.T.contiguous()[:, decoded.index.long()]  # spread once, straight into (M, N)
 
 
 def _steps(decoded: DecodedGeodesics, first: int, last: int) -> DecodedGeodesics:
