@@ -144,6 +144,7 @@ class Viewer:
         self.steps = engine.config.steps
         self.encoder = PromptEncoder(engine)
         self.timings: list[tuple[str, float, float]] = []
+        self.typing_waits: list[float] = []  # per recolour, the seconds it waited for typing to pause (0: none)
         self._coloured_for: Selection | None = None  # the selection the Gaussians' colours show now
         self.last_hierarchy: list | None = None
         self.last_segment: tuple[int, int] | None = None
@@ -307,8 +308,10 @@ class Viewer:
 
     # -- the workers' jobs -----------------------------------------------------------------------
     def _update_colours(self, job: Job) -> None:
+        started = time.perf_counter()
         if job.typed and not self._colour_worker.settled("colours", TYPING_PAUSE_S):
             return  # another keystroke came: its job scores the longer prompt
+        waited = time.perf_counter() - started
         if job.typed and job.selection == self._coloured_for:
             return  # the browser resent the prompt shown already (a repeated message, a key that left it alike)
         colouring = self.scores.colours(job.selection)
@@ -316,6 +319,7 @@ class Viewer:
         self._coloured_for = job.selection
         seconds = time.perf_counter() - job.submitted
         self.timings.append(("colours", seconds, colouring.relevancy_s))
+        self.typing_waits.append(waited)
         selection = job.selection
         if selection.segments is not None:
             count = int(self.segments.levels[selection.segments].max(initial=-1)) + 1  # ids are 0 .. K-1

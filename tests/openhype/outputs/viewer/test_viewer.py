@@ -181,8 +181,8 @@ def test_the_first_minute_camera_slider_keys_granularity_note_and_typing(viewer,
         box.press("Enter")
         assert wait_until(lambda: "legs of the table" in viewer.status.content, timeout=10), viewer.status.content
         assert viewer.wait_idle(30)
-        last = [seconds for kind, seconds, _ in viewer.timings if kind == "colours"][-1]
-        assert last < TYPING_PAUSE_S, last  # from the key to the colours: it did not wait for a pause
+        assert viewer.typing_waits[-1] < TYPING_PAUSE_S / 4, viewer.typing_waits  # it did not wait for a pause
+        assert max(viewer.typing_waits) >= TYPING_PAUSE_S  # the typed prompt did
 
 
 def test_keystrokes_are_scored_once_typing_pauses_and_a_resent_prompt_not_again(viewer):
@@ -203,7 +203,7 @@ def test_keystrokes_are_scored_once_typing_pauses_and_a_resent_prompt_not_again(
     viewer.refresh()  # the Query button: at once
     assert viewer.wait_idle(30)
     assert _scored_prompts(viewer, done) == ["legs", "table"], viewer.lines[done:]
-    assert [s for kind, s, _ in viewer.timings if kind == "colours"][-1] < TYPING_PAUSE_S
+    assert viewer.typing_waits[-1] < TYPING_PAUSE_S / 4, viewer.typing_waits  # the button did not wait for a pause
 
 
 @pytest.mark.browser
