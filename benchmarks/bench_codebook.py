@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_import import openhype
+from benchmarks.bench_scale import cache_bytes
 from benchmarks.bench_stability import metrics_of
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
@@ -30,16 +30,14 @@ from openhype.core.errors import InputError, run_script
 def evaluated(run: Path, size: int) -> dict[str, float]:
     shutil.rmtree(run / "cache", ignore_errors=True)  # each size builds its own cache: the first eval's cost
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "openhype.cli", "eval", str(run), "--field", "splat", "--3d",
-                           "--quiet", "--set", f"query.codebook={size}", "--set", "query.path=gaussians"],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    done = openhype("eval", str(run), "--field", "splat", "--3d", "--quiet", "--set", f"query.codebook={size}",
+                    "--set", "query.path=gaussians")
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         raise InputError(f"{run}: eval with query.codebook={size} failed (exit {done.returncode}):\n"
                          f"{done.stdout[-3000:]}")
-    cache = sum(f.stat().st_size for f in (run / "cache").rglob("*") if f.is_file())
     results = json.loads((run / "eval" / "splat" / "results.json").read_text())
-    return {**metrics_of(results), "cache_mb": cache / 1e6, "seconds": seconds}
+    return {**metrics_of(results), "cache_mb": cache_bytes(run) / 1e6, "seconds": seconds}
 
 
 def report(record: dict, sizes: list[int]) -> str:

@@ -37,13 +37,13 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.bench_import import fresh_copy
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 
 JITTER = 2e-3  # per coordinate of a copy's lifted feature (tangent units)
 SEED = 0
 COMMANDS = ("eval", "query", "prompt", "export", "segment", "view")
-LEFT_OUT = ("field", "eval", "cache", "compare", "pictures", "segments", ".lock")
 CGROUP = Path("/sys/fs/cgroup/memory/openhype-bench-scale")
 NEW_PROMPT = "a wooden leg under the seat"
 
@@ -55,6 +55,7 @@ def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = Fals
     import torch
 
     from openhype.core.run_store import RunStore, stamp_key
+    from openhype.stages.lifting import seen
     from representations.splat.field import SplatField
     from representations.splat.projection import quaternion_to_rotation
 
@@ -62,8 +63,7 @@ def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = Fals
         return size
     partial = target.with_name(target.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
-    shutil.copytree(run, partial, ignore=lambda folder, names: [n for n in names if n in LEFT_OUT]
-                    if Path(folder) == run else [])
+    fresh_copy(run, partial)  # the run without its field; the grown field is saved into it before it is renamed
     source = RunStore(run)
     field = source.load_field("splat")
     lifted = field.lifted_features()
@@ -80,14 +80,14 @@ def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = Fals
         opacity = (1.0 - (1.0 - opacity).clamp_min(1e-6) ** (1.0 / copies)).clamp(1e-6, 1 - 1e-6)
     features, weight = lifted
     jitter = torch.randn(size, features.shape[1], generator=generator) * JITTER
-    seen = (weight[keep] > 0)[:, None]
+    lifted_to = seen(features)[keep][:, None]  # copies of Gaussians no view saw stay at the origin
     from representations.splat.gaussians import Gaussians
 
     big = Gaussians(means=g["means"][keep] + torch.einsum("nij,nj->ni", rotation, offsets), quats=g["quats"][keep],
                     log_scales=g["log_scales"][keep], opacity_logits=torch.logit(opacity), sh0=g["sh0"][keep],
                     shN=g["shN"][keep], features=g["features"][keep])
     grown = SplatField(field.config, big, field.scene_scale)
-    grown.set_lifted_features(torch.where(seen, features[keep] + jitter, features[keep]), weight[keep],
+    grown.set_lifted_features(torch.where(lifted_to, features[keep] + jitter, features[keep]), weight[keep],
                               None if field.lifted_visibility() is None else field.lifted_visibility()[keep])
     if not field.has_learned_features():
         grown.mark_features_untrained()

@@ -274,12 +274,11 @@ def level_span(level: int, levels: int, steps: int) -> tuple[int, int]:
     return min(int(bounds[span]) + 1, last), last
 
 
-def label_nodes(nodes: list[dict[str, Any]], relevancies: list[torch.Tensor] | dict[int, torch.Tensor],
-                phrases: list[str], top: int = 3) -> None:
-    """Give every node its `top` phrases by the mean, over its Gaussians, of its level's relevancies
-    (`relevancies[level]`: M phrases x N Gaussians; a dict of some levels labels the nodes of those)."""
-    by_level = relevancies if isinstance(relevancies, dict) else dict(enumerate(relevancies))
-    values = {level: relevancy.detach().float().cpu().numpy() for level, relevancy in by_level.items()}
+def label_nodes(nodes: list[dict[str, Any]], relevancies: dict[int, torch.Tensor], phrases: list[str],
+                top: int = 3) -> None:
+    """Give every node of the levels in `relevancies` its `top` phrases by the mean, over its Gaussians, of its
+    level's relevancies (`relevancies[level]`: M phrases x N Gaussians)."""
+    values = {level: relevancy.detach().float().cpu().numpy() for level, relevancy in relevancies.items()}
     for node in (node for node in nodes if node["level"] in values):
         mean = values[node["level"]][:, node["gaussians"]].mean(axis=1, dtype=np.float64)
         order = np.argsort(-mean)[:top]

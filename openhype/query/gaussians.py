@@ -45,9 +45,9 @@ def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaus
         raise InputError(f"Gaussian features must be (N, D), got {tuple(features.shape)}")
     started = time.perf_counter()
     config = engine.config
-    centres = min(len(features), config.codebook or len(features))
-    require(centres * config.steps * (2 * engine.autoencoder.spec.input_dim + 4 * len(config.canonical_phrases)),
-            f"the decoded geodesics of {centres:,} Gaussians", f"query.codebook (now {config.codebook})")
+    decodes = min(len(features), config.codebook or len(features))
+    require(decodes * config.steps * (2 * engine.autoencoder.spec.input_dim + 4 * len(config.canonical_phrases)),
+            f"the decoded geodesics of {decodes:,} Gaussians", f"query.codebook (now {config.codebook})")
     codebook = feature_codebook(features.detach(), config.codebook)
     centres = engine.decode_view(codebook.centres[:, None, :])  # centres that agree to the quantum share one
     index = centres.index[codebook.index.to(centres.index.device).long()].to(torch.int32)

@@ -17,7 +17,7 @@ from typing import BinaryIO
 import numpy as np
 import torch
 
-from representations.ply import FEATURE_PREFIX, write_ply
+from representations.ply import FEATURE_PREFIX, vertex_table, write_ply
 from representations.splat.gaussians import Gaussians
 
 
@@ -31,12 +31,9 @@ def property_names(sh_degree: int, feature_dim: int) -> list[str]:
 
 def splat_table(gaussians: Gaussians, extra: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """The vertex table of `gaussians` in the INRIA layout plus f_hyp_* (see the module docstring), then the
-    `extra` columns (name -> (N,) array, its dtype kept). Filled column by column: no (N, properties) copy
-    beside the table (at 3M Gaussians, SH degree 3: 1.1 GB each)."""
+    `extra` columns (name -> (N,) array, its dtype kept). The columns are views of the Gaussians' tensors: no
+    (N, properties) copy beside the table (at 3M Gaussians, SH degree 3: 1.1 GB each)."""
     n = len(gaussians)
-    names = property_names(gaussians.sh_degree, gaussians.features.shape[1])
-    extra = extra or {}
-    table = np.empty(n, dtype=[(name, "<f4") for name in names] + [(name, v.dtype.str) for name, v in extra.items()])
 
     def values(tensor: torch.Tensor) -> np.ndarray:
         return tensor.detach().cpu().float().reshape(n, -1).numpy()
@@ -45,14 +42,10 @@ def splat_table(gaussians: Gaussians, extra: dict[str, np.ndarray] | None = None
     blocks = [values(gaussians.means), np.zeros((n, 3), np.float32), values(gaussians.sh0),
               *[shN[:, :, channel].numpy() for channel in range(3)], values(gaussians.opacity_logits),
               values(gaussians.log_scales), values(gaussians.quats), values(gaussians.features)]
-    column = 0
-    for block in blocks:
-        for index in range(block.shape[1]):
-            table[names[column]] = block[:, index]
-            column += 1
-    for name, value in extra.items():
-        table[name] = value
-    return table
+    names = property_names(gaussians.sh_degree, gaussians.features.shape[1])
+    columns = dict(zip(names, (block[:, index] for block in blocks for index in range(block.shape[1]))))
+    extra = extra or {}
+    return vertex_table({**columns, **extra}, dtypes={name: value.dtype.str for name, value in extra.items()})
 
 
 def write_splat_ply(target: str | Path | BinaryIO, gaussians: Gaussians,

@@ -131,7 +131,7 @@ def test_each_level_is_named_on_its_own_span_of_the_geodesic_and_the_names_are_s
     phrases = ["chair", "seat", "legs"]
     coarse = torch.tensor([[0.9] * 5, [0.5] * 5, [0.4] * 5])  # the coarse span: the object's name wins
     fine = torch.tensor([[0.6] * 5, [0.9, 0.9, 0.1, 0.1, 0], [0.1, 0.1, 0.8, 0.8, 0]])
-    label_nodes(nodes, [coarse, fine], phrases, top=2)
+    label_nodes(nodes, {0: coarse, 1: fine}, phrases, top=2)
     assert [node["labels"][0][0] for node in nodes] == ["chair", "seat", "legs"]
     assert nodes[1]["labels"][1] == ["chair", pytest.approx(0.6)]
     objects, parts = np.array([1, 1, 1, 1, 0]), np.array([1, 1, 2, 2, 0])
