@@ -23,10 +23,9 @@ Each .npz (no pickles) holds, for the N kept masks of one image in ascending-are
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +37,7 @@ from openhype.core.mask_tree import MaskTree, smallest_covering_mask
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+CHUNK_BYTES = 64 << 20  # masks unpacked at once by the passes over one image (`ImageMasks.mask_chunks`)
 
 
 @dataclasses.dataclass
@@ -57,15 +57,40 @@ class ImageMasks:
     def __len__(self) -> int:
         return int(self.mask_shape[0])
 
-    @functools.cached_property
+    @property
     def masks(self) -> np.ndarray:
-        """(N, H, W) bool, unpacked on first access."""
-        count = int(np.prod(self.mask_shape))
-        return np.unpackbits(self.masks_packed, count=count).astype(bool).reshape(self.mask_shape)
+        """(N, H, W) bool, unpacked on every access and not kept (N x H x W bytes: at 100 masks of 1000 x 700,
+        70 MB a view); `mask_chunks` bounds what one pass holds."""
+        return self.unpacked(0, len(self))
+
+    def unpacked(self, start: int, stop: int) -> np.ndarray:
+        """(stop - start, H, W) bool: masks start..stop-1, unpacked from their bits alone."""
+        area = int(self.mask_shape[1]) * int(self.mask_shape[2])
+        first, last = start * area, stop * area  # bit positions in the flattened stack
+        bits = np.unpackbits(self.masks_packed[first // 8:(last + 7) // 8])
+        return bits[first % 8:first % 8 + last - first].astype(bool).reshape(stop - start, *self.mask_shape[1:])
+
+    def mask_chunks(self) -> Iterator[tuple[int, np.ndarray]]:
+        """(start, (n, H, W) bool) for consecutive runs of masks of at most `CHUNK_BYTES` unpacked (one at least)."""
+        step = max(1, CHUNK_BYTES // max(1, int(self.mask_shape[1]) * int(self.mask_shape[2])))
+        for start in range(0, len(self), step):
+            yield start, self.unpacked(start, min(start + step, len(self)))
+
+    def pixel_counts(self) -> np.ndarray:
+        """(N,) int64: each mask's pixels."""
+        counts = np.zeros(len(self), dtype=np.int64)
+        for start, chunk in self.mask_chunks():
+            counts[start:start + len(chunk)] = chunk.reshape(len(chunk), -1).sum(axis=1)
+        return counts
 
     def smallest_covering(self) -> np.ndarray:
-        """(H, W) int64: index of the smallest mask covering each pixel, -1 where none does."""
-        return smallest_covering_mask(self.masks)
+        """(H, W) int32: index of the smallest (first) mask covering each pixel, -1 where none does."""
+        smallest = np.full(self.mask_shape[1:], -1, dtype=np.int32)
+        for start, chunk in self.mask_chunks():  # chunks in order: a pixel keeps the first chunk's answer
+            local = smallest_covering_mask(chunk)
+            fill = (smallest < 0) & (local >= 0)
+            smallest[fill] = start + local[fill]
+        return smallest
 
 
 @dataclasses.dataclass
@@ -92,7 +117,7 @@ class MaskData:
         """(K,) int64: every train mask's pixel count, in the order of `train_features`."""
         if not self.train:
             return np.zeros(0, dtype=np.int64)
-        return np.concatenate([record.masks.reshape(len(record), -1).sum(axis=1) for record in self.train])
+        return np.concatenate([record.pixel_counts() for record in self.train])
 
 
 # ----------------------------------------------------------------------------------- one image
