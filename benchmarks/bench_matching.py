@@ -8,14 +8,19 @@ that are matched (recall, an upper bound: two views need not both see a region),
 time, and how far the targets lie from their region's mean direction before and after the consensus of
 targets, and from the target of the region's mean encoder feature before and after the consensus of features.
 Precision, recall and unmatched masks are also given per level (part, object), and `--scale` matches at
-another share of the resolution than training's default (`train.consensus_match_scale`).
+another share of the resolution than training's default (`train.consensus_match_scale`). `--neighbours K`
+matches each view against its K nearest views (0: every pair; default training's
+`train.consensus_neighbours`); `--views N` matches the first N train views only (how the time grows with
+the views); the pairs compared and the seconds of choosing them are printed.
 
 Usage: python -m benchmarks.bench_matching RUN [--field splat] [--overlap 0.5] [--tolerance 0.05] [--scale 0.5]
+       [--neighbours 8] [--views N]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections import Counter
 from pathlib import Path
@@ -25,10 +30,10 @@ import torch
 
 from benchmarks.probes.consensus import angle_between
 from openhype.core.config import TrainConfig
-from openhype.core.errors import run_script
+from openhype.core.errors import InputError, run_script
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import consensus_targets, match_masks
+from openhype.stages.mask_matching import consensus_targets, match_masks, nearest_pairs
 from openhype.stages.supervision import match_geometry
 
 
@@ -40,17 +45,34 @@ def main() -> None:
     parser.add_argument("--tolerance", type=float, default=TrainConfig.consensus_depth_tolerance)
     parser.add_argument("--scale", type=float, default=TrainConfig.consensus_match_scale,
                         help="share of the resolution matched at")
+    parser.add_argument("--neighbours", type=int, default=TrainConfig.consensus_neighbours,
+                        help="views each view is matched against (0: every other view)")
+    parser.add_argument("--views", type=int, default=None, help="match the first N train views only")
     args = parser.parse_args()
     store = RunStore(Path(args.run_dir)).require()
     mask_data, latents, scene = store.mask_data(splits=("train",)), store.latents(), store.scene()
+    if args.views is not None:
+        rows = latents.rows(args.views - 1).stop if 0 < args.views <= len(mask_data.train) else None
+        if rows is None:
+            raise InputError(f"--views: between 1 and {len(mask_data.train)}, got {args.views}")
+        mask_data = dataclasses.replace(mask_data, train=mask_data.train[:args.views])
+        latents = dataclasses.replace(latents, targets=latents.targets[:rows], tangents=latents.tangents[:rows],
+                                      latents=latents.latents[:rows],
+                                      image_names=latents.image_names[:args.views],
+                                      offsets=latents.offsets[:args.views + 1])
     field = store.load_field(args.field)
     cameras = [scene.frame(record.name).camera for record in mask_data.train]
     targets = torch.from_numpy(latents.targets).double()
     started = time.perf_counter()
     views = match_geometry(field, cameras, mask_data, args.scale)
     rendered = time.perf_counter() - started
-    edges = match_masks(views, args.overlap, args.tolerance)
-    seconds = time.perf_counter() - started
+    choosing = time.perf_counter()
+    count = len(views)
+    compared = len(nearest_pairs(views, args.neighbours, args.tolerance)) if 0 < args.neighbours < count - 1 \
+        else count * (count - 1) // 2
+    choosing = time.perf_counter() - choosing
+    edges = match_masks(views, args.overlap, args.tolerance, args.neighbours)
+    seconds = time.perf_counter() - started - choosing  # the choice of pairs is counted once, inside match_masks
     merged = consensus_targets(targets, edges)
     regions = [(level, int(region)) for record in mask_data.train
                for level, region in zip(record.levels, record.region_ids)]
@@ -61,6 +83,8 @@ def main() -> None:
     print(f"{store.root}, field {args.field}: {len(mask_data.train)} train views, {len(regions)} masks, "
           f"{len(edges)} matches in {seconds:.1f} s ({rendered:.1f} s rendering depth; overlap {args.overlap}, "
           f"depth tolerance {args.tolerance}, scale {args.scale})")
+    how = f"each view with its {args.neighbours} nearest" if 0 < args.neighbours < count - 1 else "every pair"
+    print(f"  views compared: {compared} pairs ({how}; choosing them {choosing:.1f} s)")
     print(f"  precision {same.mean() if len(same) else float('nan'):.3f} (matches within one region), "
           f"recall {same.sum() / max(pairs, 1):.3f} (of the {pairs} same-region pairs)")
     print(f"  matches per mask: median {np.median(per_mask):.0f}, unmatched masks {np.mean(per_mask == 0):.1%}")

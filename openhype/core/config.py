@@ -192,6 +192,9 @@ class TrainConfig:
     # the share of the resolution at which the views' depth and masks are matched (0.5: a quarter of the
     # samples; 1: every pixel, which also matches the small masks that half resolution loses)
     consensus_match_scale: float = setting(0.5, above=0, maximum=1)
+    # how many views each view is matched against: its k nearest (those that see most of it and it of them;
+    # pairs grow linearly with the views), or 0: every other view (pairs grow with their square)
+    consensus_neighbours: int = setting(16, minimum=0)
     consensus_at: float = setting(1 / 3, minimum=0, below=1)
     consensus_overlap: float = setting(0.5, above=0, maximum=1)
     consensus_depth_tolerance: float = setting(0.05, above=0)

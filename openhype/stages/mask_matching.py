@@ -1,15 +1,20 @@
 """Which masks of different views show the same 3D region: masks matched through the field's depth.
 
 Convention: a view is its `Camera`, its rendered depth `(H, W)` (camera z, 0 where nothing is hit; see
-`representations.base`) and its masks `(M, H, W)` bool (nested masks allowed). Masks are numbered
-globally, view by view in the order given (the order of `openhype.core.latents.MaskLatents` rows when the
-views are the train records). Mask m of view u and mask n of view v match when, of the pixels of each
-that the other view sees (back-projected by its own depth, projected into the other view, and within
-`depth_tolerance` of that view's depth there), at least `min_overlap` fall inside the other mask, and
-each is the other's best such mask in that view. Nesting is what the symmetric test handles: a part and
-the object that contains it overlap fully one way only.
-Every pixel with depth is a sample, and every view pair costs two (M_u, P) x (P, M_v) products: pass views
-at a reduced resolution to bound the work.
+`representations.base`) and its M masks (nested masks allowed), kept as bits per pixel (`ViewGeometry.of`:
+(H*W, ceil(M/8)) uint8, an eighth of the (M, H, W) bool stack). Masks are numbered globally, view by view in
+the order given (the order of `openhype.core.latents.MaskLatents` rows when the views are the train
+records). Mask m of view u and mask n of view v match when, of the pixels of each that the other view sees
+(back-projected by its own depth, projected into the other view, and within `depth_tolerance` of that view's
+depth there), at least `min_overlap` fall inside the other mask, and each is the other's best such mask in
+that view. Nesting is what the symmetric test handles: a part and the object that contains it overlap fully
+one way only.
+Which views are compared: every pair, or with `neighbours` = k each view against the k views that see most of
+it and it of them (`nearest_pairs`: the smaller of the two shares of `PROBES` probe pixels each way), so the
+pairs and the time grow linearly with the views (V * k pairs at most, against V (V - 1) / 2).
+Every pixel with depth is a sample, and every compared pair costs two (M_u, P) x (P, M_v) products: pass views
+at a reduced resolution to bound the work. Memory: the views' depth and mask bits (H * W * (4 + ceil(M/8))
+bytes a view); one pair's samples at a time.
 """
 
 from __future__ import annotations
@@ -24,15 +29,31 @@ from openhype.core.progress import progress_bar
 from representations.base import Camera
 
 MIN_VISIBLE_SAMPLES = 8  # a mask with fewer samples seen by the other view is not matched there
+PROBES = 512  # pixels of a view (evenly spread over its pixels with depth) that choose its nearest views
 
 
 @dataclasses.dataclass
 class ViewGeometry:
-    """What matching needs of one view: camera, depth (H, W) and masks (M, H, W) bool."""
+    """What matching needs of one view: camera, depth (H, W) and its `count` masks as bits per pixel,
+    `mask_bits` (H * W, ceil(count / 8)) uint8 (numpy's packbits order: mask k is bit 7 - k % 8 of byte k // 8)."""
 
     camera: Camera
     depth: torch.Tensor
-    masks: torch.Tensor
+    mask_bits: np.ndarray
+    count: int
+
+    @classmethod
+    def of(cls, camera: Camera, depth: torch.Tensor, masks: torch.Tensor | np.ndarray) -> ViewGeometry:
+        """From the masks (M, H, W) bool."""
+        masks = np.asarray(masks, dtype=bool)
+        if len(masks) == 0:
+            return cls(camera, depth, np.zeros((int(depth.numel()), 0), dtype=np.uint8), 0)
+        return cls(camera, depth, np.packbits(masks.reshape(len(masks), -1), axis=0).T.copy(), len(masks))
+
+    def membership(self, pixels: torch.Tensor) -> torch.Tensor:
+        """(M, P) float32: which masks hold each of the flat `pixels` (P,)."""
+        rows = self.mask_bits[pixels.numpy()]
+        return torch.from_numpy(np.unpackbits(rows, axis=1, count=self.count).T.astype(np.float32))
 
 
 @dataclasses.dataclass
@@ -43,12 +64,16 @@ class _Samples:
     membership: torch.Tensor
 
 
-def _samples(view: ViewGeometry) -> _Samples:
+def _sample_points(view: ViewGeometry) -> tuple[torch.Tensor, torch.Tensor]:
+    """The flat pixels with depth (P,) and their world points (P, 3) float64."""
     depth = view.depth.reshape(-1)
     pixels = torch.nonzero(depth > 0)[:, 0]
-    points = view.camera.points_at_depth(depth[pixels].double(), pixels)
-    membership = view.masks.reshape(len(view.masks), -1)[:, pixels].float()
-    return _Samples(points, membership)
+    return pixels, view.camera.points_at_depth(depth[pixels].double(), pixels)
+
+
+def _samples(view: ViewGeometry) -> _Samples:
+    pixels, points = _sample_points(view)
+    return _Samples(points, view.membership(pixels))
 
 
 def _seen_by(points: torch.Tensor, view: ViewGeometry, depth_tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -73,25 +98,64 @@ def _coverage(source: _Samples, target: ViewGeometry, depth_tolerance: float) ->
     which the target view sees fewer than `MIN_VISIBLE_SAMPLES` samples."""
     seen, pixel = _seen_by(source.points, target, depth_tolerance)
     membership = source.membership[:, seen]
-    inside = target.masks.reshape(len(target.masks), -1)[:, pixel].float()
+    inside = target.membership(pixel)
     counts = membership.sum(1)
     coverage = (membership @ inside.T) / counts.clamp_min(1)[:, None]
     return coverage * (counts >= MIN_VISIBLE_SAMPLES)[:, None]
 
 
+def view_overlaps(views: list[ViewGeometry], depth_tolerance: float = TrainConfig.consensus_depth_tolerance
+                  ) -> torch.Tensor:
+    """(V, V) the share of view u's `PROBES` probe pixels that view v sees (row u, column v; 0 on the
+    diagonal): one projection of every view's probes into each view, V * PROBES points a view."""
+    probes, owner = [], []
+    for u, view in enumerate(views):
+        _, points = _sample_points(view)
+        chosen = torch.linspace(0, len(points) - 1, min(PROBES, len(points))).round().long()
+        probes.append(points[chosen])
+        owner.append(torch.full((len(chosen),), u, dtype=torch.long))
+    points, owner = torch.cat(probes), torch.cat(owner)
+    totals = torch.bincount(owner, minlength=len(views)).double().clamp_min(1)
+    shares = torch.zeros(len(views), len(views), dtype=torch.float64)
+    for v, view in enumerate(views):
+        seen, _ = _seen_by(points, view, depth_tolerance)
+        shares[:, v] = torch.bincount(owner[seen], minlength=len(views)).double() / totals
+    return shares.fill_diagonal_(0.0)
+
+
+def nearest_pairs(views: list[ViewGeometry], neighbours: int,
+                  depth_tolerance: float = TrainConfig.consensus_depth_tolerance) -> list[tuple[int, int]]:
+    """The pairs (u, v), u < v, in which v is one of u's `neighbours` nearest views or u one of v's: the views
+    of the largest mutual overlap (the smaller of `view_overlaps`' two shares), none that sees nothing of it."""
+    overlaps = view_overlaps(views, depth_tolerance)
+    mutual = torch.minimum(overlaps, overlaps.T)
+    chosen = set()
+    for u in range(len(views)):
+        order = torch.argsort(mutual[u], descending=True, stable=True)[:neighbours]
+        chosen.update((min(u, int(v)), max(u, int(v))) for v in order if mutual[u, v] > 0)
+    return sorted(chosen)
+
+
 def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
-                depth_tolerance: float = TrainConfig.consensus_depth_tolerance, progress: bool = False) -> np.ndarray:
-    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring); the
-    defaults are the training's (`train.consensus_overlap`, `train.consensus_depth_tolerance`)."""
-    offsets = np.cumsum([0] + [len(view.masks) for view in views])
-    samples = [_samples(view) for view in views]
-    edges = []
-    pairs = [(u, v) for u in range(len(views)) for v in range(u + 1, len(views))]
+                depth_tolerance: float = TrainConfig.consensus_depth_tolerance,
+                neighbours: int = TrainConfig.consensus_neighbours, progress: bool = False) -> np.ndarray:
+    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring), over
+    every pair of views (`neighbours` 0, or at least V - 1) or each view's `neighbours` nearest; the defaults
+    are the training's (`train.consensus_overlap`, `train.consensus_depth_tolerance`,
+    `train.consensus_neighbours`)."""
+    offsets = np.cumsum([0] + [view.count for view in views])
+    if 0 < neighbours < len(views) - 1:
+        pairs = nearest_pairs(views, neighbours, depth_tolerance)
+    else:
+        pairs = [(u, v) for u in range(len(views)) for v in range(u + 1, len(views))]
+    pairs = [(u, v) for u, v in pairs if views[u].count and views[v].count]
+    edges, held = [], (None, None)  # the pairs come sorted by u: u's samples are made once
     for u, v in progress_bar(pairs, desc="match masks", unit="pair", enabled=progress):
-        if len(views[u].masks) == 0 or len(views[v].masks) == 0:
-            continue
-        score = torch.minimum(_coverage(samples[u], views[v], depth_tolerance),
-                              _coverage(samples[v], views[u], depth_tolerance).T)  # (M_u, M_v)
+        if held[0] != u:
+            held = (u, _samples(views[u]))
+        mine, theirs = held[1], _samples(views[v])
+        score = torch.minimum(_coverage(mine, views[v], depth_tolerance),
+                              _coverage(theirs, views[u], depth_tolerance).T)  # (M_u, M_v)
         best_in_v, best_in_u = score.argmax(1), score.argmax(0)
         rows = torch.arange(len(score))
         mutual = (best_in_u[best_in_v] == rows) & (score[rows, best_in_v] >= min_overlap)

@@ -110,7 +110,8 @@ MATCH_OPACITY = 0.5  # pixels the field renders less opaque than this have no de
 def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData,
                    scale: float) -> list[ViewGeometry]:
     """What matching needs of each train record (in order, with its camera in `cameras`): the depth `field`
-    renders at `scale` of the resolution (0 below `MATCH_OPACITY`) and the masks sampled there."""
+    renders at `scale` of the resolution (0 below `MATCH_OPACITY`) and the masks sampled there (unpacked a
+    chunk at a time at full size; kept as bits at the small one)."""
     was_training = field.training
     field.eval()
     views = []
@@ -118,9 +119,10 @@ def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData
         small = camera.scaled(scale)
         out = field.render(small)
         depth = torch.where(out.opacity > MATCH_OPACITY, out.depth, torch.zeros_like(out.depth)).cpu()
-        masks = nearest_resized(torch.from_numpy(record.masks), small) if len(record) else \
-            torch.zeros(0, small.height, small.width, dtype=torch.bool)
-        views.append(ViewGeometry(small, depth, masks))
+        masks = np.zeros((len(record), small.height, small.width), dtype=bool)
+        for start, chunk in record.mask_chunks():
+            masks[start:start + len(chunk)] = nearest_resized(torch.from_numpy(chunk), small).numpy()
+        views.append(ViewGeometry.of(small, depth, masks))
     field.train(was_training)
     return views
 
@@ -140,7 +142,8 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
     `train.target = clip`, whose targets are the features)."""
     started = time.perf_counter()
     views = match_geometry(field, cameras, mask_data, config.consensus_match_scale)
-    edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, progress=progress)
+    edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, config.consensus_neighbours,
+                        progress=progress)
     matched = np.zeros(len(targets), dtype=bool)
     matched[edges.reshape(-1)] = True
     info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0}

@@ -8,7 +8,8 @@ method; and extrapolated-tangent-mse (every view's own targets), matched-consens
 across the views through the field's depth, then encoded: the default), target-consensus (the targets merged
 instead), angle-norm, geodesic-at-radius, geodesic-loss (the default with the paper's geodesic loss in place
 of the tangent MSE), area-consensus (the default with the matched masks weighted by their pixels), full-res-
-matching (the default with the views matched at full resolution), gaussian-anchor (fields with Gaussians: each
+matching (the default with the views matched at full resolution), all-pairs-matching (the default with every
+view matched against every other, not its nearest), gaussian-anchor (fields with Gaussians: each
 Gaussian's own feature anchored to the targets it covers)), pixel-path / gaussian-path (the same field queried
 by decoding every pixel, or on its Gaussians: decoded once, relevancy composited; the default,
 query.path=auto, takes the Gaussians of a field that has them) and max / mean / sum aggregation (same fields,
@@ -32,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated: clip, hyp-tangent, hyperbolic, extrapolated-geodesic, "
                              "extrapolated-tangent-mse, matched-consensus, target-consensus, angle-norm, "
                              "geodesic-at-radius, geodesic-loss, area-consensus, full-res-matching, "
+                             "all-pairs-matching, "
                              "gaussian-anchor, pixel-path, gaussian-path, max, mean, sum (default none)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1,

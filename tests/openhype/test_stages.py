@@ -184,7 +184,8 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     field = store.load_field("splat")
     cameras = [store.scene().frame(record.name).camera for record in mask_data.train]
     edges = match_masks(match_geometry(field, cameras, mask_data, config.train.consensus_match_scale),
-                        config.train.consensus_overlap, config.train.consensus_depth_tolerance)
+                        config.train.consensus_overlap, config.train.consensus_depth_tolerance,
+                        config.train.consensus_neighbours)
     assert len(edges) > 0
 
     def encode(features):
@@ -214,7 +215,7 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     # train.consensus_match_scale: the views are matched at that share of their resolution
     full = dataclasses.replace(config.train, consensus_space="targets", consensus_match_scale=1.0)
     full_edges = match_masks(match_geometry(field, cameras, mask_data, 1.0), full.consensus_overlap,
-                             full.consensus_depth_tolerance)
+                             full.consensus_depth_tolerance, full.consensus_neighbours)
     assert match_geometry(field, cameras[:1], mask_data, 1.0)[0].camera.width == cameras[0].width
     torch.testing.assert_close(matched_targets(field, cameras, mask_data, targets, full)[0],
                                consensus_targets(targets, full_edges))

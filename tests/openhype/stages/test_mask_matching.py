@@ -6,7 +6,7 @@ import torch
 
 from openhype.cli import main
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import ViewGeometry, consensus_targets, match_masks
+from openhype.stages.mask_matching import ViewGeometry, consensus_targets, match_masks, nearest_pairs, view_overlaps
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def ground_truth_views(store: RunStore) -> tuple[list[ViewGeometry], list[tuple[
         frame = scene.frame(record.name)
         depth = torch.from_numpy(scene.synthetic.load_depth(frame))
         depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
-        views.append(ViewGeometry(frame.camera, depth, torch.from_numpy(record.masks)))
+        views.append(ViewGeometry.of(frame.camera, depth, record.masks))
         regions += [(level, int(region)) for level, region in zip(record.levels, record.region_ids)]
     return views, regions
 
@@ -39,17 +39,53 @@ def test_masks_of_one_region_match_across_views_and_nested_masks_do_not(small_ru
     assert len(edges) > 0 and (edges[:, 0] < edges[:, 1]).all()
     same = np.array([regions[a] == regions[b] for a, b in edges])
     assert same.mean() >= 0.9  # a part never matches the object around it, only the same part elsewhere
-    offsets = np.cumsum([0] + [len(view.masks) for view in views])
+    offsets = np.cumsum([0] + [view.count for view in views])
     view_of = np.searchsorted(offsets, edges, side="right") - 1
     assert (view_of[:, 0] != view_of[:, 1]).all()  # never two masks of one view
+
+
+def test_mask_bits_hold_each_pixels_masks():
+    generator = np.random.default_rng(0)
+    masks = generator.random((11, 7, 5)) < 0.4  # 11 masks: two bytes a pixel, the second one part used
+    view = ViewGeometry.of(_camera(), torch.ones(7, 5), masks)
+    assert view.mask_bits.shape == (35, 2) and view.count == 11
+    pixels = torch.tensor([0, 3, 17, 34])
+    np.testing.assert_array_equal(view.membership(pixels).numpy(), masks.reshape(11, -1)[:, pixels.numpy()])
+    empty = ViewGeometry.of(_camera(), torch.ones(7, 5), np.zeros((0, 7, 5), dtype=bool))
+    assert empty.count == 0 and empty.membership(pixels).shape == (0, 4)
+
+
+def test_nearest_view_matching_compares_each_view_with_its_nearest_only(small_run):
+    views, _ = ground_truth_views(RunStore(small_run))
+    overlaps = view_overlaps(views)
+    assert overlaps.shape == (5, 5) and (overlaps.diagonal() == 0).all() and ((overlaps >= 0) & (overlaps <= 1)).all()
+    mutual = torch.minimum(overlaps, overlaps.T)
+    pairs = nearest_pairs(views, 1)
+    assert len(pairs) <= len(views) and all(u < v for u, v in pairs)
+    for u in range(len(views)):  # each view is paired with the view of its largest mutual overlap
+        best = int(mutual[u].argmax())
+        assert (min(u, best), max(u, best)) in pairs
+    # a pair's matches do not depend on the other pairs: nearest-view matching keeps exactly the all-pairs
+    # matches between the views it pairs
+    offsets = np.cumsum([0] + [view.count for view in views])
+    every = match_masks(views, neighbours=0)
+    view_of = lambda edges: [tuple(pair) for pair in np.searchsorted(offsets, edges, side="right") - 1]  # noqa: E731
+    expected = every[[pair in pairs for pair in view_of(every)]]
+    nearest = match_masks(views, neighbours=1)
+    np.testing.assert_array_equal(nearest, expected)
+    assert 0 < len(nearest) < len(every)
+    np.testing.assert_array_equal(match_masks(views, neighbours=4), every)  # V - 1 neighbours: every pair
 
 
 def test_a_view_that_does_not_see_a_region_matches_nothing(tiny_run):
     views, _ = ground_truth_views(RunStore(tiny_run))
     far = views[1]
-    behind = ViewGeometry(far.camera, torch.where(far.depth > 0, far.depth * 3.0, far.depth), far.masks)
+    behind = ViewGeometry(far.camera, torch.where(far.depth > 0, far.depth * 3.0, far.depth), far.mask_bits, far.count)
     edges = match_masks([views[0], behind])  # every surface of the second view lies far behind the first's
     assert len(edges) == 0
+    overlaps = view_overlaps([views[0], behind])
+    assert float(overlaps[1, 0]) == 0.0 and float(overlaps[0, 1]) < 0.05  # its points lie where the first sees none
+    assert nearest_pairs([views[0], behind, views[0]], 1) == [(0, 2)]  # never paired with a view it does not see
 
 
 def test_depth_tolerance_and_overlap_are_what_decide():
@@ -60,10 +96,10 @@ def test_depth_tolerance_and_overlap_are_what_decide():
     left[:, :10] = True
     shifted = torch.zeros_like(left)
     shifted[:, 4:14] = True  # 6 of its 10 columns are the first mask's
-    first = ViewGeometry(camera, depth, left[None])
-    assert len(match_masks([first, ViewGeometry(camera, depth, shifted[None])], min_overlap=0.5)) == 1
-    assert len(match_masks([first, ViewGeometry(camera, depth, shifted[None])], min_overlap=0.7)) == 0
-    nearer = ViewGeometry(camera, depth * 0.9, left[None])  # 10% off: not the same surface at 5%
+    first = ViewGeometry.of(camera, depth, left[None])
+    assert len(match_masks([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.5)) == 1
+    assert len(match_masks([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.7)) == 0
+    nearer = ViewGeometry.of(camera, depth * 0.9, left[None])  # 10% off: not the same surface at 5%
     assert len(match_masks([first, nearer], depth_tolerance=0.05)) == 0
     assert len(match_masks([first, nearer], depth_tolerance=0.15)) == 1
 
