@@ -5,6 +5,12 @@ key hashes the scene's files, the settings that change the outputs, and the form
 folder's stamp (`openhype.core.run_store`). A second run with the same key reuses the outputs; any other key
 recomputes them. The whole folder is written atomically, so an interrupted run leaves the previous
 outputs intact (and the downstream artifacts they stamp stay valid).
+Images are independent tasks (masks, tree and, for encoders without a noise stream, crop features), run in
+this process or on Ray (`executor`); each finished one is kept in RUN/preprocess.staged under the key, so
+a run interrupted (or failed) part way resumes with the images it has not finished. The features of the
+label encoders, whose noise is one stream over the images, are encoded at the end in image order: every
+executor and every resumption writes the files one uninterrupted local run writes.
+Memory: one image's masks (N x H x W bytes) at a time in this process, and one batch's per Ray worker.
 """
 
 from __future__ import annotations
@@ -12,7 +18,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import shutil
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +32,14 @@ from openhype.core.config import PreprocessConfig
 from openhype.core.config_loader import keyed_settings
 from openhype.core.data.frame import SPLITS
 from openhype.core.errors import InputError
-from openhype.core.mask_data import FORMAT_VERSION, MANIFEST, ImageMasks, read_manifest, save_image_masks
+from openhype.core.mask_data import (
+    FORMAT_VERSION,
+    MANIFEST,
+    ImageMasks,
+    load_image_masks,
+    read_manifest,
+    save_image_masks,
+)
 from openhype.core.mask_tree import Hierarchy, build_hierarchy
 from openhype.core.run_store import RunStore
 from openhype.stages.encoders import CropEncoder, encoder_from_config, normalise_rows
@@ -35,7 +51,7 @@ def image_masks(name: str, split: str, mask_set: MaskSet, hierarchy: Hierarchy,
                 features: np.ndarray) -> ImageMasks:
     """Assemble one image's record; mask_set is in input order, hierarchy/features in kept order."""
     source = hierarchy.source_index
-    features = normalise_rows(features, f"{name}: features")
+    features = normalise_rows(features, f"{name}: features") if features.shape[-1] else features
     if features.shape[0] != len(source):
         raise InputError(f"{name}: {features.shape[0]} features for {len(source)} masks")
     return ImageMasks(
@@ -60,9 +76,10 @@ def cleaned_masks(mask_set: MaskSet, name: str, min_pixels: int = 1) -> tuple[Ma
 
 
 def process_image(image: np.ndarray, frame: Any, split: str, generator: MaskGenerator,
-                  encoder: CropEncoder, synthetic: Any = None, min_pixels: int = 1) -> ImageMasks:
-    """Masks, tree and features of one frame's image (H, W, 3) uint8; masks with fewer than
-    `min_pixels` pixels after the tree's majority filter are dropped."""
+                  encoder: CropEncoder | None, synthetic: Any = None, min_pixels: int = 1) -> ImageMasks:
+    """Masks, tree and features of one frame's image (H, W, 3) uint8 (without `encoder`: (N, 0) features,
+    encoded later by `encoded`); masks with fewer than `min_pixels` pixels after the tree's majority filter
+    are dropped."""
     name = getattr(frame, "name", str(frame))
     mask_set = generator.generate(image, frame)
     if len(mask_set) == 0:
@@ -76,7 +93,8 @@ def process_image(image: np.ndarray, frame: Any, split: str, generator: MaskGene
     kept, hierarchy = cleaned_masks(mask_set, name, min_pixels)
     camera = getattr(frame, "camera", None)
     pose = None if camera is None else np.asarray(camera.camera_to_world, dtype=np.float64)
-    features = encoder.encode_crops(image, kept, pose)
+    features = np.zeros((len(kept), 0), dtype=np.float32) if encoder is None else \
+        encoder.encode_crops(image, kept, pose)
     return image_masks(name, split, mask_set, hierarchy, features)
 
 
@@ -155,13 +173,118 @@ class PreprocessResult:
     reused: bool
     cache_key: str
     manifest: dict[str, Any]
+    resumed: int = 0  # images found finished in RUN/preprocess.staged
+
+
+STAGED = "preprocess.staged"  # RUN/STAGED: the images finished so far, under the key in its KEY file
+KEY_FILE = "key"
+TASKS_PER_WORKER = 4  # images are sent to Ray in this many batches per worker (a batch builds its models once)
+
+
+def encodes_in_order(config: PreprocessConfig) -> bool:
+    """Whether the encoder's features depend on the images encoded before it (the label encoders draw their
+    noise from one stream): then the staged images hold masks only and the features are encoded in image
+    order at the end, so that any executor and any resumption give the features of one pass."""
+    return config.encoder == "label"
+
+
+def frame_records(scene: Any, generator: MaskGenerator, encoder: CropEncoder | None, config: PreprocessConfig,
+                  jobs: list[tuple[str, int]]) -> Iterator[tuple[str, int, ImageMasks]]:
+    """(split, index, record) of each job (the frame at `index` of `split`): masks, tree and, with `encoder`,
+    features ((N, 0) without: `encodes_in_order`)."""
+    synthetic = getattr(scene, "synthetic", None)
+    frames = {split: list(scene.split(split)) for split in SPLITS}
+    for split, index in jobs:
+        frame = frames[split][index]
+        yield split, index, process_image(scene.load_image(frame), frame, split, generator, encoder, synthetic,
+                                          config.min_mask_pixels)
+
+
+def _batch_records(scene_root: str, config: PreprocessConfig, jobs: list[tuple[str, int]]
+                   ) -> list[tuple[str, int, ImageMasks]]:
+    """One Ray task: `frame_records` of a batch of jobs, with the scene, generator and encoder built once."""
+    from openhype.core.data import load_scene
+
+    scene = load_scene(Path(scene_root))
+    encoder = None if encodes_in_order(config) else encoder_from_config(config)
+    return list(frame_records(scene, build_mask_generator(config, scene), encoder, config, jobs))
+
+
+def ray_records(scene_root: str, config: PreprocessConfig, jobs: list[tuple[str, int]], ray_address: str | None,
+                workers: int | None) -> Iterator[tuple[str, int, ImageMasks]]:
+    """`frame_records` of the jobs as Ray tasks of one CPU, a batch each, yielded as batches finish (the
+    workers read the scene at `scene_root`; `openhype.core.ray_session`)."""
+    from openhype.core.ray_session import ray_session
+
+    with ray_session(ray_address, workers) as (ray, cpus):
+        size = max(1, -(-len(jobs) // (TASKS_PER_WORKER * max(cpus, 1))))
+        remote = ray.remote(num_cpus=1, max_retries=0)(_batch_records)
+        pending = [remote.remote(scene_root, config, jobs[start:start + size]) for start in range(0, len(jobs), size)]
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                try:
+                    batch = ray.get(done[0])
+                except ray.exceptions.RayError as error:  # a task's exception, or a worker lost
+                    cause = getattr(error, "cause", None)
+                    if isinstance(cause, InputError):
+                        raise InputError(str(cause)) from None
+                    raise RuntimeError(f"preprocess failed on Ray:\n{error}") from None
+                yield from batch
+        finally:
+            for ref in pending:  # after a failure or an interrupt: nothing else starts
+                ray.cancel(ref, force=True)
+
+
+EXECUTORS = ("local", "ray")
+
+
+def _staged_file(staged: Path, split: str, index: int) -> Path:
+    return staged / split / f"{index:05d}.npz"
+
+
+def _open_staging(store: RunStore, key: str) -> Path:
+    """RUN/preprocess.staged for `key`: kept when it was started under it, emptied otherwise."""
+    staged = store.root / STAGED
+    key_file = staged / KEY_FILE
+    if staged.is_dir() and not (key_file.is_file() and key_file.read_text() == key):
+        shutil.rmtree(staged)
+    for split in SPLITS:
+        (staged / split).mkdir(parents=True, exist_ok=True)
+    if not key_file.is_file():
+        atomic.write_text(key_file, key)
+    return staged
+
+
+def _finished(path: Path) -> bool:
+    try:
+        load_image_masks(path)
+    except InputError:
+        return False
+    return True
+
+
+def encoded(record: ImageMasks, image: np.ndarray, pose: np.ndarray | None, encoder: CropEncoder) -> ImageMasks:
+    """`record` with the features `encoder` gives its masks (as `process_image` encodes the kept masks)."""
+    kept = MaskSet(masks=record.masks, levels=tuple(record.levels), region_ids=record.region_ids,
+                   descriptions=tuple(record.descriptions))
+    features = normalise_rows(encoder.encode_crops(image, kept, pose), f"{record.name}: features")
+    return dataclasses.replace(record, features=features)
 
 
 def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: bool = True,
-               force: bool = False) -> PreprocessResult:
-    """Preprocess every train and test frame of `scene` into the run (see the module docstring)."""
+               force: bool = False, executor: str = "local", ray_address: str | None = None,
+               workers: int | None = None) -> PreprocessResult:
+    """Preprocess every train and test frame of `scene` into the run (see the module docstring): each image
+    on `executor` (local: in this process; ray: Ray tasks, `ray_address` a cluster or None for a local Ray of
+    `workers` CPUs), each finished image kept in RUN/preprocess.staged until the whole folder is written, so
+    an interrupted run resumes where it stopped."""
     from openhype.core.progress import progress_bar
 
+    if executor not in EXECUTORS:
+        raise InputError(f"--executor: unknown {executor!r} (choose from {', '.join(EXECUTORS)})")
+    if executor == "local" and ray_address is not None:
+        raise InputError("--ray-address: only with --executor ray")
     synthetic = getattr(scene, "synthetic", None)
     if config.encoder == "label" and synthetic is None:
         raise InputError(f"{scene.root}: --encoder label needs a synthetic scene (ground-truth descriptions); "
@@ -175,35 +298,64 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
         store.save_run_info(scene)
         return PreprocessResult(reused=True, cache_key=key, manifest=read_manifest(store.preprocess_dir))
 
-    generator = build_mask_generator(config, scene)
+    generator = build_mask_generator(config, scene)  # a missing checkpoint, a scene it cannot read: before any task
     encoder = encoder_from_config(config)
+    staged = _open_staging(store, key)
+    jobs = [(split, index) for split in SPLITS for index in range(len(frames[split]))]
+    todo = [job for job in jobs if not _finished(_staged_file(staged, *job))]
+    total = len(jobs)
+    try:
+        with progress_bar(total=total, initial=total - len(todo), desc="preprocess", unit="img",
+                          enabled=progress) as bar:
+            if todo:
+                records = frame_records(scene, generator, None if encodes_in_order(config) else encoder, config,
+                                        todo) if executor == "local" else \
+                    ray_records(str(scene.root), config, todo, ray_address, workers)
+                for split, index, record in records:
+                    with atomic.atomic_path(_staged_file(staged, split, index)) as temporary:
+                        save_image_masks(temporary, record)
+                    bar.set_postfix(masks=len(record), refresh=False)
+                    bar.update()
+        manifest = _write_outputs(scene, store, config, generator, encoder, staged, frames, key)
+    finally:  # what resumes a run is its finished images: a run that finished none leaves nothing
+        if not any(staged.rglob("*.npz")):
+            shutil.rmtree(staged)
+    shutil.rmtree(staged, ignore_errors=True)
+    store.forget_inputs()
+    store.save_run_info(scene)
+    return PreprocessResult(reused=False, cache_key=key, manifest=manifest, resumed=total - len(todo))
+
+
+def _write_outputs(scene: Any, store: RunStore, config: PreprocessConfig, generator: MaskGenerator,
+                   encoder: CropEncoder, staged: Path, frames: dict[str, list], key: str) -> dict[str, Any]:
+    """RUN/preprocess from the staged images, in image order: the features of `encodes_in_order` encoders,
+    the noisy views' noise, the manifest and the stamp (the folder replaced at once)."""
     manifest: dict[str, Any] = {
         "format": FORMAT_VERSION, "cache_key": key, "scene": str(Path(scene.root).resolve()),
         "scene_source": scene.source, "mask_generator": generator.settings(),
         "encoder": {"name": encoder.name, "dim": encoder.dim, "spec": encoder.spec},
         "settings": relevant_settings(config), "splits": {split: [] for split in SPLITS},
     }
-    total = sum(len(f) for f in frames.values())
     noisy = noisy_views(frames["train"], config) if config.noisy_view_fraction > 0 else set()
     manifest["noisy_views"] = sorted(noisy)
-    with atomic.atomic_dir(store.preprocess_dir) as folder, \
-            progress_bar(total=total, desc="preprocess", unit="img", enabled=progress) as bar:
+    in_order = encodes_in_order(config)
+    with atomic.atomic_dir(store.preprocess_dir) as folder:
         for split in SPLITS:
             (folder / split).mkdir()
             for index, frame in enumerate(frames[split]):
-                record = process_image(scene.load_image(frame), frame, split, generator, encoder, synthetic,
-                                       config.min_mask_pixels)
+                source, relative = _staged_file(staged, split, index), f"{split}/{index:05d}.npz"
+                record = load_image_masks(source)
+                if in_order:
+                    camera = getattr(frame, "camera", None)
+                    pose = None if camera is None else np.asarray(camera.camera_to_world, dtype=np.float64)
+                    record = encoded(record, scene.load_image(frame), pose, encoder)
                 if split == "train" and record.name in noisy:
                     record = with_feature_noise(record, config.noisy_view_sigma, config.noisy_view_seed)
-                relative = f"{split}/{index:05d}.npz"
-                save_image_masks(folder / relative, record)
+                if in_order or record.name in noisy:
+                    save_image_masks(folder / relative, record)
+                else:  # the staged file is the final one
+                    os.replace(source, folder / relative)
                 manifest["splits"][split].append({"name": record.name, "file": relative, "num_masks": len(record)})
-                bar.set_postfix(masks=len(record), refresh=False)
-                bar.update()
         atomic.write_json(folder / MANIFEST, manifest)
         store.write_preprocess_stamp(folder, key, manifest)
-    store.forget_inputs()
-    store.save_run_info(scene)
-    return PreprocessResult(reused=False, cache_key=key, manifest=manifest)
-
-
+    return manifest

@@ -181,3 +181,62 @@ def test_noisy_views_get_noise_on_a_seeded_share_of_the_train_views(scene, gt_ru
     test_features = [r.features for r in load_mask_data(noisy_run.preprocess_dir).test]
     clean_test = [r.features for r in load_mask_data(run.preprocess_dir).test]
     assert all(np.array_equal(a, b) for a, b in zip(test_features, clean_test))  # test views stay clean
+
+
+def _same_outputs(first: RunStore, second: RunStore) -> None:
+    """The two runs' preprocess folders hold the same manifest and, file by file, the same arrays."""
+    manifest = json.loads((first.preprocess_dir / "manifest.json").read_text())
+    assert json.loads((second.preprocess_dir / "manifest.json").read_text()) == manifest
+    for split in ("train", "test"):
+        for entry in manifest["splits"][split]:
+            with np.load(first.preprocess_dir / entry["file"]) as a, \
+                    np.load(second.preprocess_dir / entry["file"]) as b:
+                assert sorted(a.files) == sorted(b.files)
+                for name in a.files:
+                    np.testing.assert_array_equal(a[name], b[name], err_msg=f"{entry['file']}: {name}")
+
+
+def test_an_interrupted_run_resumes_with_the_images_it_had_not_finished(scene, gt_run, tmp_path, monkeypatch):
+    from openhype.stages import preprocess as stage
+
+    run, calls, real = RunStore(tmp_path / "resumed"), [], stage.process_image
+
+    def interrupted(*args, **kwargs):
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(args[1].name)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(stage, "process_image", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        preprocess(scene, run, PreprocessConfig(), progress=False)
+    assert not run.preprocess_dir.exists() and len(list((run.root / stage.STAGED).rglob("*.npz"))) == 3
+    calls.clear()
+    monkeypatch.setattr(stage, "process_image", lambda *a, **k: calls.append(a[1].name) or real(*a, **k))
+    result = preprocess(scene, run, PreprocessConfig(), progress=False)
+    assert result.resumed == 3 and len(calls) == 5 - 3  # 3 train + 2 test images, 3 of them finished before
+    assert not (run.root / stage.STAGED).exists()
+    _same_outputs(gt_run[0], run)  # the label encoder's noise stream as in one pass
+
+
+def test_a_staging_of_other_settings_is_not_resumed(scene, gt_run, tmp_path, monkeypatch):
+    from openhype.stages import preprocess as stage
+
+    run = RunStore(tmp_path / "other")
+    real = stage.process_image
+    monkeypatch.setattr(stage, "process_image", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt)
+                        if a[1].name.endswith("2") else real(*a, **k))
+    with pytest.raises(KeyboardInterrupt):
+        preprocess(scene, run, PreprocessConfig(label_noise_seed=5), progress=False)
+    monkeypatch.setattr(stage, "process_image", real)
+    assert preprocess(scene, run, PreprocessConfig(), progress=False).resumed == 0
+    _same_outputs(gt_run[0], run)
+
+
+def test_ray_preprocessing_writes_the_files_of_the_local_run(scene, gt_run, tmp_path, capsys):
+    run = tmp_path / "ray"
+    assert main(["preprocess", str(scene.root), str(run), "--executor", "ray", "--workers", "2", "--quiet"]) == 0
+    assert "3 train / 2 test images" in capsys.readouterr().out
+    _same_outputs(gt_run[0], RunStore(run))
+    assert main(["preprocess", str(scene.root), str(tmp_path / "bad"), "--ray-address", "127.0.0.1:1"]) == 2
+    assert "only with --executor ray" in capsys.readouterr().err

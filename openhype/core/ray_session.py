@@ -1,0 +1,91 @@
+"""A Ray session for the commands that spread work over CPUs or machines (`sweep`, `preprocess`).
+
+Convention: `ray_session(address, workers)` checks and connects before any work (Ray missing, an address
+nobody answers at, a cluster that refuses the client: `InputError`) and yields `(ray, cpus)`: the module and
+the CPUs its tasks may use. Without an address it starts a local Ray of `workers` CPUs (default: this
+machine's), with this package's folder on its workers' PYTHONPATH, and shuts it down on leaving; with one
+(`HOST:PORT`, `ray://HOST:PORT` or `auto`) it joins that cluster, whose workers must import the same
+openhype and read the same paths (a shared file system), and a cluster with token authentication needs
+RAY_AUTH_MODE=token (and its token) here. A Ray already running in this process (`ray.init` by the caller)
+is used as it is.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from openhype.core.errors import InputError
+
+OBJECT_STORE_BYTES = 200 * 1024 * 1024  # a local Ray's object store: results pass through it one at a time
+
+
+def check_reachable(address: str) -> None:
+    """A HOST:PORT (or ray://HOST:PORT) address must accept a connection; 'auto' is left to Ray."""
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--ray-address {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=3).close()
+    except OSError as error:
+        raise InputError(f"--ray-address {address}: unreachable ({error.strerror or error})") from None
+
+
+@contextlib.contextmanager
+def _absolute_pythonpath() -> Iterator[None]:
+    """PYTHONPATH with this package's folder first and every entry absolute while Ray starts, so the
+    workers it starts (they inherit it) import the same openhype from any working directory."""
+    import openhype
+
+    before = os.environ.get("PYTHONPATH")
+    entries = [str(Path(openhype.__file__).resolve().parents[1])]
+    entries += [str(Path(entry).resolve()) for entry in (before or "").split(os.pathsep) if entry]
+    os.environ["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(entries))
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = before
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None = None, workers: int | None = None) -> Iterator[tuple[Any, int]]:
+    """(ray, cpus) of a local Ray or a cluster (module docstring)."""
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise InputError(f"--workers: must be at least 1, got {workers}")
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--executor ray: Ray is not installed (pip install 'openhype[ray]')") from None
+    if ray.is_initialized():
+        yield ray, int(ray.cluster_resources().get("CPU", workers))
+        return
+    if address is not None:
+        check_reachable(address)
+    options = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
+    try:
+        if address is None:
+            with _absolute_pythonpath():
+                ray.init(num_cpus=workers, object_store_memory=OBJECT_STORE_BYTES, **options)
+        else:
+            ray.init(address=address, **options)
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as error:
+        # a cluster started with token authentication (Ray's default) refuses a client without its token
+        hint = "; a cluster with token authentication needs RAY_AUTH_MODE=token here (and its token)" \
+            if address is not None and "RAY_AUTH_MODE" not in os.environ else ""
+        raise InputError(f"--ray-address {address or '(local)'}: Ray did not start or connect "
+                         f"({' '.join(str(error).split())[:200]}){hint}") from None
+    try:
+        yield ray, workers if address is None else int(ray.cluster_resources().get("CPU", 1))
+    finally:
+        ray.shutdown()
