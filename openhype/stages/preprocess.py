@@ -283,8 +283,8 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
 
     if executor not in EXECUTORS:
         raise InputError(f"--executor: unknown {executor!r} (choose from {', '.join(EXECUTORS)})")
-    if executor == "local" and ray_address is not None:
-        raise InputError("--ray-address: only with --executor ray")
+    if executor == "local" and (ray_address is not None or workers is not None):
+        raise InputError(f"{'--ray-address' if ray_address is not None else '--workers'}: only with --executor ray")
     synthetic = getattr(scene, "synthetic", None)
     if config.encoder == "label" and synthetic is None:
         raise InputError(f"{scene.root}: --encoder label needs a synthetic scene (ground-truth descriptions); "

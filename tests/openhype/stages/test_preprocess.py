@@ -239,4 +239,10 @@ def test_ray_preprocessing_writes_the_files_of_the_local_run(scene, gt_run, tmp_
     assert "3 train / 2 test images" in capsys.readouterr().out
     _same_outputs(gt_run[0], RunStore(run))
     assert main(["preprocess", str(scene.root), str(tmp_path / "bad"), "--ray-address", "127.0.0.1:1"]) == 2
-    assert "only with --executor ray" in capsys.readouterr().err
+    assert "--ray-address: only with --executor ray" in capsys.readouterr().err
+    assert main(["preprocess", str(scene.root), str(tmp_path / "bad"), "--workers", "2"]) == 2
+    assert "--workers: only with --executor ray" in capsys.readouterr().err
+    nobody = ["preprocess", str(scene.root), str(tmp_path / "bad"), "--executor", "ray", "--ray-address", "127.0.0.1:1"]
+    assert main(nobody) == 2
+    assert "127.0.0.1:1: unreachable" in capsys.readouterr().err
+    assert not any((tmp_path / "bad").glob("preprocess*"))  # nothing staged, nothing written
