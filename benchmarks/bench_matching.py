@@ -11,10 +11,12 @@ Precision, recall and unmatched masks are also given per level (part, object), a
 another share of the resolution than training's default (`train.consensus_match_scale`). `--neighbours K`
 matches each view against its K nearest views (0: every pair; default training's
 `train.consensus_neighbours`); `--views N` matches the first N train views only (how the time grows with
-the views); the pairs compared and the seconds of choosing them are printed.
+the views); the pairs compared and the seconds of choosing them are printed. `--sets tracks` (training's
+default, `train.consensus_sets`) averages each mask over its track, and the tracks' pairs of masks that
+join one region are printed too; `--sets matches` over its direct matches.
 
 Usage: python -m benchmarks.bench_matching RUN [--field splat] [--overlap 0.5] [--tolerance 0.05] [--scale 0.5]
-       [--neighbours 8] [--views N]
+       [--neighbours 8] [--views N] [--sets tracks|matches]
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError, run_script
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import consensus_targets, match_masks, nearest_pairs
+from openhype.stages.mask_matching import consensus_targets, nearest_pairs, scored_matches, track_edges, tracks
 from openhype.stages.supervision import match_geometry
 
 
@@ -48,6 +50,8 @@ def main() -> None:
     parser.add_argument("--neighbours", type=int, default=TrainConfig.consensus_neighbours,
                         help="views each view is matched against (0: every other view)")
     parser.add_argument("--views", type=int, default=None, help="match the first N train views only")
+    parser.add_argument("--sets", choices=("tracks", "matches"), default=TrainConfig.consensus_sets,
+                        help="what each mask is averaged with")
     args = parser.parse_args()
     store = RunStore(Path(args.run_dir)).require()
     mask_data, latents, scene = store.mask_data(splits=("train",)), store.latents(), store.scene()
@@ -71,9 +75,11 @@ def main() -> None:
     compared = len(nearest_pairs(views, args.neighbours, args.tolerance)) if 0 < args.neighbours < count - 1 \
         else count * (count - 1) // 2
     choosing = time.perf_counter() - choosing
-    edges = match_masks(views, args.overlap, args.tolerance, args.neighbours)
-    seconds = time.perf_counter() - started - choosing  # the choice of pairs is counted once, inside match_masks
-    merged = consensus_targets(targets, edges)
+    edges, scores = scored_matches(views, args.overlap, args.tolerance, args.neighbours)
+    seconds = time.perf_counter() - started - choosing  # the choice of pairs is counted once, inside scored_matches
+    labels = tracks(edges, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
+    sets = track_edges(labels) if args.sets == "tracks" else edges  # what the consensus averages over
+    merged = consensus_targets(targets, sets)
     regions = [(level, int(region)) for record in mask_data.train
                for level, region in zip(record.levels, record.region_ids)]
     same = np.array([regions[a] == regions[b] and regions[a][0] != "unknown" for a, b in edges], dtype=bool)
@@ -88,6 +94,11 @@ def main() -> None:
     print(f"  precision {same.mean() if len(same) else float('nan'):.3f} (matches within one region), "
           f"recall {same.sum() / max(pairs, 1):.3f} (of the {pairs} same-region pairs)")
     print(f"  matches per mask: median {np.median(per_mask):.0f}, unmatched masks {np.mean(per_mask == 0):.1%}")
+    chained = track_edges(labels)
+    joined = np.array([regions[a] == regions[b] and regions[a][0] != "unknown" for a, b in chained], dtype=bool)
+    print(f"  tracks: {len(np.unique(labels))} (masks a track: median {np.median(np.bincount(labels)):.0f}), "
+          f"precision {joined.mean() if len(joined) else float('nan'):.3f}, recall {joined.sum() / max(pairs, 1):.3f} "
+          f"(their pairs of masks; the consensus averages over {args.sets})")
     levels = np.array([level for level, _ in regions])
     for level in ("part", "object"):
         mine = levels[edges[:, 0]] == level if len(edges) else np.zeros(0, dtype=bool)
@@ -114,7 +125,7 @@ def main() -> None:
         mean_feature[rows] = torch.nn.functional.normalize(features[rows].mean(0), dim=0)
     model = store.autoencoder()
     region_targets = encode_masks(model, mean_feature.float())[2].double()
-    merged_features = encode_masks(model, consensus_targets(features, edges).float())[2].double()
+    merged_features = encode_masks(model, consensus_targets(features, sets).float())[2].double()
     print(f"  targets to their region's mean feature's target: median "
           f"{angle_between(targets[known], region_targets[known]).median():.3f} rad per view, "
           f"{angle_between(merged_features[known], region_targets[known]).median():.3f} after the consensus of "

@@ -194,7 +194,11 @@ class TrainConfig:
     consensus_match_scale: float = setting(0.5, above=0, maximum=1)
     # how many views each view is matched against: its k nearest (those that see most of it and it of them;
     # pairs grow linearly with the views), or 0: every other view (pairs grow with their square)
-    consensus_neighbours: int = setting(16, minimum=0)
+    consensus_neighbours: int = setting(8, minimum=0)
+    # what each mask is averaged with: its track (the masks its matches chain into one region, at most one
+    # per view, strongest match first: every view that shows the region, however far apart), or its direct
+    # matches (the previous default, with every pair of views compared)
+    consensus_sets: Literal["tracks", "matches"] = "tracks"
     consensus_at: float = setting(1 / 3, minimum=0, below=1)
     consensus_overlap: float = setting(0.5, above=0, maximum=1)
     consensus_depth_tolerance: float = setting(0.05, above=0)

@@ -11,7 +11,9 @@ that view. Nesting is what the symmetric test handles: a part and the object tha
 one way only.
 Which views are compared: every pair, or with `neighbours` = k each view against the k views that see most of
 it and it of them (`nearest_pairs`: the smaller of the two shares of `PROBES` probe pixels each way), so the
-pairs and the time grow linearly with the views (V * k pairs at most, against V (V - 1) / 2).
+pairs and the time grow linearly with the views (V * k pairs at most, against V (V - 1) / 2). Matches chain
+into `tracks` (one region's masks, at most one per view), so a region seen by many views gathers them all
+although each view was compared with its nearest only.
 Every pixel with depth is a sample, and every compared pair costs two (M_u, P) x (P, M_v) products: pass views
 at a reduced resolution to bound the work. Memory: the views' depth and mask bits (H * W * (4 + ceil(M/8))
 bytes a view); one pair's samples at a time.
@@ -136,20 +138,21 @@ def nearest_pairs(views: list[ViewGeometry], neighbours: int,
     return sorted(chosen)
 
 
-def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
-                depth_tolerance: float = TrainConfig.consensus_depth_tolerance,
-                neighbours: int = TrainConfig.consensus_neighbours, progress: bool = False) -> np.ndarray:
-    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring), over
-    every pair of views (`neighbours` 0, or at least V - 1) or each view's `neighbours` nearest; the defaults
-    are the training's (`train.consensus_overlap`, `train.consensus_depth_tolerance`,
-    `train.consensus_neighbours`)."""
+def scored_matches(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
+                   depth_tolerance: float = TrainConfig.consensus_depth_tolerance,
+                   neighbours: int = TrainConfig.consensus_neighbours, progress: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(E, 2) int64 pairs of global mask indices (i < j) that show the same region (module docstring) and their
+    (E,) float64 symmetric overlaps, over every pair of views (`neighbours` 0, or at least V - 1) or each view's
+    `neighbours` nearest; the defaults are the training's (`train.consensus_overlap`,
+    `train.consensus_depth_tolerance`, `train.consensus_neighbours`)."""
     offsets = np.cumsum([0] + [view.count for view in views])
     if 0 < neighbours < len(views) - 1:
         pairs = nearest_pairs(views, neighbours, depth_tolerance)
     else:
         pairs = [(u, v) for u in range(len(views)) for v in range(u + 1, len(views))]
     pairs = [(u, v) for u, v in pairs if views[u].count and views[v].count]
-    edges, held = [], (None, None)  # the pairs come sorted by u: u's samples are made once
+    edges, scores, held = [], [], (None, None)  # the pairs come sorted by u: u's samples are made once
     for u, v in progress_bar(pairs, desc="match masks", unit="pair", enabled=progress):
         if held[0] != u:
             held = (u, _samples(views[u]))
@@ -161,7 +164,58 @@ def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.cons
         mutual = (best_in_u[best_in_v] == rows) & (score[rows, best_in_v] >= min_overlap)
         for m in rows[mutual].tolist():
             edges.append((offsets[u] + m, offsets[v] + int(best_in_v[m])))
-    return np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+            scores.append(float(score[m, best_in_v[m]]))
+    return np.asarray(edges, dtype=np.int64).reshape(-1, 2), np.asarray(scores, dtype=np.float64)
+
+
+def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
+                depth_tolerance: float = TrainConfig.consensus_depth_tolerance,
+                neighbours: int = TrainConfig.consensus_neighbours, progress: bool = False) -> np.ndarray:
+    """(E, 2) the pairs of `scored_matches`, without their overlaps."""
+    return scored_matches(views, min_overlap, depth_tolerance, neighbours, progress)[0]
+
+
+def tracks(edges: np.ndarray, scores: np.ndarray, view_of: np.ndarray) -> np.ndarray:
+    """(K,) int64 track of each of K masks (`view_of` (K,): the view of each): the masks that matches chain
+    into one region, at most one per view. Matches join their tracks strongest first (`scores` (E,)), and one
+    that would put two masks of one view in a track is skipped: a region shows once in a view, so such a
+    chain runs through a wrong match (a part matched to its object, say). As a structure-from-motion
+    pipeline builds feature tracks; a mask without matches is a track of its own. Tracks are numbered by
+    their first mask."""
+    parent = np.arange(len(view_of))
+    views_of = {k: {int(view)} for k, view in enumerate(view_of)}
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = int(parent[k])
+        return k
+
+    for e in np.argsort(-np.asarray(scores), kind="stable"):
+        a, b = root(int(edges[e, 0])), root(int(edges[e, 1]))
+        if a == b or views_of[a] & views_of[b]:
+            continue
+        if len(views_of[a]) < len(views_of[b]):
+            a, b = b, a
+        parent[b] = a
+        views_of[a] |= views_of.pop(b)
+    roots = np.array([root(k) for k in range(len(view_of))], dtype=np.int64)
+    return np.unique(roots, return_inverse=True)[1].astype(np.int64)
+
+
+def track_edges(labels: np.ndarray) -> np.ndarray:
+    """(E, 2) every pair (i < j) of masks that share a track (`labels` (K,)): the sets `consensus_targets`
+    averages over. Pairs grow with the square of a track's length (a region seen by 200 views: 19,900)."""
+    order = np.argsort(labels, kind="stable")
+    starts = np.flatnonzero(np.diff(labels[order], prepend=-1))
+    pairs = []
+    for first, last in zip(starts, [*starts[1:], len(order)]):
+        members = order[first:last]
+        if len(members) > 1:
+            i, j = np.triu_indices(len(members), 1)
+            pairs.append(np.stack([members[i], members[j]], axis=1))
+    edges = np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)
+    return np.sort(edges, axis=1).astype(np.int64)
 
 
 MEDIAN_ITERATIONS = 20  # Weiszfeld steps; the direction moves less than 1e-4 rad after ~10 on the demo

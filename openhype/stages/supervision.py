@@ -9,8 +9,8 @@ The loss is `train.feature_loss` (`pixel_loss`): the tangent MSE (the default), 
 loss of `hyperbolic.losses`, the angle + norm loss, or the geodesic at a reference radius. With
 `train.consensus = matched`, `matched_targets` replaces every target, part way through training, by the
 target of the mean encoder feature of the masks that show the same region in other views (matched through
-the field's depth; `train.consensus_space = targets` averages the targets' directions instead), so each
-region has one target instead of one per view.
+the field's depth and chained into tracks; `train.consensus_space = targets` averages the targets'
+directions instead), so each region has one target instead of one per view.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError
 from openhype.core.latents import MaskLatents
 from openhype.core.mask_data import MaskData
-from openhype.stages.mask_matching import ViewGeometry, consensus_targets, match_masks
+from openhype.stages.mask_matching import ViewGeometry, consensus_targets, scored_matches, track_edges, tracks
 from representations.base import Camera, SceneField
 
 PixelLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (P, D), (P, D) -> (P,)
@@ -139,14 +139,20 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
     multi-view consensus (`mask_matching.consensus_targets`) and what matching found: the train masks
     matched through the field's depth (`match_geometry`). With `train.consensus_space = features` the
     masks' encoder features are merged and `encode` turns them into targets (not needed for
-    `train.target = clip`, whose targets are the features)."""
+    `train.target = clip`, whose targets are the features). Each mask is averaged over its track
+    (`train.consensus_sets = tracks`, `mask_matching.tracks`) or its direct matches."""
     started = time.perf_counter()
     views = match_geometry(field, cameras, mask_data, config.consensus_match_scale)
-    edges = match_masks(views, config.consensus_overlap, config.consensus_depth_tolerance, config.consensus_neighbours,
-                        progress=progress)
+    edges, scores = scored_matches(views, config.consensus_overlap, config.consensus_depth_tolerance,
+                                   config.consensus_neighbours, progress=progress)
     matched = np.zeros(len(targets), dtype=bool)
     matched[edges.reshape(-1)] = True
     info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0}
+    if config.consensus_sets == "tracks":
+        view_of = np.repeat(np.arange(len(views)), [view.count for view in views])
+        labels = tracks(edges, scores, view_of)
+        edges = track_edges(labels)
+        info["tracks"] = int(len(np.unique(labels[matched]))) if matched.any() else 0
     # area: a view that shows a mask by more pixels counts for more (a small or partly hidden view of a
     # region is the one a crop encoder reads most by its surroundings)
     weights = torch.from_numpy(mask_data.train_mask_pixels()).double() if config.consensus_weight == "area" else None

@@ -67,8 +67,9 @@ SUPERVISION_ABLATIONS = {
     "area-consensus": {"consensus_weight": "area"},
     # the default with the views matched at full resolution instead of half
     "full-res-matching": {"consensus_match_scale": 1.0},
-    # the default with every view matched against every other, not against its nearest views
-    "all-pairs-matching": {"consensus_neighbours": 0},
+    # the previous default: every view matched against every other (not its nearest views) and each mask
+    # averaged with its direct matches (not its track)
+    "all-pairs-matching": {"consensus_neighbours": 0, "consensus_sets": "matches"},
 }
 # ablation name -> the query settings it fixes: the same trained field scored another way
 QUERY_ABLATIONS = {"pixel-path": {"path": "pixels"},  # every pixel's geodesic decoded: the exact path

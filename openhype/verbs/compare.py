@@ -8,8 +8,9 @@ method; and extrapolated-tangent-mse (every view's own targets), matched-consens
 across the views through the field's depth, then encoded: the default), target-consensus (the targets merged
 instead), angle-norm, geodesic-at-radius, geodesic-loss (the default with the paper's geodesic loss in place
 of the tangent MSE), area-consensus (the default with the matched masks weighted by their pixels), full-res-
-matching (the default with the views matched at full resolution), all-pairs-matching (the default with every
-view matched against every other, not its nearest), gaussian-anchor (fields with Gaussians: each
+matching (the default with the views matched at full resolution), all-pairs-matching (the previous default: every
+view matched against every other, not its nearest, and each mask averaged with its direct matches, not its
+track), gaussian-anchor (fields with Gaussians: each
 Gaussian's own feature anchored to the targets it covers)), pixel-path / gaussian-path (the same field queried
 by decoding every pixel, or on its Gaussians: decoded once, relevancy composited; the default,
 query.path=auto, takes the Gaussians of a field that has them) and max / mean / sum aggregation (same fields,

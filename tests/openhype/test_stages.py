@@ -18,7 +18,7 @@ from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import consensus_targets, match_masks
+from openhype.stages.mask_matching import consensus_targets, match_masks, scored_matches, track_edges, tracks
 from openhype.stages.supervision import build_supervision, match_geometry, matched_targets
 from openhype.stages.training import new_field, train_field
 from representations.registry import registered_fields
@@ -191,7 +191,8 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     def encode(features):
         return encode_masks(store.autoencoder(), features)[2]
 
-    merged, found = matched_targets(field, cameras, mask_data, targets, config.train, encode=encode)
+    direct = dataclasses.replace(config.train, consensus_sets="matches")  # each mask with its matches
+    merged, found = matched_targets(field, cameras, mask_data, targets, direct, encode=encode)
     assert found["matches"] == len(edges) and merged.shape == targets.shape and torch.isfinite(merged).all()
     features = torch.from_numpy(mask_data.train_features())
     matched = np.zeros(len(targets), dtype=bool)
@@ -203,22 +204,31 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     mean_feature = torch.nn.functional.normalize(features[group].mean(0), dim=0)
     torch.testing.assert_close(merged[first], encode(mean_feature[None])[0], rtol=1e-4, atol=1e-4)
     averaged_targets, _ = matched_targets(field, cameras, mask_data, targets,
-                                          dataclasses.replace(config.train, consensus_space="targets"))
+                                          dataclasses.replace(direct, consensus_space="targets"))
     torch.testing.assert_close(averaged_targets, consensus_targets(targets, edges))
     # consensus_weight=area: the matched masks weigh by their pixels (rows in the train records' order)
     pixels = torch.from_numpy(mask_data.train_mask_pixels()).double()
     assert len(pixels) == len(targets) and int(pixels[0]) == int(mask_data.train[0].masks[0].sum())
     by_area, _ = matched_targets(field, cameras, mask_data, targets,
-                                 dataclasses.replace(config.train, consensus_space="targets", consensus_weight="area"))
+                                 dataclasses.replace(direct, consensus_space="targets", consensus_weight="area"))
     torch.testing.assert_close(by_area, consensus_targets(targets, edges, weights=pixels))
     assert not torch.allclose(by_area, averaged_targets)
     # train.consensus_match_scale: the views are matched at that share of their resolution
-    full = dataclasses.replace(config.train, consensus_space="targets", consensus_match_scale=1.0)
+    full = dataclasses.replace(direct, consensus_space="targets", consensus_match_scale=1.0)
     full_edges = match_masks(match_geometry(field, cameras, mask_data, 1.0), full.consensus_overlap,
                              full.consensus_depth_tolerance, full.consensus_neighbours)
     assert match_geometry(field, cameras[:1], mask_data, 1.0)[0].camera.width == cameras[0].width
     torch.testing.assert_close(matched_targets(field, cameras, mask_data, targets, full)[0],
                                consensus_targets(targets, full_edges))
+    # the default: each mask averaged over its track
+    views = match_geometry(field, cameras, mask_data, config.train.consensus_match_scale)
+    scored, scores = scored_matches(views, config.train.consensus_overlap, config.train.consensus_depth_tolerance,
+                                    config.train.consensus_neighbours)
+    labels = tracks(scored, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
+    by_track, found = matched_targets(field, cameras, mask_data, targets,
+                                      dataclasses.replace(config.train, consensus_space="targets"))
+    torch.testing.assert_close(by_track, consensus_targets(targets, track_edges(labels)))
+    assert found["tracks"] == len(np.unique(labels[np.isin(np.arange(len(labels)), scored)]))
     with pytest.raises(ValueError, match="consensus_space=features needs `encode`"):
         matched_targets(field, cameras, mask_data, targets, config.train)
 

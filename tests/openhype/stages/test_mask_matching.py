@@ -6,7 +6,16 @@ import torch
 
 from openhype.cli import main
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import ViewGeometry, consensus_targets, match_masks, nearest_pairs, view_overlaps
+from openhype.stages.mask_matching import (
+    ViewGeometry,
+    consensus_targets,
+    match_masks,
+    nearest_pairs,
+    scored_matches,
+    track_edges,
+    tracks,
+    view_overlaps,
+)
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +84,33 @@ def test_nearest_view_matching_compares_each_view_with_its_nearest_only(small_ru
     np.testing.assert_array_equal(nearest, expected)
     assert 0 < len(nearest) < len(every)
     np.testing.assert_array_equal(match_masks(views, neighbours=4), every)  # V - 1 neighbours: every pair
+
+
+def test_tracks_chain_matches_strongest_first_with_one_mask_per_view():
+    view_of = np.array([0, 1, 2, 1, 3])  # mask 3 is a second mask of view 1 (say the object around part 1)
+    edges = np.array([[0, 1], [1, 2], [0, 3], [2, 4]])
+    labels = tracks(edges, np.array([0.9, 0.8, 0.7, 0.6]), view_of)
+    assert labels[0] == labels[1] == labels[2] == labels[4] and labels[3] != labels[0]  # 0-3 would repeat view 1
+    stronger = tracks(edges, np.array([0.6, 0.8, 0.9, 0.7]), view_of)  # now 0-3 comes first, and 0-1 is refused
+    assert stronger[0] == stronger[3] and stronger[1] == stronger[2] == stronger[4] and stronger[0] != stronger[1]
+    assert list(tracks(np.zeros((0, 2), dtype=np.int64), np.zeros(0), view_of)) == [0, 1, 2, 3, 4]
+    np.testing.assert_array_equal(track_edges(np.array([0, 0, 1, 0, 2])), [[0, 1], [0, 3], [1, 3]])
+
+
+def test_tracks_gather_a_regions_masks_across_views_that_were_not_compared(small_run):
+    views, regions = ground_truth_views(RunStore(small_run))
+    edges, scores = scored_matches(views, neighbours=1)
+    np.testing.assert_array_equal(edges, match_masks(views, neighbours=1))
+    assert len(scores) == len(edges) and (scores >= 0.5).all() and (scores <= 1).all()
+    view_of = np.repeat(np.arange(len(views)), [view.count for view in views])
+    labels = tracks(edges, scores, view_of)
+    for label in np.unique(labels):
+        members = np.flatnonzero(labels == label)
+        assert len(set(view_of[members])) == len(members)  # one mask per view
+    chained = track_edges(labels)
+    assert len(chained) > len(edges)  # pairs of views never compared joined through a third
+    same = np.array([regions[a] == regions[b] for a, b in chained])
+    assert same.mean() >= 0.9
 
 
 def test_a_view_that_does_not_see_a_region_matches_nothing(tiny_run):

@@ -100,7 +100,7 @@ def test_every_supervision_ablation_names_train_settings_and_the_component_ablat
     assert SUPERVISION_ABLATIONS["geodesic-loss"] == {"feature_loss": "geodesic"}
     assert SUPERVISION_ABLATIONS["area-consensus"] == {"consensus_weight": "area"}
     assert SUPERVISION_ABLATIONS["full-res-matching"] == {"consensus_match_scale": 1.0}
-    assert SUPERVISION_ABLATIONS["all-pairs-matching"] == {"consensus_neighbours": 0}
+    assert SUPERVISION_ABLATIONS["all-pairs-matching"] == {"consensus_neighbours": 0, "consensus_sets": "matches"}
 
 
 def test_the_default_merges_the_views_features_the_ablations_their_targets_or_nothing(tmp_path):
