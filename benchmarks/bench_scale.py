@@ -126,13 +126,19 @@ def capped(command: list[str], memory_gb: float | None) -> list[str]:
 
 def measured(name: str, run: Path, out: Path, memory_gb: float | None) -> dict:
     """Seconds, peak RSS (GiB) and exit code of one command (the viewer: until it serves)."""
-    command = capped(command_line(name, run, out), memory_gb)
+    return measured_command(command_line(name, run, out), memory_gb, serves=name == "view")
+
+
+def measured_command(command: list[str], memory_gb: float | None, serves: bool = False) -> dict:
+    """Seconds, peak RSS (GiB), exit code and output tail of `command` under /usr/bin/time (`capped`); a command
+    that `serves` (the viewer) is timed until it prints its address, then stopped."""
     started = time.perf_counter()
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process = subprocess.Popen(capped(command, memory_gb), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
     lines, ready = [], None
     for line in process.stdout:
         lines.append(line)
-        if name == "view" and line.startswith("view: ") and " at http" in line:
+        if serves and line.startswith("view: ") and " at http" in line:
             ready = time.perf_counter() - started
             # the viewer under /usr/bin/time (the process `sh` became): stop it, and time reports its peak
             for child in Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split():
@@ -141,7 +147,7 @@ def measured(name: str, run: Path, out: Path, memory_gb: float | None) -> dict:
     timing = [line for line in lines if line.startswith("TIME ")]
     seconds, peak = (float(timing[-1].split()[1]), int(timing[-1].split()[2]) / 2**20) if timing else (None, None)
     code = process.returncode
-    if name == "view":
+    if serves:
         seconds, code = ready, (0 if ready is not None else process.returncode or 1)
     return {"seconds": seconds, "peak_gib": peak, "exit": code,
             "tail": "".join(line for line in lines if not line.startswith("TIME "))[-600:]}
