@@ -22,7 +22,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
-from representations.splat.rasterize import rasterize, rasterize_largest_weights
+from representations.splat.rasterize import rasterize, rasterize_largest_weights, row_bands
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -100,10 +100,22 @@ class SplatField(GaussianField):
             return None  # never lifted, or lifted before visibility was recorded
         return self.lift_visibility
 
+    def bands(self, camera: Camera) -> list[tuple[int, int] | None]:
+        """The row ranges the image is composited in (`rasterize.row_bands`: each band's pair list bounded); [None]
+        (the whole image) for a small image or under gsplat. Sums, maxima and rows over the bands are exactly
+        those of the whole image."""
+        spans = row_bands(*self._activated()[:3], camera.world_to_camera.to(self.device),
+                          camera.intrinsics.to(self.device), camera.width, camera.height, backend=self.config.backend)
+        return [None] if len(spans) == 1 else spans
+
     @torch.no_grad()
     def largest_weights(self, camera: Camera) -> torch.Tensor:
-        return rasterize_largest_weights(*self._activated(), camera.world_to_camera.to(self.device),
-                                         camera.intrinsics.to(self.device), camera.width, camera.height)
+        largest = None
+        for rows in self.bands(camera):
+            weights = rasterize_largest_weights(*self._activated(), camera.world_to_camera.to(self.device),
+                                                camera.intrinsics.to(self.device), camera.width, camera.height, rows)
+            largest = weights if largest is None else torch.maximum(largest, weights)
+        return largest
 
     def _activated(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         g = self.gaussians
@@ -114,25 +126,34 @@ class SplatField(GaussianField):
         device = self.gaussians["means"].device
         if values.ndim != 2 or values.shape[0] != self.num_gaussians:
             raise ValueError(f"composite_values: values must be ({self.num_gaussians}, C), got {tuple(values.shape)}")
-        image, alpha, _, _ = rasterize(*self._activated(), values.to(device, torch.float32),
-                                       camera.world_to_camera.to(device), camera.intrinsics.to(device),
-                                       camera.width, camera.height, backend=self.config.backend)
-        return image, alpha
+        images, alphas = [], []
+        for rows in self.bands(camera):
+            image, alpha, _, _ = rasterize(*self._activated(), values.to(device, torch.float32),
+                                           camera.world_to_camera.to(device), camera.intrinsics.to(device),
+                                           camera.width, camera.height, backend=self.config.backend, rows=rows)
+            images.append(image)
+            alphas.append(alpha)
+        return torch.cat(images), torch.cat(alphas)
 
     def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
         # The gradient of <render(colours), values> with respect to the colours is sum_p w_i(p) values(p): one
-        # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached.
+        # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached; a sum
+        # over pixels, so band by band (`bands`) it is the same.
         device = self.gaussians["means"].device
         if values.shape[:2] != (camera.height, camera.width):
             raise ValueError(f"splat_back: values must be ({camera.height}, {camera.width}, C), "
                              f"got {tuple(values.shape)}")
         geometry = [tensor.detach() for tensor in self._activated()]
-        with torch.enable_grad():
-            colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
-            image, _, _, _ = rasterize(*geometry, colours, camera.world_to_camera.to(device),
-                                       camera.intrinsics.to(device), camera.width, camera.height,
-                                       backend=self.config.backend)
-            (weighted,) = torch.autograd.grad(image, colours, values.to(device, image.dtype))
+        weighted = None
+        for rows in self.bands(camera):
+            start, stop = rows or (0, camera.height)
+            with torch.enable_grad():
+                colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
+                image, _, _, _ = rasterize(*geometry, colours, camera.world_to_camera.to(device),
+                                           camera.intrinsics.to(device), camera.width, camera.height,
+                                           backend=self.config.backend, rows=rows)
+                (part,) = torch.autograd.grad(image, colours, values[start:stop].to(device, image.dtype))
+            weighted = part if weighted is None else weighted + part
         return weighted
 
     def render_rgb(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
@@ -157,16 +178,21 @@ class SplatField(GaussianField):
         parts = [rgb] + ([values] if features else []) + (
             [values.pow(2).mean(-1, keepdim=True)] if feature_energy else [])
         channels = torch.cat(parts, dim=-1)
-        image, alpha, depth, meta = rasterize(
-            *self._activated(), channels, camera.world_to_camera.to(device), camera.intrinsics.to(device),
-            camera.width, camera.height, backend=self.config.backend,
-            geometry_channels=None if self.config.features_move_geometry else 3)
+        # a render that trains needs the whole image's graph (and its meta for densification); one without
+        # gradients is composited band by band, its pair lists bounded (`bands`)
+        bands = [None] if torch.is_grad_enabled() else self.bands(camera)
+        pieces = [rasterize(*self._activated(), channels, camera.world_to_camera.to(device),
+                            camera.intrinsics.to(device), camera.width, camera.height, backend=self.config.backend,
+                            geometry_channels=None if self.config.features_move_geometry else 3, rows=rows)
+                  for rows in bands]
+        image, alpha, depth = (torch.cat([piece[k] for piece in pieces]) for k in range(3))
+        meta = pieces[0][3] if len(pieces) == 1 else {"bands": len(pieces)}
         background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
         rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
         expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))
         feature = image[..., 3:3 + (self.feature_dim if features else 0)]
         out = RenderOutput(rgb=rgb_image, feature=feature, depth=expected_depth, opacity=alpha,
-                           extras={"meta": meta, "means2d": meta["means2d"], "radii": meta["radii"]})
+                           extras={"meta": meta, "means2d": meta.get("means2d"), "radii": meta.get("radii")})
         if feature_energy:
             out.extras["feature_energy"] = image[..., -1]
         if pixels is not None:

@@ -58,7 +58,7 @@ def _use_gsplat(backend: str, device: torch.device) -> bool:
 
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
-              *, backend: str = "auto", geometry_channels: int | None = None
+              *, backend: str = "auto", geometry_channels: int | None = None, rows: tuple[int, int] | None = None
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
     """Render one image.
 
@@ -67,16 +67,20 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     alpha-weighted sum; divide by alpha for the expected depth), meta with means2d (N, 2) (keep its
     gradient for densification), radii (N, 2), depths (N,), width, height. With `geometry_channels`
     = G, only the first G colour channels (and depth) move the geometry; the others (features) are
-    composited with the geometry detached, as the paper's language field detaches positions.
+    composited with the geometry detached, as the paper's language field detaches positions. With `rows` =
+    (start, stop) only those rows of the image are composited (H = stop - start; the torch path): exactly those
+    rows of the whole image, for a bounded pair list (`row_bands`).
     """
     _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
     width, height = int(width), int(height)
     if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
         raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
-    if _use_gsplat(backend, means.device):
+    if _use_gsplat(backend, means.device) and rows is None:
         return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height,
                                  geometry_channels)
     projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
+    if rows is not None:
+        projected, height = _band(projected, rows, height), rows[1] - rows[0]
     channels = torch.cat([colors, projected["depths"][:, None].to(colors.dtype)], dim=-1)
     moving = None
     if geometry_channels is not None:  # the first G colours and the depth channel (last)
@@ -88,13 +92,69 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     return image[..., :-1], alpha, image[..., -1], meta
 
 
+def _band(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int) -> dict[str, torch.Tensor]:
+    """The projection of the whole image (its frustum clamp, boxes and culling) seen from rows start..stop-1:
+    means shifted up by `start`, Gaussians whose box misses those rows culled."""
+    start, stop = int(rows[0]), int(rows[1])
+    if not 0 <= start < stop <= height:
+        raise ValueError(f"rasterize: rows must satisfy 0 <= start < stop <= {height}, got {rows}")
+    means2d, radii = projected["means2d"], projected["radii"]
+    y, ry = means2d[:, 1].detach(), radii[:, 1].to(means2d.dtype)
+    misses = (y + ry <= start) | (y - ry >= stop)
+    shift = torch.tensor([0.0, float(start)], dtype=means2d.dtype, device=means2d.device)
+    return {**projected, "means2d": means2d - shift,
+            "radii": torch.where(misses[:, None], torch.zeros_like(radii), radii)}
+
+
+# Candidate (pixel, Gaussian) pairs one band of rows may hold (`row_bands`): the CPU compositor holds its image's
+# whole pair list (with the backward's columns), tens of bytes a pair; 3M Gaussians at 960 x 720 hold far more
+# than 24 GB of them in one image.
+MAX_BAND_PAIRS = 1 << 26
+
+
+def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor,
+              width: int, height: int, backend: str = "auto", max_pairs: int | None = None
+              ) -> list[tuple[int, int]]:
+    """Row ranges [start, stop) covering one image (inputs as `rasterize`), each with at most `max_pairs` candidate
+    pairs (the pixels of the projected boxes that fall in its rows; one row at least), in order: an image
+    composited band by band (`Camera.rows`) holds one band's pairs at a time. One band under gsplat (it tiles).
+    `max_pairs` None: `MAX_BAND_PAIRS`."""
+    width, height = int(width), int(height)
+    max_pairs = MAX_BAND_PAIRS if max_pairs is None else max_pairs
+    if _use_gsplat(backend, means.device):
+        return [(0, height)]
+    with torch.no_grad():
+        projected = project_gaussians(means.detach(), quats.detach(), scales.detach(), viewmat, K, width, height)
+    means2d, radii = projected["means2d"].double(), projected["radii"].double()
+    visible = (radii > 0).all(-1)
+    mx, my, rx, ry = means2d[visible, 0], means2d[visible, 1], radii[visible, 0], radii[visible, 1]
+    first = torch.ceil(my - ry - 0.5).clamp(0, height).long()
+    last = torch.floor(my + ry - 0.5).clamp(-1, height - 1).long() + 1  # one past the box's last row
+    across = (torch.floor(mx + rx - 0.5).clamp(-1, width - 1) - torch.ceil(mx - rx - 0.5).clamp(0, width) + 1)
+    across = torch.where(last > first, across.clamp_min(0), torch.zeros_like(across))
+    change = torch.zeros(height + 1, dtype=torch.float64, device=means.device)
+    change.index_add_(0, first, across).index_add_(0, last, -across)
+    per_row = torch.cumsum(change[:height], 0).cpu().numpy()
+    bands, start, held = [], 0, 0.0
+    for row, pairs in enumerate(per_row):
+        if row > start and held + pairs > max_pairs:
+            bands.append((start, row))
+            start, held = row, 0.0
+        held += pairs
+    return bands + [(start, height)]
+
+
 @torch.no_grad()
 def rasterize_largest_weights(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
-                              viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int) -> torch.Tensor:
-    """(N,) each Gaussian's largest compositing weight alpha * T over one image's pixels (inputs as `rasterize`).
+                              viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
+                              rows: tuple[int, int] | None = None) -> torch.Tensor:
+    """(N,) each Gaussian's largest compositing weight alpha * T over one image's pixels (inputs as `rasterize`;
+    `rows`: over those rows only).
     The torch path on any device (gsplat's kernels keep no per-pair weights): the same pairs, the same weights."""
     _check_inputs(means, quats, scales, opacities, means[:, :0], viewmat, K, width, height)
     projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
+    if rows is not None:
+        projected, height = _band(projected, rows, int(height)), rows[1] - rows[0]
     return largest_weights(projected["means2d"], projected["conics"], opacities, projected["depths"],
                            projected["radii"], int(width), int(height))
 

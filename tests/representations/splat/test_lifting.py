@@ -174,3 +174,28 @@ def test_the_lift_records_each_gaussians_visibility(tmp_path):
     assert torch.equal(again.lifted_visibility(), largest)
     field.set_lifted_features(features, weight)  # not recorded
     assert field.lifted_visibility() is None
+
+
+def test_a_large_image_is_composited_in_bands_with_the_same_results(monkeypatch):
+    from representations.splat import rasterize as rasterize_module
+
+    field = hand_built_field()
+    generator = torch.Generator().manual_seed(1)
+    values, per_gaussian = torch.randn(HEIGHT, WIDTH, DIM, generator=generator), torch.randn(3, 2, generator=generator)
+    whole_camera = camera(0.1)
+    with torch.no_grad():
+        whole = field.render(whole_camera)
+    expected = (field.splat_back(whole_camera, values), field.largest_weights(whole_camera),
+                field.composite_values(whole_camera, per_gaussian))
+    assert field.bands(whole_camera) == [None]
+    monkeypatch.setattr(rasterize_module, "MAX_BAND_PAIRS", 1)  # a band a row
+    assert len(field.bands(whole_camera)) > 2
+    with torch.no_grad():
+        banded = field.render(whole_camera)
+    for name in ("rgb", "feature", "depth", "opacity"):
+        torch.testing.assert_close(getattr(banded, name), getattr(whole, name), rtol=0, atol=1e-6)
+    torch.testing.assert_close(field.splat_back(whole_camera, values), expected[0], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(field.largest_weights(whole_camera), expected[1], rtol=0, atol=0)
+    for got, want in zip(field.composite_values(whole_camera, per_gaussian), expected[2]):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+    assert field.render(whole_camera).rgb.requires_grad  # a render that trains keeps the whole image

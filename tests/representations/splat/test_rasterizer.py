@@ -8,7 +8,7 @@ from representations.splat import composite as composite_module
 from representations.splat.composite import build_pair_list
 from representations.splat.dense_reference import dense_rasterize
 from representations.splat.projection import project_gaussians
-from representations.splat.rasterize import rasterize
+from representations.splat.rasterize import rasterize, row_bands
 
 WIDTH, HEIGHT = 20, 16
 
@@ -241,3 +241,33 @@ def test_finite_values_whose_sum_overflows_are_accepted():
     colors[0, 0] = float("inf")
     with pytest.raises(ValueError, match="colors contains NaN or infinite"):
         _check_inputs(*params[:4], colors, view, K, WIDTH, HEIGHT)
+
+
+@pytest.mark.usefixtures("compositor")
+def test_rows_composite_exactly_those_rows_of_the_whole_image():
+    params = random_scene(3, n=60)
+    view, K = camera()
+    image, alpha, depth, _ = rasterize(*params, view, K, WIDTH, HEIGHT)
+    for rows in [(0, 5), (5, 6), (6, HEIGHT)]:
+        band, band_alpha, band_depth, _ = rasterize(*params, view, K, WIDTH, HEIGHT, rows=rows)
+        torch.testing.assert_close(band, image[rows[0]:rows[1]], rtol=0, atol=1e-6)
+        torch.testing.assert_close(band_alpha, alpha[rows[0]:rows[1]], rtol=0, atol=1e-6)
+        torch.testing.assert_close(band_depth, depth[rows[0]:rows[1]], rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="rows must satisfy"):
+        rasterize(*params, view, K, WIDTH, HEIGHT, rows=(4, 4))
+
+
+def test_row_bands_cover_the_image_within_the_pair_budget():
+    params = random_scene(4, n=60)
+    view, K = camera()
+    assert row_bands(*params[:3], view, K, WIDTH, HEIGHT) == [(0, HEIGHT)]  # a small image: one band
+    bands = row_bands(*params[:3], view, K, WIDTH, HEIGHT, max_pairs=300)
+    assert bands[0][0] == 0 and bands[-1][1] == HEIGHT and len(bands) > 2
+    assert all(a[1] == b[0] for a, b in zip(bands, bands[1:]))  # consecutive, no gap
+    # each band holds at most the budget of candidate pairs (or is a single row)
+    projected = project_gaussians(*[t.detach() for t in params[:3]], view, K, WIDTH, HEIGHT)
+    pairs_of = lambda start, stop: sum(  # noqa: E731
+        int(((torch.arange(HEIGHT) + 0.5 - y).abs() <= ry)[start:stop].sum()) * int(
+            ((torch.arange(WIDTH) + 0.5 - x).abs() <= rx).sum())
+        for (x, y), (rx, ry) in zip(projected["means2d"].tolist(), projected["radii"].tolist()) if rx > 0 and ry > 0)
+    assert all(pairs_of(start, stop) <= 300 or stop - start == 1 for start, stop in bands)
