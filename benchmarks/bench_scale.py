@@ -13,14 +13,17 @@ room's, as for RUN. Per size, each command runs alone in its own process:
 - export: `openhype export COPY OUT.ply`; segment: `openhype segment COPY`;
 - view: `openhype view COPY --port 0` until it prints its address (then stopped).
 With `--keep-opacity` the copies keep their Gaussian's opacity (OUT/gaussians-SIZE-opaque): denser, but
-segment and the 3D metric, which count opacities above 0.1, then count nearly every copy. Seconds and peak
+segment and the 3D metric, which count opacities above 0.1, then count nearly every copy; with `--fine` they
+are smaller Gaussians that fill their Gaussian (OUT/gaussians-SIZE-fine: scales / k^(1/3), opacity kept), as a
+splat trained to millions is made of small Gaussians (a pixel blends a few times more of them, not k times more:
+what the capture benchmark, `benchmarks.bench_capture`, lifts over hundreds of views). Seconds and peak
 RSS come from `/usr/bin/time -f "%e %M"`; with `--memory-gb G` each command runs in a
 cgroup-v1 memory group of G GiB (`/sys/fs/cgroup/memory`, as root), so a command that needs more is killed
 (exit 137) where a laptop's would be. The table goes to OUT/scale.md and OUT/scale.json, with the growth of
 each figure between sizes; a size's copy already built is kept, and the cache size on disk is reported.
 
 Usage: python -m benchmarks.bench_scale RUN OUT [--sizes 250000,1000000,3000000] [--memory-gb 16]
-       [--commands eval,query,prompt,export,segment,view]
+       [--commands eval,query,prompt,export,segment,view] [--keep-opacity | --fine]
 """
 
 from __future__ import annotations
@@ -48,10 +51,13 @@ CGROUP = Path("/sys/fs/cgroup/memory/openhype-bench-scale")
 NEW_PROMPT = "a wooden leg under the seat"
 
 
-def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = False) -> int:
+def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = False, fine: bool = False) -> int:
     """A copy of `run` at `target` whose splat holds `size` Gaussians (module docstring); the count.
     `keep_opacity`: every copy keeps its Gaussian's opacity (denser than the original, but every copy of an
-    opaque Gaussian is counted by segment and the 3D metric, which leave out opacities of 0.1 and below)."""
+    opaque Gaussian is counted by segment and the 3D metric, which leave out opacities of 0.1 and below).
+    `fine`: the copies are k smaller Gaussians (scales / k^(1/3), opacity kept) that fill their Gaussian's
+    ellipsoid, as a splat trained to millions of Gaussians is made of small ones: each pixel blends a few
+    times more of them than of the original's, not k times more."""
     import torch
 
     from openhype.core.run_store import RunStore, stamp_key
@@ -76,7 +82,8 @@ def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = Fals
     offsets = torch.randn(size, 3, generator=generator) * torch.exp(g["log_scales"][keep]) / 3.0
     rotation = quaternion_to_rotation(torch.nn.functional.normalize(g["quats"][keep], dim=-1))
     opacity = torch.sigmoid(g["opacity_logits"][keep])
-    if not keep_opacity:
+    log_scales = g["log_scales"][keep] - (math.log(copies) / 3.0 if fine else 0.0)
+    if not (keep_opacity or fine):
         opacity = (1.0 - (1.0 - opacity).clamp_min(1e-6) ** (1.0 / copies)).clamp(1e-6, 1 - 1e-6)
     features, weight = lifted
     jitter = torch.randn(size, features.shape[1], generator=generator) * JITTER
@@ -84,7 +91,7 @@ def replicated_run(run: Path, target: Path, size: int, keep_opacity: bool = Fals
     from representations.splat.gaussians import Gaussians
 
     big = Gaussians(means=g["means"][keep] + torch.einsum("nij,nj->ni", rotation, offsets), quats=g["quats"][keep],
-                    log_scales=g["log_scales"][keep], opacity_logits=torch.logit(opacity), sh0=g["sh0"][keep],
+                    log_scales=log_scales, opacity_logits=torch.logit(opacity), sh0=g["sh0"][keep],
                     shN=g["shN"][keep], features=g["features"][keep])
     grown = SplatField(field.config, big, field.scene_scale)
     grown.set_lifted_features(torch.where(lifted_to, features[keep] + jitter, features[keep]), weight[keep],
@@ -207,6 +214,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--commands", default=",".join(COMMANDS))
     parser.add_argument("--keep-opacity", action="store_true",
                         help="copies keep their Gaussian's opacity (so segment and the 3D metric count them all)")
+    parser.add_argument("--fine", action="store_true",
+                        help="copies are smaller Gaussians filling their Gaussian (scales / k^(1/3), opacity kept)")
     args = parser.parse_args(argv)
     sizes = [int(size) for size in args.sizes.split(",")]
     commands = [name for name in args.commands.split(",") if name]
@@ -219,9 +228,9 @@ def main(argv: list[str] | None = None) -> None:
     record.update({"run": str(args.run), "commands": commands, "memory_gb": args.memory_gb,
                    "cpu": cpu_name(), "threads": os.environ.get("OMP_NUM_THREADS")})
     for size in sizes:
-        copy = args.out / f"gaussians-{size}{'-opaque' if args.keep_opacity else ''}"
+        copy = args.out / f"gaussians-{size}{'-opaque' if args.keep_opacity else ''}{'-fine' if args.fine else ''}"
         started = time.perf_counter()
-        replicated_run(args.run, copy, size, args.keep_opacity)
+        replicated_run(args.run, copy, size, args.keep_opacity, args.fine)
         print(f"bench_scale: {size:,} Gaussians in {copy} ({time.perf_counter() - started:.0f} s)", flush=True)
         entry = record["sizes"].setdefault(str(size), {})
         for name in commands:
