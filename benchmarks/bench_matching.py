@@ -96,7 +96,9 @@ def main() -> None:
     print(f"  matches per mask: median {np.median(per_mask):.0f}, unmatched masks {np.mean(per_mask == 0):.1%}")
     chained = track_edges(labels)
     joined = np.array([regions[a] == regions[b] and regions[a][0] != "unknown" for a, b in chained], dtype=bool)
-    print(f"  tracks: {len(np.unique(labels))} (masks a track: median {np.median(np.bincount(labels)):.0f}), "
+    sizes = np.bincount(labels)
+    long = sizes[sizes > 1]
+    print(f"  tracks: {len(long)} of two masks or more (median {np.median(long) if len(long) else 0:.0f} masks), "
           f"precision {joined.mean() if len(joined) else float('nan'):.3f}, recall {joined.sum() / max(pairs, 1):.3f} "
           f"(their pairs of masks; the consensus averages over {args.sets})")
     levels = np.array([level for level, _ in regions])
