@@ -203,9 +203,11 @@ class GaussianField(SceneField):
         """(N, D) the feature parameters the renderer composites (detached)."""
 
     @abc.abstractmethod
-    def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
+    def splat_back(self, camera: Camera, values: torch.Tensor, largest: bool = False
+                   ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """The transpose of rendering: (H, W, C) values at `camera`'s pixels -> (N, C) sum over the pixels p
-        of w_i(p) values(p), with w_i(p) Gaussian i's compositing weight at p (geometry as it is, no grad)."""
+        of w_i(p) values(p), with w_i(p) Gaussian i's compositing weight at p (geometry as it is, no grad).
+        With `largest`, also `largest_weights(camera)` (N,) (from the same pass where the renderer can)."""
 
     @abc.abstractmethod
     def composite_values(self, camera: Camera, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -251,25 +253,28 @@ class GaussianField(SceneField):
         return lifted[0]
 
     @torch.no_grad()
-    def lift(self, views: Iterable[tuple[Camera, torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+    def lift(self, views: Iterable[tuple[Camera, torch.Tensor, torch.Tensor]]
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Lift per-pixel values onto the Gaussians: `views` yields (camera, values (H, W, D), weight (H, W)) with
-        weight 0 where a pixel has no value (1 where it has). Returns the weighted means (N, D) and the total
-        weights (N,). A Gaussian that no weighted pixel sees (total 0) gets the zero vector: nothing describes
-        it, and its learned feature (fitted only through blends it never took part in) is arbitrary, where
-        the origin is the root every hierarchy shares. The result does not depend on the order of the views
-        (a sum)."""
-        sums = None
+        weight 0 where a pixel has no value (1 where it has). Returns the weighted means (N, D), the total
+        weights (N,) and each Gaussian's largest weight alpha * T over the views' pixels (N,; its visibility,
+        `largest_weights`, from the same passes). A Gaussian that no weighted pixel sees (total 0) gets the zero
+        vector: nothing describes it, and its learned feature (fitted only through blends it never took part
+        in) is arbitrary, where the origin is the root every hierarchy shares. The result does not depend on
+        the order of the views (a sum and a maximum)."""
+        sums, largest = None, torch.zeros(self.num_gaussians, device=self.device)
         for camera, values, weight in views:
             stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
-            contribution = self.splat_back(camera, stacked).double()
-            sums = contribution if sums is None else sums + contribution
+            contribution, most = self.splat_back(camera, stacked, largest=True)
+            sums = contribution.double() if sums is None else sums + contribution.double()
+            largest = torch.maximum(largest, most.to(largest.dtype))
         if sums is None:
             return (torch.zeros(self.num_gaussians, self.feature_dim, device=self.device),
-                    torch.zeros(self.num_gaussians, device=self.device))
+                    torch.zeros(self.num_gaussians, device=self.device), largest)
         total = sums[:, -1]
         seen = total > 0
         means = sums[:, :-1] / torch.where(seen, total, torch.ones_like(total))[:, None]
-        return torch.where(seen[:, None], means, torch.zeros_like(means)).float(), total.float()
+        return torch.where(seen[:, None], means, torch.zeros_like(means)).float(), total.float(), largest
 
 
 def has_gaussians(field: SceneField) -> bool:

@@ -431,7 +431,7 @@ def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, means2d: torch.T
 
 def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, depths: torch.Tensor, radii: torch.Tensor,
-              width: int, height: int, geometry_channels: torch.Tensor | None = None
+              width: int, height: int, geometry_channels: torch.Tensor | None = None, largest: bool = False
               ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Alpha-composite N projected Gaussians front to back.
 
@@ -440,13 +440,25 @@ def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tens
     opacities and colors (depths only order the Gaussians; give depth as a colour channel to
     render it). `geometry_channels` (long indices into C): only these channels' gradients reach the
     geometry (means2d, conics, opacities); the others move only their colours (None: all channels).
+    With `largest`, the statistics hold "largest" (N,): `largest_weights` from the same pair list.
     """
     pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(),
                             radii, width, height)
     order = pairs["order"]
     image, alpha = _Composite.apply(_take(colors, order), _take(means2d, order), _take(conics, order),
                                    _take(opacities, order), pairs, geometry_channels)
-    return image.reshape(height, width, -1), alpha.reshape(height, width), {"n_pairs": int(pairs["pix"].numel())}
+    stats = {"n_pairs": int(pairs["pix"].numel())}
+    if largest:
+        stats["largest"] = _largest_of(pairs, means2d.shape[0], means2d.dtype)
+    return image.reshape(height, width, -1), alpha.reshape(height, width), stats
+
+
+def _largest_of(pairs: dict, count: int, dtype: torch.dtype) -> torch.Tensor:
+    """(count,) each Gaussian's largest weight alpha * T among the pairs, in the Gaussians' own order."""
+    order = pairs["order"]
+    ranked = torch.zeros(order.numel(), dtype=dtype, device=order.device)
+    ranked.scatter_reduce_(0, pairs["t_rank"].long(), pairs["t_weight"].to(dtype), "amax")
+    return torch.zeros(count, dtype=dtype, device=order.device).index_copy_(0, order.long(), ranked)
 
 
 def largest_weights(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, depths: torch.Tensor,
@@ -455,8 +467,4 @@ def largest_weights(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     composites into none): how visible it is in this view. No gradients."""
     pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(), radii,
                             width, height)
-    order = pairs["order"]
-    ranked = torch.zeros(order.numel(), dtype=means2d.dtype, device=means2d.device)
-    ranked.scatter_reduce_(0, pairs["t_rank"].long(), pairs["t_weight"].to(means2d.dtype), "amax")
-    return torch.zeros(means2d.shape[0], dtype=means2d.dtype, device=means2d.device).index_copy_(0, order.long(),
-                                                                                                  ranked)
+    return _largest_of(pairs, means2d.shape[0], means2d.dtype)

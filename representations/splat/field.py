@@ -22,7 +22,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
-from representations.splat.rasterize import rasterize, rasterize_largest_weights, row_bands
+from representations.splat.rasterize import rasterize, rasterize_largest_weights, row_bands, uses_gsplat
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -135,26 +135,33 @@ class SplatField(GaussianField):
             alphas.append(alpha)
         return torch.cat(images), torch.cat(alphas)
 
-    def splat_back(self, camera: Camera, values: torch.Tensor) -> torch.Tensor:
+    def splat_back(self, camera: Camera, values: torch.Tensor, largest: bool = False
+                   ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         # The gradient of <render(colours), values> with respect to the colours is sum_p w_i(p) values(p): one
         # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached; a sum
-        # over pixels, so band by band (`bands`) it is the same.
+        # over pixels, so band by band (`bands`) it is the same. `largest` comes from the same pair lists.
         device = self.gaussians["means"].device
         if values.shape[:2] != (camera.height, camera.width):
             raise ValueError(f"splat_back: values must be ({camera.height}, {camera.width}, C), "
                              f"got {tuple(values.shape)}")
         geometry = [tensor.detach() for tensor in self._activated()]
-        weighted = None
+        # gsplat keeps no per-pair weights: under it the largest weights are a pass of their own
+        together = largest and not uses_gsplat(self.config.backend, device)
+        weighted, most = None, None
         for rows in self.bands(camera):
             start, stop = rows or (0, camera.height)
             with torch.enable_grad():
                 colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
-                image, _, _, _ = rasterize(*geometry, colours, camera.world_to_camera.to(device),
-                                           camera.intrinsics.to(device), camera.width, camera.height,
-                                           backend=self.config.backend, rows=rows)
+                image, _, _, meta = rasterize(*geometry, colours, camera.world_to_camera.to(device),
+                                              camera.intrinsics.to(device), camera.width, camera.height,
+                                              backend=self.config.backend, rows=rows, largest=together)
                 (part,) = torch.autograd.grad(image, colours, values[start:stop].to(device, image.dtype))
             weighted = part if weighted is None else weighted + part
-        return weighted
+            if together:
+                most = meta["largest"] if most is None else torch.maximum(most, meta["largest"])
+        if not largest:
+            return weighted
+        return weighted, (most if together else self.largest_weights(camera))
 
     def render_rgb(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
         return self.render(camera, pixels, features=False)

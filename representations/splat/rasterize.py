@@ -40,7 +40,7 @@ def _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, he
         raise ValueError("rasterize: scales must be >= 0 and opacities in [0, 1] (activated values)")
 
 
-def _use_gsplat(backend: str, device: torch.device) -> bool:
+def uses_gsplat(backend: str, device: torch.device) -> bool:
     if backend not in BACKENDS:
         raise ValueError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "torch" or device.type != "cuda":
@@ -58,8 +58,8 @@ def _use_gsplat(backend: str, device: torch.device) -> bool:
 
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
-              *, backend: str = "auto", geometry_channels: int | None = None, rows: tuple[int, int] | None = None
-              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+              *, backend: str = "auto", geometry_channels: int | None = None, rows: tuple[int, int] | None = None,
+              largest: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
     """Render one image.
 
     means (N, 3), quats (N, 4), scales (N, 3), opacities (N,), colors (N, C), viewmat (4, 4),
@@ -69,13 +69,14 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     = G, only the first G colour channels (and depth) move the geometry; the others (features) are
     composited with the geometry detached, as the paper's language field detaches positions. With `rows` =
     (start, stop) only those rows of the image are composited (H = stop - start; the torch path): exactly those
-    rows of the whole image, for a bounded pair list (`row_bands`).
+    rows of the whole image, for a bounded pair list (`row_bands`). With `largest` (the torch path), meta also
+    holds "largest" (N,): `rasterize_largest_weights` of the same pass.
     """
     _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
     width, height = int(width), int(height)
     if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
         raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
-    if _use_gsplat(backend, means.device) and rows is None:
+    if uses_gsplat(backend, means.device) and rows is None and not largest:
         return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height,
                                  geometry_channels)
     projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
@@ -87,7 +88,7 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
         moving = torch.cat([torch.arange(geometry_channels, device=colors.device),
                             torch.tensor([channels.shape[1] - 1], device=colors.device)])
     image, alpha, stats = composite(projected["means2d"], projected["conics"], opacities, channels,
-                                    projected["depths"], projected["radii"], width, height, moving)
+                                    projected["depths"], projected["radii"], width, height, moving, largest)
     meta = {**projected, **stats, "width": width, "height": height}
     return image[..., :-1], alpha, image[..., -1], meta
 
@@ -121,7 +122,7 @@ def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, vi
     `max_pairs` None: `MAX_BAND_PAIRS`."""
     width, height = int(width), int(height)
     max_pairs = MAX_BAND_PAIRS if max_pairs is None else max_pairs
-    if _use_gsplat(backend, means.device):
+    if uses_gsplat(backend, means.device):
         return [(0, height)]
     with torch.no_grad():
         projected = project_gaussians(means.detach(), quats.detach(), scales.detach(), viewmat, K, width, height)

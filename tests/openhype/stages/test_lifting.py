@@ -32,7 +32,7 @@ def test_training_lifts_the_final_targets_onto_the_gaussians(tiny_run):
     supervision.targets = checkpoint["targets"]
     scene = store.scene()
     cameras = {frame.name: frame.camera for frame in scene.split("train")}
-    again, _ = field.lift(target_views(supervision, cameras))
+    again, _, _ = field.lift(target_views(supervision, cameras))
     torch.testing.assert_close(again, lifted, atol=1e-4, rtol=1e-4)
 
 
@@ -76,7 +76,7 @@ def test_anchored_training_pulls_each_gaussian_towards_its_lift(run_copy):
         field = new_field(store, config, "splat")
         history = train_field(field, scene, 60, supervision=supervision, progress=False, gaussian_anchor=anchor)
         assert len(history["feature_loss"]) == 60 and torch.is_tensor(history["final_targets"])
-        lifted, weight = field.lift(target_views(supervision, cameras))
+        lifted, weight, _ = field.lift(target_views(supervision, cameras))
         seen = weight > 0
         return float((field.learned_features() - lifted)[seen].norm(dim=-1).median())
 

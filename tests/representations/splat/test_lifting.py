@@ -45,7 +45,7 @@ def test_a_gaussian_that_only_covers_one_region_gets_its_value():
     field = hand_built_field()
     a, b = torch.tensor([1.0, 2.0, 3.0, 4.0]), torch.tensor([-5.0, 0.5, 0.0, 8.0])
     views = [(camera(y), *two_regions(a, b)) for y in (0.0, 0.1, -0.1)]
-    features, weight = field.lift(views)
+    features, weight, _ = field.lift(views)
     torch.testing.assert_close(features[0], a)
     torch.testing.assert_close(features[1], b)
     assert weight[0] > 0 and weight[1] > 0
@@ -54,11 +54,12 @@ def test_a_gaussian_that_only_covers_one_region_gets_its_value():
 def test_a_gaussian_no_view_sees_gets_the_origin_and_weight_zero():
     field = hand_built_field()
     values, weight = two_regions(torch.ones(DIM), -torch.ones(DIM))
-    features, total = field.lift([(camera(), values, weight)])
+    features, total, _ = field.lift([(camera(), values, weight)])
     assert total[2] == 0 and total[0] > 0
     assert torch.equal(features[2], torch.zeros(DIM)) and torch.isfinite(features).all()
-    empty, none = field.lift([])  # no views at all: every Gaussian unseen, features defined
+    empty, none, nothing = field.lift([])  # no views at all: every Gaussian unseen, features defined
     assert (none == 0).all() and torch.equal(empty, torch.zeros_like(field.learned_features()))
+    assert (nothing == 0).all()
 
 
 def tiny_splat() -> SplatField:
@@ -79,10 +80,14 @@ def random_views(count: int) -> list[tuple[Camera, torch.Tensor, torch.Tensor]]:
 
 def test_the_lift_does_not_depend_on_the_order_of_views():
     field, views = tiny_splat(), random_views(4)
-    forward, w_forward = field.lift(views)
-    backward, w_backward = field.lift(views[::-1])
+    forward, w_forward, v_forward = field.lift(views)
+    backward, w_backward, v_backward = field.lift(views[::-1])
     torch.testing.assert_close(forward, backward, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(w_forward, w_backward, atol=1e-6, rtol=1e-6)
+    assert torch.equal(v_forward, v_backward)
+    # the visibility of the same passes: the running maximum of each view's largest weights, every pixel
+    expected = torch.stack([field.largest_weights(view_camera) for view_camera, _, _ in views]).amax(0)
+    assert torch.equal(v_forward, expected) and (expected > 0).any()
 
 
 def test_splat_back_is_the_transpose_of_rendering():
@@ -101,7 +106,7 @@ def test_the_lift_minimises_the_per_gaussian_anchor():
     from openhype.stages.training import anchor_loss
 
     field, views = tiny_splat(), random_views(3)
-    features, weight = field.lift(views)
+    features, weight, _ = field.lift(views)
     with torch.no_grad():
         field.gaussians["features"].copy_(features)
     total = 0.0
@@ -118,7 +123,7 @@ def test_the_lift_minimises_the_per_gaussian_anchor():
 def test_lifted_features_are_kept_in_the_state_and_sized_with_it():
     field = hand_built_field()
     assert field.lifted_features() is None
-    features, weight = field.lift([(camera(), *two_regions(torch.ones(DIM), torch.zeros(DIM)))])
+    features, weight, _ = field.lift([(camera(), *two_regions(torch.ones(DIM), torch.zeros(DIM)))])
     field.set_lifted_features(features, weight)
     fresh = SplatField(SplatConfig(feature_dim=DIM, densify=False), field.to_gaussians(), 1.0)
     fresh.load_state_dict(field.state_dict())
@@ -167,7 +172,7 @@ def test_the_lift_records_each_gaussians_visibility(tmp_path):
     views = [camera(), camera(0.3)]
     largest = visibility(field, views)
     torch.testing.assert_close(largest, torch.maximum(field.largest_weights(views[0]), field.largest_weights(views[1])))
-    features, weight = field.lift(random_views(2))
+    features, weight, _ = field.lift(random_views(2))
     field.set_lifted_features(features, weight, largest)
     again = tiny_splat()
     again.load_state_dict(field.state_dict())
