@@ -4,8 +4,9 @@ Convention: what is lifted is the field's final supervision (`openhype.stages.su
 every train pixel's target (its smallest covering mask's, after the consensus of views), with weight 1
 where a mask covers the pixel and 0 where none does, at each train view's full resolution. The weights of
 the mean are the renderer's own alpha * T (`representations.base.GaussianField.lift`): one backward pass of
-the rasteriser per train view (which also gives each Gaussian's visibility), one view's targets at a time. A Gaussian that no supervised pixel sees gets the zero
-vector (the origin: the root of every hierarchy) and is counted as unseen. `gaussian_features` is the one
+the rasteriser per train view (which also gives each Gaussian's visibility), one view's targets at a time.
+A Gaussian that no supervised pixel sees gets the zero vector (the origin: the root of every hierarchy) and
+is counted as unseen. `gaussian_features` is the one
 place that picks what a field answers per Gaussian (`query.gaussian_features`: lifted or learned) for the
 export, `query --gaussians`, the viewer and the 3D metric.
 """
