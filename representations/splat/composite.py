@@ -367,6 +367,8 @@ class _Composite(torch.autograd.Function):
         # d image / d colour_g = sum over g's pairs of weight * grad at the pixel.
         transposed = _csr(pairs["t_crow"], pairs["t_pix"], pairs["t_weight"].to(dtype), (n_gauss, n_pixels))
         grad_colors = transposed @ grad_image
+        if not any(ctx.needs_input_grad[1:4]):  # the geometry is detached (the lift's splat_back): colours only
+            return grad_colors, None, None, None, None, None
         # q_k = <grad at pixel of pair k, colour of its Gaussian>, as one sampled product, over the channels
         # that may move the geometry (all of them unless `geometry_channels` says otherwise).
         geometry = ctx.geometry_channels
