@@ -35,7 +35,8 @@ from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError, run_script
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import consensus_targets, nearest_pairs, scored_matches, track_edges, tracks
+from openhype.stages.mask_matching import (consensus_targets, nearest_pairs, scored_matches, track_edges,
+                                           track_targets, tracks)
 from openhype.stages.supervision import match_geometry
 
 
@@ -78,8 +79,11 @@ def main() -> None:
     edges, scores = scored_matches(views, args.overlap, args.tolerance, args.neighbours)
     seconds = time.perf_counter() - started - choosing  # the choice of pairs is counted once, inside scored_matches
     labels = tracks(edges, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
-    sets = track_edges(labels) if args.sets == "tracks" else edges  # what the consensus averages over
-    merged = consensus_targets(targets, sets)
+
+    def merged_of(values: torch.Tensor) -> torch.Tensor:  # what the consensus averages over: tracks or matches
+        return track_targets(values, labels) if args.sets == "tracks" else consensus_targets(values, edges)
+
+    merged = merged_of(targets)
     regions = [(level, int(region)) for record in mask_data.train
                for level, region in zip(record.levels, record.region_ids)]
     same = np.array([regions[a] == regions[b] and regions[a][0] != "unknown" for a, b in edges], dtype=bool)
@@ -127,7 +131,7 @@ def main() -> None:
         mean_feature[rows] = torch.nn.functional.normalize(features[rows].mean(0), dim=0)
     model = store.autoencoder()
     region_targets = encode_masks(model, mean_feature.float())[2].double()
-    merged_features = encode_masks(model, consensus_targets(features, sets).float())[2].double()
+    merged_features = encode_masks(model, merged_of(features).float())[2].double()
     print(f"  targets to their region's mean feature's target: median "
           f"{angle_between(targets[known], region_targets[known]).median():.3f} rad per view, "
           f"{angle_between(merged_features[known], region_targets[known]).median():.3f} after the consensus of "

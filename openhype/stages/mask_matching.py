@@ -222,6 +222,29 @@ MEDIAN_ITERATIONS = 20  # Weiszfeld steps; the direction moves less than 1e-4 ra
 MEDIAN_FLOOR = 1e-3  # chordal distance below which a target counts as at the median (Weiszfeld's weight cap)
 
 
+def _average_directions(units: torch.Tensor, member: torch.Tensor, owner: torch.Tensor, owners: int,
+                        prior: torch.Tensor, average: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(owners, D) the average direction of each owner's members (rows `member` of `units` (K, D), weighed by
+    `prior`, one entry per (member, owner) pair) and (owners,) whether it is defined (it does not cancel)."""
+
+    def weighted_direction(weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sums = units.new_zeros(owners, units.shape[1]).index_add_(0, owner, weights[:, None] * units[member])
+        length = sums.norm(dim=-1, keepdim=True)
+        return sums / length.clamp_min(1e-12), length[:, 0] > 1e-6
+
+    direction, defined = weighted_direction(prior)
+    if average == "median":
+        for _ in range(MEDIAN_ITERATIONS):
+            distance = (units[member] - direction[owner]).norm(dim=-1)
+            direction, defined = weighted_direction(prior / distance.clamp_min(MEDIAN_FLOOR))
+    return direction, defined
+
+
+def _check_average(average: str) -> None:
+    if average not in ("mean", "median"):
+        raise ValueError(f"average: {average!r} is not mean or median")
+
+
 def consensus_targets(targets: torch.Tensor, edges: np.ndarray, average: str = "mean",
                       weights: torch.Tensor | None = None) -> torch.Tensor:
     """(K, D) targets -> (K, D): each target's direction replaced by the average unit direction of itself
@@ -229,26 +252,32 @@ def consensus_targets(targets: torch.Tensor, edges: np.ndarray, average: str = "
     or "median" (the geometric median of the unit vectors, by Weiszfeld's iteration from the mean: robust
     to a minority of views whose targets point elsewhere). `weights` (K,) > 0 weighs each target in every
     average it joins (None: all equal). A target without matches is unchanged; an average that cancels to
-    (near) zero keeps the target's own direction."""
-    if average not in ("mean", "median"):
-        raise ValueError(f"average: {average!r} is not mean or median")
+    (near) zero keeps the target's own direction. Memory: (K + 2E) x D."""
+    _check_average(average)
     units = torch.nn.functional.normalize(targets.double(), dim=-1)
     # every (member, mask) pair of each mask's set: itself and its matches, both ways
     loops = torch.arange(len(units))
     pairs = torch.from_numpy(np.asarray(edges, dtype=np.int64).reshape(-1, 2))
     member = torch.cat([loops, pairs[:, 1], pairs[:, 0]])
     owner = torch.cat([loops, pairs[:, 0], pairs[:, 1]])
-
-    def weighted_direction(weights: torch.Tensor) -> torch.Tensor:
-        sums = torch.zeros_like(units).index_add_(0, owner, weights[:, None] * units[member])
-        length = sums.norm(dim=-1, keepdim=True)
-        return torch.where(length > 1e-6, sums / length.clamp_min(1e-12), units)
-
     prior = torch.ones(len(member), dtype=units.dtype) if weights is None else \
         torch.as_tensor(weights, dtype=units.dtype)[member]
-    direction = weighted_direction(prior)
-    if average == "median":
-        for _ in range(MEDIAN_ITERATIONS):
-            distance = (units[member] - direction[owner]).norm(dim=-1)
-            direction = weighted_direction(prior / distance.clamp_min(MEDIAN_FLOOR))
+    direction, defined = _average_directions(units, member, owner, len(units), prior, average)
+    direction = torch.where(defined[:, None], direction, units)
+    return (direction * targets.double().norm(dim=-1, keepdim=True)).to(targets.dtype)
+
+
+def track_targets(targets: torch.Tensor, labels: np.ndarray, average: str = "mean",
+                  weights: torch.Tensor | None = None) -> torch.Tensor:
+    """(K, D) targets -> (K, D): each target's direction replaced by the average unit direction of its track's
+    (`labels` (K,), from `tracks`), its norm kept; `average` and `weights` as `consensus_targets`, which gives
+    the same for the `track_edges` of the labels. Memory: K x D, however long the tracks."""
+    _check_average(average)
+    units = torch.nn.functional.normalize(targets.double(), dim=-1)
+    owner = torch.as_tensor(np.asarray(labels, dtype=np.int64))
+    prior = torch.ones(len(units), dtype=units.dtype) if weights is None else \
+        torch.as_tensor(weights, dtype=units.dtype)
+    count = int(owner.max()) + 1 if len(owner) else 0
+    direction, defined = _average_directions(units, torch.arange(len(units)), owner, count, prior, average)
+    direction = torch.where(defined[owner][:, None], direction[owner], units)
     return (direction * targets.double().norm(dim=-1, keepdim=True)).to(targets.dtype)

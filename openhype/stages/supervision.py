@@ -28,7 +28,7 @@ from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError
 from openhype.core.latents import MaskLatents
 from openhype.core.mask_data import MaskData
-from openhype.stages.mask_matching import ViewGeometry, consensus_targets, scored_matches, track_edges, tracks
+from openhype.stages.mask_matching import ViewGeometry, consensus_targets, scored_matches, track_targets, tracks
 from representations.base import Camera, SceneField
 
 PixelLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (P, D), (P, D) -> (P,)
@@ -136,7 +136,7 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
                     config: TrainConfig, progress: bool = False, encode: FeatureTargets | None = None
                     ) -> tuple[torch.Tensor, dict[str, float]]:
     """(K, D) targets (rows in the train records' mask order, as `build_supervision`'s table) -> their
-    multi-view consensus (`mask_matching.consensus_targets`) and what matching found: the train masks
+    multi-view consensus (`mask_matching.track_targets` or `consensus_targets`) and what matching found: the train masks
     matched through the field's depth (`match_geometry`). With `train.consensus_space = features` the
     masks' encoder features are merged and `encode` turns them into targets (not needed for
     `train.target = clip`, whose targets are the features). Each mask is averaged over its track
@@ -148,22 +148,26 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
     matched = np.zeros(len(targets), dtype=bool)
     matched[edges.reshape(-1)] = True
     info = {"matches": int(len(edges)), "matched_share": float(matched.mean()) if len(matched) else 0.0}
-    if config.consensus_sets == "tracks":
-        view_of = np.repeat(np.arange(len(views)), [view.count for view in views])
-        labels = tracks(edges, scores, view_of)
-        edges = track_edges(labels)
-        info["tracks"] = int(len(np.unique(labels[matched]))) if matched.any() else 0
     # area: a view that shows a mask by more pixels counts for more (a small or partly hidden view of a
     # region is the one a crop encoder reads most by its surroundings)
     weights = torch.from_numpy(mask_data.train_mask_pixels()).double() if config.consensus_weight == "area" else None
+    labels = None
+    if config.consensus_sets == "tracks":
+        labels = tracks(edges, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
+        info["tracks"] = int(len(np.unique(labels[matched]))) if matched.any() else 0
+
+    def merged(values: torch.Tensor) -> torch.Tensor:  # each row's set: its track, or itself and its matches
+        if labels is not None:
+            return track_targets(values, labels, config.consensus_average, weights)
+        return consensus_targets(values, edges, config.consensus_average, weights)
+
     if config.consensus_space == "features" and config.target != "clip":
         if encode is None:
             raise ValueError("matched_targets: train.consensus_space=features needs `encode`")
         features = torch.from_numpy(mask_data.train_features())
         # unit rows (mask_data) stay unit
-        merged = consensus_targets(features, edges, config.consensus_average, weights)
-        new_targets = encode(merged.to(targets.device)).to(targets.dtype)
+        new_targets = encode(merged(features).to(targets.device)).to(targets.dtype)
     else:
-        new_targets = consensus_targets(targets.cpu(), edges, config.consensus_average, weights).to(targets.device)
+        new_targets = merged(targets.cpu()).to(targets.device)
     info["seconds"] = time.perf_counter() - started
     return new_targets, info

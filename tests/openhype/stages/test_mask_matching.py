@@ -13,6 +13,7 @@ from openhype.stages.mask_matching import (
     nearest_pairs,
     scored_matches,
     track_edges,
+    track_targets,
     tracks,
     view_overlaps,
 )
@@ -95,6 +96,20 @@ def test_tracks_chain_matches_strongest_first_with_one_mask_per_view():
     assert stronger[0] == stronger[3] and stronger[1] == stronger[2] == stronger[4] and stronger[0] != stronger[1]
     assert list(tracks(np.zeros((0, 2), dtype=np.int64), np.zeros(0), view_of)) == [0, 1, 2, 3, 4]
     np.testing.assert_array_equal(track_edges(np.array([0, 0, 1, 0, 2])), [[0, 1], [0, 3], [1, 3]])
+
+
+@pytest.mark.parametrize("average", ["mean", "median"])
+def test_a_tracks_average_is_the_consensus_over_its_pairs(average):
+    generator = torch.Generator().manual_seed(3)
+    targets = torch.randn(9, 5, generator=generator, dtype=torch.float64) * 4
+    labels = np.array([0, 1, 0, 2, 1, 0, 3, 1, 0])
+    weights = torch.rand(9, generator=generator, dtype=torch.float64) + 0.5
+    for w in (None, weights):
+        torch.testing.assert_close(track_targets(targets, labels, average, w),
+                                   consensus_targets(targets, track_edges(labels), average, w))
+    merged = track_targets(targets, labels)
+    torch.testing.assert_close(merged.norm(dim=-1), targets.norm(dim=-1))  # norms kept
+    torch.testing.assert_close(merged[6], targets[6])  # a track of one: unchanged
 
 
 def test_tracks_gather_a_regions_masks_across_views_that_were_not_compared(small_run):
