@@ -35,8 +35,14 @@ from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError, run_script
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import (consensus_targets, nearest_pairs, scored_matches, track_edges,
-                                           track_targets, tracks)
+from openhype.stages.mask_matching import (
+    consensus_targets,
+    nearest_pairs,
+    scored_matches,
+    track_edges,
+    track_targets,
+    tracks,
+)
 from openhype.stages.supervision import match_geometry
 
 
