@@ -93,16 +93,30 @@ def table(record: dict) -> str:
             rows.append(f"| {key} | {gaussians} | " + " | ".join(_cell(entry.get(stage)) for stage in STAGES) +
                         f" | {_cell(splat.get('import'))} | {consensus} | {lift} | {_cell(splat.get('eval'))} |")
     growth = []
-    for small, large in zip(captures, captures[1:]):
-        (v0, w0, h0), (v1, w1, h1) = parse_capture(small), parse_capture(large)
-        pixels = (v1 * w1 * h1) / (v0 * w0 * h0)
-        parts = []
-        for stage in ("preprocess", "train-ae"):
-            a, b = record["captures"][small].get(stage), record["captures"][large].get(stage)
-            if a and b and a["exit"] == b["exit"] == 0 and a["seconds"] and b["seconds"]:
-                parts.append(f"{stage} {b['seconds'] / a['seconds']:.1f}x time, {b['peak_gib'] / a['peak_gib']:.2f}x "
-                             "memory")
-        growth.append(f"- {small} -> {large}: {v1 / v0:.1f}x views, {pixels:.0f}x train pixels; " + "; ".join(parts))
+    for small in captures:  # along one axis at a time: more views at the same size, more pixels at the same views
+        for large in captures:
+            (v0, w0, h0), (v1, w1, h1) = parse_capture(small), parse_capture(large)
+            if not ((v1 > v0 and (w1, h1) == (w0, h0)) or (v1 == v0 and w1 * h1 > w0 * h0)):
+                continue
+            parts = []
+            for stage in ("preprocess", "train-ae"):
+                a, b = record["captures"][small].get(stage), record["captures"][large].get(stage)
+                if a and b and a["exit"] == b["exit"] == 0 and a["seconds"] and b["seconds"]:
+                    parts.append(f"{stage} {b['seconds'] / a['seconds']:.1f}x time, "
+                                 f"{b['peak_gib'] / a['peak_gib']:.2f}x memory")
+            for name, splat in record["captures"][large].get("splats", {}).items():
+                other = record["captures"][small].get("splats", {}).get(name, {})
+                for stage in ("consensus_s", "lift_s"):
+                    a, b = other.get("info", {}).get(stage), splat.get("info", {}).get(stage)
+                    if a and b:
+                        parts.append(f"{stage[:-2]} {b / a:.1f}x time")
+                for stage in ("import", "eval"):
+                    a, b = other.get(stage), splat.get(stage)
+                    if a and b and a["exit"] == b["exit"] == 0 and a["seconds"] and b["seconds"]:
+                        parts.append(f"{stage} {b['seconds'] / a['seconds']:.1f}x time, "
+                                     f"{b['peak_gib'] / a['peak_gib']:.2f}x memory")
+            axis = f"{v1 / v0:.1f}x views" if v1 > v0 else f"{w1 * h1 / (w0 * h0):.0f}x pixels a view"
+            growth.append(f"- {small} -> {large} ({axis}): " + "; ".join(parts))
     return "\n".join(rows + ["", *growth])
 
 
@@ -151,8 +165,9 @@ def main(argv: list[str] | None = None) -> None:
             if args.eval:
                 measure(splat_entry, "eval", splat_command("eval", copy, splat))
             atomic.write_json(record_file, record)
-    atomic.write_text(args.out / "capture.md", table(record) + "\n")
-    print(table(record))
+    header = f"CPU: {record['cpu']}; torch threads: {record['threads'] or 'default'}; test views {args.test_views}\n\n"
+    atomic.write_text(args.out / "capture.md", header + table(record) + "\n")
+    print(header + table(record))
 
 
 if __name__ == "__main__":

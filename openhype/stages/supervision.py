@@ -117,7 +117,7 @@ def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData
     views = []
     for record, camera in zip(mask_data.train, cameras):
         small = camera.scaled(scale)
-        out = field.render(small)
+        out = field.render_rgb(small)  # depth and opacity are all matching reads: no feature channels
         depth = torch.where(out.opacity > MATCH_OPACITY, out.depth, torch.zeros_like(out.depth)).cpu()
         masks = np.zeros((len(record), small.height, small.width), dtype=bool)
         for start, chunk in record.mask_chunks():
