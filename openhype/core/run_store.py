@@ -5,6 +5,7 @@ Layout of `RUN/` (every path is derived here and nowhere else):
     run.json                      what the run was made from (scene path and format)
     .lock                         flock'd by the commands that write into the run (`RunStore.lock`)
     preprocess/                   masks, trees, crop features (format: `openhype.core.mask_data`), stamp.json
+    preprocess.staged/            the images an unfinished preprocess has done, under its cache key (it resumes)
     autoencoder/                  autoencoder.pt, latents.npz (`openhype.core.latents`), stamp.json
     field/NAME/                   field.pt, checkpoint.pt, train.json, stamp.json of one trained field;
                                   NAME is the kind ("splat") or KIND-VARIANT for an ablation ("splat-latent")
@@ -152,6 +153,10 @@ class RunStore:
     @property
     def preprocess_dir(self) -> Path:
         return self.root / "preprocess"
+
+    @property
+    def preprocess_staged_dir(self) -> Path:
+        return self.root / "preprocess.staged"
 
     @property
     def autoencoder_dir(self) -> Path:

@@ -176,8 +176,7 @@ class PreprocessResult:
     resumed: int = 0  # images found finished in RUN/preprocess.staged
 
 
-STAGED = "preprocess.staged"  # RUN/STAGED: the images finished so far, under the key in its KEY file
-KEY_FILE = "key"
+KEY_FILE = "key"  # RUN/preprocess.staged/KEY_FILE: the cache key its images were made under
 TASKS_PER_WORKER = 4  # images are sent to Ray in this many batches per worker (a batch builds its models once)
 
 
@@ -245,7 +244,7 @@ def _staged_file(staged: Path, split: str, index: int) -> Path:
 
 def _open_staging(store: RunStore, key: str) -> Path:
     """RUN/preprocess.staged for `key`: kept when it was started under it, emptied otherwise."""
-    staged = store.root / STAGED
+    staged = store.preprocess_staged_dir
     key_file = staged / KEY_FILE
     if staged.is_dir() and not (key_file.is_file() and key_file.read_text() == key):
         shutil.rmtree(staged)

@@ -210,12 +210,12 @@ def test_an_interrupted_run_resumes_with_the_images_it_had_not_finished(scene, g
     monkeypatch.setattr(stage, "process_image", interrupted)
     with pytest.raises(KeyboardInterrupt):
         preprocess(scene, run, PreprocessConfig(), progress=False)
-    assert not run.preprocess_dir.exists() and len(list((run.root / stage.STAGED).rglob("*.npz"))) == 3
+    assert not run.preprocess_dir.exists() and len(list(run.preprocess_staged_dir.rglob("*.npz"))) == 3
     calls.clear()
     monkeypatch.setattr(stage, "process_image", lambda *a, **k: calls.append(a[1].name) or real(*a, **k))
     result = preprocess(scene, run, PreprocessConfig(), progress=False)
     assert result.resumed == 3 and len(calls) == 5 - 3  # 3 train + 2 test images, 3 of them finished before
-    assert not (run.root / stage.STAGED).exists()
+    assert not run.preprocess_staged_dir.exists()
     _same_outputs(gt_run[0], run)  # the label encoder's noise stream as in one pass
 
 
