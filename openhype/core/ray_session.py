@@ -7,7 +7,8 @@ machine's), with this package's folder on its workers' PYTHONPATH, and shuts it 
 (`HOST:PORT`, `ray://HOST:PORT` or `auto`) it joins that cluster, whose workers must import the same
 openhype and read the same paths (a shared file system), and a cluster with token authentication needs
 RAY_AUTH_MODE=token (and its token) here. A Ray already running in this process (`ray.init` by the caller)
-is used as it is.
+is used as it is. `finished(ray, refs, what)` yields the tasks' results as they finish, a task's
+`InputError` raised as one, and cancels what is left when its caller stops.
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ import contextlib
 import logging
 import os
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from openhype.core.errors import InputError
 
+EXECUTORS = ("local", "ray")  # where a command's tasks run: this process, or Ray
 OBJECT_STORE_BYTES = 200 * 1024 * 1024  # a local Ray's object store: results pass through it one at a time
 
 
@@ -89,3 +91,24 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
         yield ray, workers if address is None else int(ray.cluster_resources().get("CPU", 1))
     finally:
         ray.shutdown()
+
+
+def finished(ray: Any, refs: list[Any], what: Callable[[Any], str]) -> Iterator[tuple[Any, Any]]:
+    """(ref, result) of each task of `refs` as it finishes. A task that raised `InputError` raises it here; any
+    other failure (its exception, a worker lost) is a RuntimeError naming `what(ref)`. When the caller stops
+    early (a failure, an interrupt) the tasks not finished are cancelled: nothing else starts."""
+    pending = list(refs)
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                result = ray.get(done[0])
+            except ray.exceptions.RayError as error:
+                cause = getattr(error, "cause", None)
+                if isinstance(cause, InputError):
+                    raise InputError(str(cause)) from None
+                raise RuntimeError(f"{what(done[0])} failed on Ray:\n{error}") from None
+            yield done[0], result
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)

@@ -41,6 +41,7 @@ from openhype.core.mask_data import (
     save_image_masks,
 )
 from openhype.core.mask_tree import Hierarchy, build_hierarchy
+from openhype.core.ray_session import EXECUTORS
 from openhype.core.run_store import RunStore
 from openhype.stages.encoders import CropEncoder, encoder_from_config, normalise_rows
 from openhype.stages.masks import MaskGenerator, MaskSet, build_mask_generator
@@ -213,29 +214,14 @@ def ray_records(scene_root: str, config: PreprocessConfig, jobs: list[tuple[str,
                 workers: int | None) -> Iterator[tuple[str, int, ImageMasks]]:
     """`frame_records` of the jobs as Ray tasks of one CPU, a batch each, yielded as batches finish (the
     workers read the scene at `scene_root`; `openhype.core.ray_session`)."""
-    from openhype.core.ray_session import ray_session
+    from openhype.core.ray_session import finished, ray_session
 
     with ray_session(ray_address, workers) as (ray, cpus):
         size = max(1, -(-len(jobs) // (TASKS_PER_WORKER * max(cpus, 1))))
         remote = ray.remote(num_cpus=1, max_retries=0)(_batch_records)
-        pending = [remote.remote(scene_root, config, jobs[start:start + size]) for start in range(0, len(jobs), size)]
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                try:
-                    batch = ray.get(done[0])
-                except ray.exceptions.RayError as error:  # a task's exception, or a worker lost
-                    cause = getattr(error, "cause", None)
-                    if isinstance(cause, InputError):
-                        raise InputError(str(cause)) from None
-                    raise RuntimeError(f"preprocess failed on Ray:\n{error}") from None
-                yield from batch
-        finally:
-            for ref in pending:  # after a failure or an interrupt: nothing else starts
-                ray.cancel(ref, force=True)
-
-
-EXECUTORS = ("local", "ray")
+        refs = [remote.remote(scene_root, config, jobs[start:start + size]) for start in range(0, len(jobs), size)]
+        for _, batch in finished(ray, refs, lambda ref: "preprocess"):
+            yield from batch
 
 
 def _staged_file(staged: Path, split: str, index: int) -> Path:

@@ -21,6 +21,7 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from openhype.core.config import PreprocessConfig  # the config module only: `openhype --help` stays instant
+    from openhype.core.ray_session import EXECUTORS
     from representations.settings import choices
 
     parser.add_argument("scene", metavar="SCENE", help="scene folder (nerfstudio, COLMAP or synthetic)")
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--encoder", choices=choices(PreprocessConfig, "encoder"),
                         help="crop encoder (default: config)")
     parser.add_argument("--force", action="store_true", help="recompute even when the cache matches")
-    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help="where the images are processed: this process (default) or Ray tasks")
     parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
                         help="with --executor ray: a running cluster (default: a local Ray of --workers CPUs); its "

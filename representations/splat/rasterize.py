@@ -118,7 +118,7 @@ def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, vi
               ) -> list[tuple[int, int]]:
     """Row ranges [start, stop) covering one image (inputs as `rasterize`), each with at most `max_pairs` candidate
     pairs (the pixels of the projected boxes that fall in its rows; one row at least), in order: an image
-    composited band by band (`Camera.rows`) holds one band's pairs at a time. One band under gsplat (it tiles).
+    composited band by band (`rasterize(rows=...)`) holds one band's pairs at a time. One band under gsplat (it tiles).
     `max_pairs` None: `MAX_BAND_PAIRS`."""
     width, height = int(width), int(height)
     max_pairs = MAX_BAND_PAIRS if max_pairs is None else max_pairs

@@ -17,12 +17,10 @@ from collections.abc import Iterator
 from typing import Any
 
 from openhype.core.errors import InputError
-from openhype.core.ray_session import ray_session
+from openhype.core.ray_session import EXECUTORS, finished, ray_session
 from openhype.studies.sweep.plan import Chain
 from openhype.studies.sweep.progress import SweepProgress
 from openhype.studies.sweep.tasks import TaskResult, run_task
-
-EXECUTORS = ("local", "ray")
 
 
 class LocalExecutor:
@@ -57,22 +55,10 @@ class RayExecutor:
                 previous = remote.remote(task, previous)
                 where[previous] = (c, t)
         results: list[list[TaskResult | None]] = [[None] * len(chain.tasks) for chain in chains]
-        pending = list(where)
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                c, t = where[done[0]]
-                try:
-                    results[c][t] = ray.get(done[0])
-                except ray.exceptions.RayError as error:  # a task's exception, or a worker lost
-                    cause = getattr(error, "cause", None)
-                    if isinstance(cause, InputError):
-                        raise InputError(str(cause)) from None
-                    raise RuntimeError(f"{chains[c].tasks[t].what} failed on Ray:\n{error}") from None
-                progress.finished(c, t, results[c][t])
-        finally:
-            for ref in pending:  # after a failure or an interrupt: nothing else starts
-                ray.cancel(ref, force=True)
+        for ref, result in finished(ray, list(where), lambda ref: chains[where[ref][0]].tasks[where[ref][1]].what):
+            c, t = where[ref]
+            results[c][t] = result
+            progress.finished(c, t, result)
         return results  # type: ignore[return-value]
 
 
