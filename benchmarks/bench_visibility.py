@@ -33,7 +33,7 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     from openhype.query.engine import engine_for
     from openhype.query.gaussian_path import cached_decoded_gaussians
     from openhype.query.gaussians import gaussian_relevancies
-    from openhype.stages.lifting import gaussian_features, recorded_visibility
+    from openhype.stages.lifting import gaussian_features, lifted_visibility
 
     store = RunStore(run).require()
     results_file = run / "eval" / "splat" / "results.json"
@@ -45,7 +45,7 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     field = store.load_field("splat", engine.device)
     scene = store.scene()
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir("splat")))
-    largest = recorded_visibility(field, [frame.camera for frame in scene.split("train")]).cpu().numpy()
+    largest = lifted_visibility(field, [frame.camera for frame in scene.split("train")]).cpu().numpy()
     object_ids, part_ids, _ = metric.gaussian_truth(scene, field.to_gaussians(features))
     prompts = metric.scene_prompts(scene)
     view = cached_decoded_gaussians(store, "splat", field, engine, write=False)

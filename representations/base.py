@@ -203,11 +203,11 @@ class GaussianField(SceneField):
         """(N, D) the feature parameters the renderer composites (detached)."""
 
     @abc.abstractmethod
-    def splat_back(self, camera: Camera, values: torch.Tensor, largest: bool = False
+    def splat_back(self, camera: Camera, values: torch.Tensor, visibility: bool = False
                    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """The transpose of rendering: (H, W, C) values at `camera`'s pixels -> (N, C) sum over the pixels p
         of w_i(p) values(p), with w_i(p) Gaussian i's compositing weight at p (geometry as it is, no grad).
-        With `largest`, also `largest_weights(camera)` (N,) (from the same pass where the renderer can)."""
+        With `visibility`, also `visibility(camera)` (N,) (from the same pass where the renderer can)."""
 
     @abc.abstractmethod
     def composite_values(self, camera: Camera, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -224,9 +224,9 @@ class GaussianField(SceneField):
         raise NotImplementedError(f"{type(self).__name__} cannot hold a field with untrained features")
 
     @abc.abstractmethod
-    def largest_weights(self, camera: Camera) -> torch.Tensor:
-        """(N,) each Gaussian's largest compositing weight alpha * T over `camera`'s pixels (0: it composites
-        into none): how visible it is in that view (no grad)."""
+    def visibility(self, camera: Camera) -> torch.Tensor:
+        """(N,) each Gaussian's visibility in that view: its largest compositing weight alpha * T over `camera`'s
+        pixels (0: it composites into none) (no grad)."""
 
     @abc.abstractmethod
     def lifted_features(self) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -258,14 +258,14 @@ class GaussianField(SceneField):
         """Lift per-pixel values onto the Gaussians: `views` yields (camera, values (H, W, D), weight (H, W)) with
         weight 0 where a pixel has no value (1 where it has). Returns the weighted means (N, D), the total
         weights (N,) and each Gaussian's largest weight alpha * T over the views' pixels (N,; its visibility,
-        `largest_weights`, from the same passes). A Gaussian that no weighted pixel sees (total 0) gets the zero
+        `visibility`, from the same passes). A Gaussian that no weighted pixel sees (total 0) gets the zero
         vector: nothing describes it, and its learned feature (fitted only through blends it never took part
         in) is arbitrary, where the origin is the root every hierarchy shares. The result does not depend on
         the order of the views (a sum and a maximum)."""
         sums, largest = None, torch.zeros(self.num_gaussians, device=self.device)
         for camera, values, weight in views:
             stacked = torch.cat([values * weight[..., None], weight[..., None]], dim=-1).to(self.device)
-            contribution, most = self.splat_back(camera, stacked, largest=True)
+            contribution, most = self.splat_back(camera, stacked, visibility=True)
             sums = contribution.double() if sums is None else sums + contribution.double()
             largest = torch.maximum(largest, most.to(largest.dtype))
         if sums is None:

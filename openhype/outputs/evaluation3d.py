@@ -31,7 +31,7 @@ from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
 from openhype.query.engine import engine_for, renders_language
 from openhype.query.gaussian_path import cached_decoded_gaussians
 from openhype.query.gaussians import gaussian_relevancies, selected
-from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, recorded_visibility, seen
+from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, lifted_visibility, seen
 from representations.base import has_gaussians
 
 CUT_SHARE = 0.02  # of the scene scale (half the scene box's diagonal)
@@ -137,7 +137,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     every = score_gaussians(relevancies, prompts, object_ids, part_ids, config.query.threshold)
     opaque_only = score_gaussians(relevancies[:, torch.from_numpy(opaque)], prompts, object_ids[opaque],
                                   part_ids[opaque], config.query.threshold)
-    largest = recorded_visibility(field, [frame.camera for frame in scene.split("train")])
+    largest = lifted_visibility(field, [frame.camera for frame in scene.split("train")])
     visible = (largest >= BARELY_VISIBLE).cpu().numpy()
     visible_only = score_gaussians(relevancies[:, torch.from_numpy(visible)], prompts, object_ids[visible],
                                    part_ids[visible], config.query.threshold)

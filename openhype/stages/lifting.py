@@ -45,14 +45,15 @@ def seen(features: torch.Tensor) -> torch.Tensor:
 
 
 def visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
-    """(N,) each Gaussian's largest alpha * T over `cameras` (a running maximum: one view's at a time)."""
+    """(N,) each Gaussian's visibility over `cameras`: its largest alpha * T over them (a running maximum of
+    `field.visibility`, one view at a time)."""
     largest = torch.zeros(field.num_gaussians, device=field.device)
     for camera in cameras:
-        largest = torch.maximum(largest, field.largest_weights(camera).to(largest.dtype))
+        largest = torch.maximum(largest, field.visibility(camera).to(largest.dtype))
     return largest
 
 
-def recorded_visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
+def lifted_visibility(field: GaussianField, cameras: list[Camera]) -> torch.Tensor:
     """(N,) the visibility the lift recorded, or, for a field lifted before it was, the same maximum over
     `cameras` (the train views)."""
     largest = field.lifted_visibility()

@@ -433,7 +433,7 @@ def _grad_gaussians(pairs: dict, grad_pair_alpha: torch.Tensor, means2d: torch.T
 
 def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, depths: torch.Tensor, radii: torch.Tensor,
-              width: int, height: int, geometry_channels: torch.Tensor | None = None, largest: bool = False
+              width: int, height: int, geometry_channels: torch.Tensor | None = None, visibility: bool = False
               ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Alpha-composite N projected Gaussians front to back.
 
@@ -442,7 +442,7 @@ def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tens
     opacities and colors (depths only order the Gaussians; give depth as a colour channel to
     render it). `geometry_channels` (long indices into C): only these channels' gradients reach the
     geometry (means2d, conics, opacities); the others move only their colours (None: all channels).
-    With `largest`, the statistics hold "largest" (N,): `largest_weights` from the same pair list.
+    With `visibility`, the statistics also hold "visibility" (N,): `visibility` from the same pair list.
     """
     pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(),
                             radii, width, height)
@@ -450,12 +450,12 @@ def composite(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tens
     image, alpha = _Composite.apply(_take(colors, order), _take(means2d, order), _take(conics, order),
                                    _take(opacities, order), pairs, geometry_channels)
     stats = {"n_pairs": int(pairs["pix"].numel())}
-    if largest:
-        stats["largest"] = _largest_of(pairs, means2d.shape[0], means2d.dtype)
+    if visibility:
+        stats["visibility"] = _visibility_of(pairs, means2d.shape[0], means2d.dtype)
     return image.reshape(height, width, -1), alpha.reshape(height, width), stats
 
 
-def _largest_of(pairs: dict, count: int, dtype: torch.dtype) -> torch.Tensor:
+def _visibility_of(pairs: dict, count: int, dtype: torch.dtype) -> torch.Tensor:
     """(count,) each Gaussian's largest weight alpha * T among the pairs, in the Gaussians' own order."""
     order = pairs["order"]
     ranked = torch.zeros(order.numel(), dtype=dtype, device=order.device)
@@ -463,10 +463,10 @@ def _largest_of(pairs: dict, count: int, dtype: torch.dtype) -> torch.Tensor:
     return torch.zeros(count, dtype=dtype, device=order.device).index_copy_(0, order.long(), ranked)
 
 
-def largest_weights(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, depths: torch.Tensor,
-                    radii: torch.Tensor, width: int, height: int) -> torch.Tensor:
-    """(N,) each projected Gaussian's largest compositing weight alpha * T over the image's pixels (0 where it
-    composites into none): how visible it is in this view. No gradients."""
+def visibility(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, depths: torch.Tensor,
+               radii: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """(N,) each projected Gaussian's visibility in this view: its largest compositing weight alpha * T over the
+    image's pixels (0 where it composites into none). No gradients."""
     pairs = build_pair_list(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(), radii,
                             width, height)
-    return _largest_of(pairs, means2d.shape[0], means2d.dtype)
+    return _visibility_of(pairs, means2d.shape[0], means2d.dtype)

@@ -22,7 +22,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
-from representations.splat.rasterize import rasterize, rasterize_largest_weights, row_bands, uses_gsplat
+from representations.splat.rasterize import rasterize, rasterize_visibility, row_bands, uses_gsplat
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -109,11 +109,11 @@ class SplatField(GaussianField):
         return [None] if len(spans) == 1 else spans
 
     @torch.no_grad()
-    def largest_weights(self, camera: Camera) -> torch.Tensor:
+    def visibility(self, camera: Camera) -> torch.Tensor:
         largest = None
         for rows in self.bands(camera):
-            weights = rasterize_largest_weights(*self._activated(), camera.world_to_camera.to(self.device),
-                                                camera.intrinsics.to(self.device), camera.width, camera.height, rows)
+            weights = rasterize_visibility(*self._activated(), camera.world_to_camera.to(self.device),
+                                           camera.intrinsics.to(self.device), camera.width, camera.height, rows)
             largest = weights if largest is None else torch.maximum(largest, weights)
         return largest
 
@@ -135,18 +135,18 @@ class SplatField(GaussianField):
             alphas.append(alpha)
         return torch.cat(images), torch.cat(alphas)
 
-    def splat_back(self, camera: Camera, values: torch.Tensor, largest: bool = False
+    def splat_back(self, camera: Camera, values: torch.Tensor, visibility: bool = False
                    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         # The gradient of <render(colours), values> with respect to the colours is sum_p w_i(p) values(p): one
         # backward pass of the rasteriser the field renders with (CPU or gsplat), the geometry detached; a sum
-        # over pixels, so band by band (`bands`) it is the same. `largest` comes from the same pair lists.
+        # over pixels, so band by band (`bands`) it is the same. `visibility` comes from the same pair lists.
         device = self.gaussians["means"].device
         if values.shape[:2] != (camera.height, camera.width):
             raise ValueError(f"splat_back: values must be ({camera.height}, {camera.width}, C), "
                              f"got {tuple(values.shape)}")
         geometry = [tensor.detach() for tensor in self._activated()]
-        # gsplat keeps no per-pair weights: under it the largest weights are a pass of their own
-        together = largest and not uses_gsplat(self.config.backend, device)
+        # gsplat keeps no per-pair weights: under it the visibility is a pass of its own
+        together = visibility and not uses_gsplat(self.config.backend, device)
         weighted, most = None, None
         for rows in self.bands(camera):
             start, stop = rows or (0, camera.height)
@@ -154,14 +154,14 @@ class SplatField(GaussianField):
                 colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
                 image, _, _, meta = rasterize(*geometry, colours, camera.world_to_camera.to(device),
                                               camera.intrinsics.to(device), camera.width, camera.height,
-                                              backend=self.config.backend, rows=rows, largest=together)
+                                              backend=self.config.backend, rows=rows, visibility=together)
                 (part,) = torch.autograd.grad(image, colours, values[start:stop].to(device, image.dtype))
             weighted = part if weighted is None else weighted + part
             if together:
-                most = meta["largest"] if most is None else torch.maximum(most, meta["largest"])
-        if not largest:
+                most = meta["visibility"] if most is None else torch.maximum(most, meta["visibility"])
+        if not visibility:
             return weighted
-        return weighted, (most if together else self.largest_weights(camera))
+        return weighted, (most if together else self.visibility(camera))
 
     def render_rgb(self, camera: Camera, pixels: torch.Tensor | None = None) -> RenderOutput:
         return self.render(camera, pixels, features=False)

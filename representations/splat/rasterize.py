@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from representations.settings import choices
-from representations.splat.composite import composite, largest_weights
+from representations.splat.composite import composite, visibility
 from representations.splat.config import SplatConfig
 from representations.splat.projection import EPS2D, NEAR_PLANE, project_gaussians
 
@@ -59,7 +59,7 @@ def uses_gsplat(backend: str, device: torch.device) -> bool:
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
               *, backend: str = "auto", geometry_channels: int | None = None, rows: tuple[int, int] | None = None,
-              largest: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+              visibility: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
     """Render one image.
 
     means (N, 3), quats (N, 4), scales (N, 3), opacities (N,), colors (N, C), viewmat (4, 4),
@@ -69,14 +69,14 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     = G, only the first G colour channels (and depth) move the geometry; the others (features) are
     composited with the geometry detached, as the paper's language field detaches positions. With `rows` =
     (start, stop) only those rows of the image are composited (H = stop - start; the torch path): exactly those
-    rows of the whole image, for a bounded pair list (`row_bands`). With `largest` (the torch path), meta also
-    holds "largest" (N,): `rasterize_largest_weights` of the same pass.
+    rows of the whole image, for a bounded pair list (`row_bands`). With `visibility` (the torch path), meta
+    also holds "visibility" (N,): `rasterize_visibility` of the same pass.
     """
     _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
     width, height = int(width), int(height)
     if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
         raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
-    if uses_gsplat(backend, means.device) and rows is None and not largest:
+    if uses_gsplat(backend, means.device) and rows is None and not visibility:
         return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height,
                                  geometry_channels)
     projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
@@ -88,7 +88,7 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
         moving = torch.cat([torch.arange(geometry_channels, device=colors.device),
                             torch.tensor([channels.shape[1] - 1], device=colors.device)])
     image, alpha, stats = composite(projected["means2d"], projected["conics"], opacities, channels,
-                                    projected["depths"], projected["radii"], width, height, moving, largest)
+                                    projected["depths"], projected["radii"], width, height, moving, visibility)
     meta = {**projected, **stats, "width": width, "height": height}
     return image[..., :-1], alpha, image[..., -1], meta
 
@@ -146,18 +146,18 @@ def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, vi
 
 
 @torch.no_grad()
-def rasterize_largest_weights(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
-                              viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
-                              rows: tuple[int, int] | None = None) -> torch.Tensor:
-    """(N,) each Gaussian's largest compositing weight alpha * T over one image's pixels (inputs as `rasterize`;
-    `rows`: over those rows only).
+def rasterize_visibility(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
+                         viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
+                         rows: tuple[int, int] | None = None) -> torch.Tensor:
+    """(N,) each Gaussian's visibility in one image: its largest compositing weight alpha * T over the image's
+    pixels (inputs as `rasterize`; `rows`: over those rows only).
     The torch path on any device (gsplat's kernels keep no per-pair weights): the same pairs, the same weights."""
     _check_inputs(means, quats, scales, opacities, means[:, :0], viewmat, K, width, height)
     projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
     if rows is not None:
         projected, height = _band(projected, rows, int(height)), rows[1] - rows[0]
-    return largest_weights(projected["means2d"], projected["conics"], opacities, projected["depths"],
-                           projected["radii"], int(width), int(height))
+    return visibility(projected["means2d"], projected["conics"], opacities, projected["depths"],
+                      projected["radii"], int(width), int(height))
 
 
 def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height, geometry_channels=None):

@@ -85,8 +85,8 @@ def test_the_lift_does_not_depend_on_the_order_of_views():
     torch.testing.assert_close(forward, backward, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(w_forward, w_backward, atol=1e-6, rtol=1e-6)
     assert torch.equal(v_forward, v_backward)
-    # the visibility of the same passes: the running maximum of each view's largest weights, every pixel
-    expected = torch.stack([field.largest_weights(view_camera) for view_camera, _, _ in views]).amax(0)
+    # the visibility of the same passes: the running maximum of each view's visibility, every pixel
+    expected = torch.stack([field.visibility(view_camera) for view_camera, _, _ in views]).amax(0)
     assert torch.equal(v_forward, expected) and (expected > 0).any()
 
 
@@ -147,7 +147,7 @@ def test_the_registry_flag_says_which_fields_have_gaussians(kind):
 
 
 @pytest.mark.parametrize("compiled_pairs", [True, False])
-def test_largest_weights_are_each_gaussians_largest_alpha_t(compiled_pairs, monkeypatch):
+def test_visibility_is_each_gaussians_largest_alpha_t(compiled_pairs, monkeypatch):
     # against the dense reference rasteriser (no shared code) with one-hot colours: channel i of pixel p is w_i(p)
     from representations.splat import composite
     from representations.splat.dense_reference import dense_rasterize
@@ -160,7 +160,7 @@ def test_largest_weights_are_each_gaussians_largest_alpha_t(compiled_pairs, monk
                                       torch.eye(field.num_gaussians), view.world_to_camera, view.intrinsics,
                                       WIDTH, HEIGHT)
         expected = image.reshape(-1, field.num_gaussians).amax(0)
-        largest = field.largest_weights(view)
+        largest = field.visibility(view)
         torch.testing.assert_close(largest, expected, atol=1e-5, rtol=0)
         assert (expected > 0.05).sum() > 10 and expected.min() < 0.02  # clearly visible ones and faint ones
 
@@ -171,7 +171,7 @@ def test_the_lift_records_each_gaussians_visibility(tmp_path):
     field = tiny_splat()
     views = [camera(), camera(0.3)]
     largest = visibility(field, views)
-    torch.testing.assert_close(largest, torch.maximum(field.largest_weights(views[0]), field.largest_weights(views[1])))
+    torch.testing.assert_close(largest, torch.maximum(field.visibility(views[0]), field.visibility(views[1])))
     features, weight, _ = field.lift(random_views(2))
     field.set_lifted_features(features, weight, largest)
     again = tiny_splat()
@@ -190,7 +190,7 @@ def test_a_large_image_is_composited_in_bands_with_the_same_results(monkeypatch)
     whole_camera = camera(0.1)
     with torch.no_grad():
         whole = field.render(whole_camera)
-    expected = (field.splat_back(whole_camera, values), field.largest_weights(whole_camera),
+    expected = (field.splat_back(whole_camera, values), field.visibility(whole_camera),
                 field.composite_values(whole_camera, per_gaussian))
     assert field.bands(whole_camera) == [None]
     monkeypatch.setattr(rasterize_module, "MAX_BAND_PAIRS", 1)  # a band a row
@@ -200,7 +200,7 @@ def test_a_large_image_is_composited_in_bands_with_the_same_results(monkeypatch)
     for name in ("rgb", "feature", "depth", "opacity"):
         torch.testing.assert_close(getattr(banded, name), getattr(whole, name), rtol=0, atol=1e-6)
     torch.testing.assert_close(field.splat_back(whole_camera, values), expected[0], rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(field.largest_weights(whole_camera), expected[1], rtol=0, atol=0)
+    torch.testing.assert_close(field.visibility(whole_camera), expected[1], rtol=0, atol=0)
     for got, want in zip(field.composite_values(whole_camera, per_gaussian), expected[2]):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
     assert field.render(whole_camera).rgb.requires_grad  # a render that trains keeps the whole image
