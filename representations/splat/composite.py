@@ -120,6 +120,17 @@ def _segment_arange(counts: torch.Tensor) -> torch.Tensor:
     return torch.arange(total, device=counts.device) - _repeat(counts.cumsum(0) - counts, counts)
 
 
+def pixel_box(means2d: torch.Tensor, radii: torch.Tensor, width: int, height: int
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pixels inside each Gaussian's projected box (its mean ± its radii, means2d (N, 2), radii (N, 2)), clamped
+    to the image: first and last column x0 (0..width), x1 (-1..width - 1), first and last row y0 (0..height),
+    y1 (-1..height - 1), each (N,) float64; x1 < x0 or y1 < y0 where the box holds no pixel centre of the image."""
+    m, r = means2d.double(), radii.double()
+    first, last = torch.ceil(m - r - 0.5), torch.floor(m + r - 0.5)
+    return (first[:, 0].clamp(0, width), last[:, 0].clamp(-1, width - 1),
+            first[:, 1].clamp(0, height), last[:, 1].clamp(-1, height - 1))
+
+
 def _row_spans(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor,
                width: int, height: int) -> dict[str, torch.Tensor]:
     """Per (Gaussian, pixel row): the pixel interval where alpha can reach 1/255.
@@ -138,9 +149,9 @@ def _row_spans(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Ten
     # |dy| <= sqrt(2 limit Sigma_yy) bounds the rows of the ellipse; Sigma_yy = a / det.
     y_extent = torch.sqrt((2 * limit.clamp_min(0) * a / det).clamp_min(0))
     my = m2[:, 1]
-    ry = radii[:, 1].double()
-    y0 = torch.maximum(torch.ceil(my - ry - 0.5), torch.ceil(my - 0.5 - y_extent)).clamp(0, height)
-    y1 = torch.minimum(torch.floor(my + ry - 0.5), torch.floor(my - 0.5 + y_extent)).clamp(-1, height - 1)
+    box_x0, box_x1, box_y0, box_y1 = pixel_box(m2, radii, width, height)
+    y0 = torch.maximum(box_y0, torch.ceil(my - 0.5 - y_extent)).clamp(0, height)
+    y1 = torch.minimum(box_y1, torch.floor(my - 0.5 + y_extent)).clamp(-1, height - 1)
     box_h = (y1 - y0 + 1).clamp_min(0).long()
     box_h = torch.where(limit > 0, box_h, torch.zeros_like(box_h))
     g = _repeat(torch.arange(means2d.shape[0], device=means2d.device), box_h)
@@ -150,10 +161,9 @@ def _row_spans(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Ten
     qa, qb, qc = 0.5 * ga, _take(b, g) * dy, 0.5 * _take(c, g) * dy * dy - _take(limit, g)
     root = torch.sqrt((qb * qb - 4 * qa * qc).clamp_min(0))
     mx = _take(m2[:, 0], g)
-    rx = _take(radii[:, 0], g).double()
     # dx = x + 0.5 - mx lies between the roots of qa dx² + qb dx + qc = 0.
-    x0 = torch.maximum(torch.ceil(mx - rx - 0.5), torch.ceil(mx - 0.5 + (-qb - root) / (2 * qa)))
-    x1 = torch.minimum(torch.floor(mx + rx - 0.5), torch.floor(mx - 0.5 + (-qb + root) / (2 * qa)))
+    x0 = torch.maximum(_take(box_x0, g), torch.ceil(mx - 0.5 + (-qb - root) / (2 * qa)))
+    x1 = torch.minimum(_take(box_x1, g), torch.floor(mx - 0.5 + (-qb + root) / (2 * qa)))
     x0, x1 = x0.clamp(0, width), x1.clamp(-1, width - 1)
     count = (x1 - x0 + 1).clamp_min(0).long()
     dx0 = x0 + 0.5 - mx

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from representations.settings import choices
-from representations.splat.composite import composite, visibility
+from representations.splat.composite import composite, pixel_box, visibility
 from representations.splat.config import SplatConfig
 from representations.splat.projection import EPS2D, NEAR_PLANE, project_gaussians
 
@@ -126,12 +126,10 @@ def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, vi
         return [(0, height)]
     with torch.no_grad():
         projected = project_gaussians(means.detach(), quats.detach(), scales.detach(), viewmat, K, width, height)
-    means2d, radii = projected["means2d"].double(), projected["radii"].double()
-    visible = (radii > 0).all(-1)
-    mx, my, rx, ry = means2d[visible, 0], means2d[visible, 1], radii[visible, 0], radii[visible, 1]
-    first = torch.ceil(my - ry - 0.5).clamp(0, height).long()
-    last = torch.floor(my + ry - 0.5).clamp(-1, height - 1).long() + 1  # one past the box's last row
-    across = (torch.floor(mx + rx - 0.5).clamp(-1, width - 1) - torch.ceil(mx - rx - 0.5).clamp(0, width) + 1)
+    visible = (projected["radii"] > 0).all(-1)
+    x0, x1, y0, y1 = pixel_box(projected["means2d"][visible], projected["radii"][visible], width, height)
+    first, last = y0.long(), y1.long() + 1  # last: one past the box's last row
+    across = x1 - x0 + 1
     across = torch.where(last > first, across.clamp_min(0), torch.zeros_like(across))
     change = torch.zeros(height + 1, dtype=torch.float64, device=means.device)
     change.index_add_(0, first, across).index_add_(0, last, -across)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from representations.splat import composite as composite_module
-from representations.splat.composite import build_pair_list
+from representations.splat.composite import build_pair_list, pixel_box
 from representations.splat.dense_reference import dense_rasterize
 from representations.splat.projection import project_gaussians
 from representations.splat.rasterize import rasterize, row_bands
@@ -271,3 +271,19 @@ def test_row_bands_cover_the_image_within_the_pair_budget():
             ((torch.arange(WIDTH) + 0.5 - x).abs() <= rx).sum())
         for (x, y), (rx, ry) in zip(projected["means2d"].tolist(), projected["radii"].tolist()) if rx > 0 and ry > 0)
     assert all(pairs_of(start, stop) <= 300 or stop - start == 1 for start, stop in bands)
+
+
+def test_a_pixel_box_holds_the_pixel_centres_within_the_radii_of_the_mean():
+    # the one box of `row_bands` and of the pair list, against a direct test of every pixel centre: random means
+    # (some off the image) and means on and between the centres (the box's edges fall exactly on a centre)
+    g = torch.Generator().manual_seed(5)
+    means2d = torch.cat([torch.rand(300, 2, generator=g) * torch.tensor([WIDTH + 16.0, HEIGHT + 16.0]) - 8,
+                         torch.randint(-3, WIDTH + 3, (60, 2), generator=g) / torch.tensor([1.0, 2.0]) + 0.5])
+    radii = torch.randint(1, 7, (means2d.shape[0], 2), generator=g, dtype=torch.int32)
+    x0, x1, y0, y1 = pixel_box(means2d, radii, WIDTH, HEIGHT)
+    for first, last, axis, size in ((x0, x1, 0, WIDTH), (y0, y1, 1, HEIGHT)):
+        index = torch.arange(size)
+        inside = (index[None] + 0.5 - means2d[:, axis:axis + 1].double()).abs() <= radii[:, axis:axis + 1]
+        assert torch.equal((index[None] >= first[:, None]) & (index[None] <= last[:, None]), inside)
+        assert ((first >= 0) & (first <= size) & (last >= -1) & (last <= size - 1)).all()  # clamped to the image
+        assert (~inside.any(1)).any() and inside.any(1).any()  # boxes off the image and on it
