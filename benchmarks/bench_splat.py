@@ -10,7 +10,7 @@
    os.cpu_count()). `--baseline REV` also times the compositor of git revision REV
    (`representations/splat/composite.py` there) alternately with today's in the same process,
    so a before/after comparison sees the same machine load. Like the console script, the benchmark
-   has glibc keep freed blocks (`openhype.core.memory`) unless `--default-malloc` is given.
+   has glibc keep freed blocks (`openhype.core.allocator`) unless `--default-malloc` is given.
 2. RGB-only training of the splat field on a synthetic scene (`openhype synth`), test PSNR and time.
 
 Usage: python benchmarks/bench_splat.py [--part timing|psnr|all] [--threads N] [--baseline REV]
@@ -35,8 +35,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import torch  # noqa: E402 (after the OpenMP setting)
 
 import representations.splat.rasterize as rasterize_module  # noqa: E402
+from openhype.core.allocator import keep_freed_memory  # noqa: E402
 from openhype.core.errors import run_script
-from openhype.core.memory import keep_freed_memory  # noqa: E402
 from representations.splat import compiled  # noqa: E402
 from representations.splat.dense_reference import dense_rasterize  # noqa: E402
 from representations.splat.gaussians import gaussians_from_points  # noqa: E402
@@ -212,11 +212,12 @@ def main() -> None:
                         help="also time the compositor of this git revision, alternately in the same process")
     parser.add_argument("--no-scaling", action="store_true", help="skip the thread-scaling timings")
     parser.add_argument("--default-malloc", action="store_true",
-                        help="leave glibc's malloc as it is (the console script keeps freed blocks: core.memory)")
+                        help="leave glibc's malloc as it is (the console script keeps freed blocks: core.allocator)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     kept = False if args.default_malloc else keep_freed_memory()
-    print(f"malloc: {'freed blocks kept for reuse (openhype.core.memory)' if kept else 'glibc defaults'}; pair list: "
+    malloc = "freed blocks kept for reuse (openhype.core.allocator)" if kept else "glibc defaults"
+    print(f"malloc: {malloc}; pair list: "
           f"{'compiled kernel' if compiled.kernel() is not None else 'torch path'} (today's compositor)", flush=True)
     if args.part in ("timing", "all"):
         variants = {CURRENT: rasterize_module.composite}

@@ -12,8 +12,8 @@ import errno
 import importlib
 import sys
 
+from openhype.core.allocator import keep_freed_memory
 from openhype.core.errors import EXIT_BAD_INPUT, InputError
-from openhype.core.memory import keep_freed_memory
 
 # verb name -> module; the order is the order of `openhype --help`.
 VERBS: dict[str, str] = {

@@ -2,7 +2,7 @@
 
 Convention: `available_bytes()` is the smaller of the machine's MemAvailable (/proc/meminfo) and the room
 left in this process's memory cgroup (v2 memory.max - memory.current, v1 memory.limit_in_bytes -
-memory.usage_in_bytes); None where neither can be read. `require` is called before an allocation whose
+memory.usage_in_bytes); None where neither can be read. `ensure_available` is called before an allocation whose
 size grows with the scene (Gaussians, views): one that would not fit raises `InputError` naming what needs
 it and the setting that bounds it, so a command ends with one line (exit 2) instead of the kernel's OOM
 killer, which sends no message. `out_of_memory` tells an allocator's failure (Python's MemoryError, torch's
@@ -63,7 +63,7 @@ def gib(nbytes: float) -> str:
     return f"{nbytes / GIB:.1f} GiB"
 
 
-def require(nbytes: int, what: str, bound: str) -> None:
+def ensure_available(nbytes: int, what: str, bound: str) -> None:
     """`InputError` when `nbytes` for `what` do not fit in what is available; `bound` says which setting or input
     bounds it (e.g. "query.memory_mb (now 2048)")."""
     available = available_bytes()

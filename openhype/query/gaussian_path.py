@@ -25,7 +25,7 @@ import torch
 
 from openhype.core.config import QueryConfig
 from openhype.core.errors import InputError
-from openhype.core.memory_limits import require
+from openhype.core.memory_limits import ensure_available
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.query.engine import DecodedGeodesics, QueryEngine
 from openhype.query.gaussians import DecodedGaussians, decode_gaussians
@@ -90,7 +90,7 @@ class GaussianScorer:
             raise TypeError(f"GaussianScorer needs a field with Gaussians, not {type(field).__name__}")
         self.engine, self.field, self.gaussians = engine, field, gaussians
         budget = engine.config.memory_mb
-        require(budget * 2**20, "the Gaussian path's working memory", f"query.memory_mb (now {budget})")
+        ensure_available(budget * 2**20, "the Gaussian path's working memory", f"query.memory_mb (now {budget})")
         # the zero vector: what shows where no Gaussian covers a pixel (one decode)
         self.origin = engine.decode_view(torch.zeros(1, 1, field.feature_dim, device=engine.device))
         self._kept: dict[tuple, torch.Tensor] = {}

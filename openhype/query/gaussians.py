@@ -18,7 +18,7 @@ import time
 import torch
 
 from openhype.core.errors import InputError
-from openhype.core.memory_limits import require
+from openhype.core.memory_limits import ensure_available
 from openhype.core.scaling import upper_half
 from openhype.query.codebook import feature_codebook
 from openhype.query.engine import DecodedGeodesics, QueryEngine
@@ -46,8 +46,9 @@ def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaus
     started = time.perf_counter()
     config = engine.config
     decodes = min(len(features), config.codebook or len(features))
-    require(decodes * config.steps * (2 * engine.autoencoder.spec.input_dim + 4 * len(config.canonical_phrases)),
-            f"the decoded geodesics of {decodes:,} Gaussians", f"query.codebook (now {config.codebook})")
+    ensure_available(
+        decodes * config.steps * (2 * engine.autoencoder.spec.input_dim + 4 * len(config.canonical_phrases)),
+        f"the decoded geodesics of {decodes:,} Gaussians", f"query.codebook (now {config.codebook})")
     codebook = feature_codebook(features.detach(), config.codebook)
     centres = engine.decode_view(codebook.centres[:, None, :])  # centres that agree to the quantum share one
     index = centres.index[codebook.index.to(centres.index.device).long()].to(torch.int32)
@@ -69,8 +70,8 @@ def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: l
     if not prompts or any(not p.strip() for p in prompts):
         raise InputError("prompts: an empty prompt")
     check_step(step, engine.config.steps)
-    require(8 * len(prompts) * view.count, f"the relevancies of {len(prompts)} prompts on {view.count:,} Gaussians",
-            "the prompts' count")
+    ensure_available(8 * len(prompts) * view.count,
+                     f"the relevancies of {len(prompts)} prompts on {view.count:,} Gaussians", "the prompts' count")
     decoded = view.decoded
     if step is not None:
         # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)

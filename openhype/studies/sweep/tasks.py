@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from openhype.core.allocator import keep_freed_memory
 from openhype.core.config import Config
 from openhype.core.data import load_scene
-from openhype.core.memory import keep_freed_memory
 from openhype.core.run_store import RunStore
 from openhype.studies.compare import Unit, prepare_run, run_unit
 

@@ -7,7 +7,7 @@ import pytest
 
 from openhype.cli import main
 from openhype.core.errors import InputError
-from openhype.core.memory_limits import available_bytes, out_of_memory, require
+from openhype.core.memory_limits import available_bytes, ensure_available, out_of_memory
 
 TORCH_FAILURE = ("[enforce fail at alloc_cpu.cpp:117] data. DefaultCPUAllocator: can't allocate memory: you tried "
                  "to allocate 45639628800 bytes. Error code 12 (Cannot allocate memory)")
@@ -20,10 +20,10 @@ def test_what_may_be_allocated_is_at_most_the_machines_memory():
 
 
 def test_an_allocation_that_does_not_fit_is_refused_naming_its_bound():
-    require(1024, "a small thing", "nothing")
+    ensure_available(1024, "a small thing", "nothing")
     with pytest.raises(InputError, match=r"out of memory: the cache needs .* GiB, .* GiB is available; bounded by "
                                          r"query.codebook \(now 5\)"):
-        require(2**62, "the cache", "query.codebook (now 5)")
+        ensure_available(2**62, "the cache", "query.codebook (now 5)")
 
 
 def test_allocator_failures_are_told_from_other_errors():

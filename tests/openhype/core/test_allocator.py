@@ -1,16 +1,16 @@
-"""`openhype.core.memory`: glibc's malloc keeps freed blocks for reuse."""
+"""`openhype.core.allocator`: glibc's malloc keeps freed blocks for reuse."""
 
 import ctypes
 import ctypes.util
 import subprocess
 import sys
 
-from openhype.core import memory
+from openhype.core import allocator
 
 
 def test_takes_effect_on_glibc_and_is_idempotent():
     # run in a fresh interpreter: the setting is process-wide, and this process's allocator is left alone
-    code = ("from openhype.core.memory import keep_freed_memory as k; a = k(); b = k(); "
+    code = ("from openhype.core.allocator import keep_freed_memory as k; a = k(); b = k(); "
             "print(a, b)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     glibc = hasattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), "gnu_get_libc_version")
@@ -23,9 +23,9 @@ def test_without_mallopt_it_leaves_the_allocator_alone(monkeypatch):
         def __getattr__(self, name):
             raise AttributeError(name)
 
-    monkeypatch.setattr(memory.ctypes, "CDLL", lambda *_: NoMallopt())
-    memory.keep_freed_memory.cache_clear()
+    monkeypatch.setattr(allocator.ctypes, "CDLL", lambda *_: NoMallopt())
+    allocator.keep_freed_memory.cache_clear()
     try:
-        assert memory.keep_freed_memory() is False
+        assert allocator.keep_freed_memory() is False
     finally:
-        memory.keep_freed_memory.cache_clear()  # the next caller in this process asks glibc again
+        allocator.keep_freed_memory.cache_clear()  # the next caller in this process asks glibc again
