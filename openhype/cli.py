@@ -2,7 +2,8 @@
 
 Each verb is a module `openhype.verbs.NAME` with a docstring (its help), `add_arguments(parser)` and
 `run(args) -> None`. A verb raises `InputError` for bad input; this module turns it into one line on
-stderr and exit code 2. Heavy imports stay inside each verb's `run`, so `openhype --help` is quick.
+stderr and exit code 2 (`errors.exit_code`; 3 for out of memory: a refusal or an allocator's failure). Heavy
+imports stay inside each verb's `run`, so `openhype --help` is quick.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import importlib
 import sys
 
 from openhype.core.allocator import keep_freed_memory
-from openhype.core.errors import EXIT_BAD_INPUT, InputError
+from openhype.core.errors import EXIT_BAD_INPUT, EXIT_OUT_OF_MEMORY, InputError, exit_code
 
 # verb name -> module; the order is the order of `openhype --help`.
 VERBS: dict[str, str] = {
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         args.run(args)
     except InputError as error:
         print(f"openhype {args.verb}: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return exit_code(error)
     except KeyboardInterrupt:
         print(f"openhype {args.verb}: interrupted", file=sys.stderr)
         return 130
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         if not out_of_memory(error):
             raise
         print(f"openhype {args.verb}: error: {out_of_memory_line(error)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return EXIT_OUT_OF_MEMORY
     except OSError as error:  # a full disk, a read-only or forbidden place: one line, the writes are atomic
         if error.errno not in STORAGE_ERRORS:
             raise

@@ -3,8 +3,8 @@
 Convention: `available_bytes()` is the smaller of the machine's MemAvailable (/proc/meminfo) and the room
 left in this process's memory cgroup (v2 memory.max - memory.current, v1 memory.limit_in_bytes -
 memory.usage_in_bytes); None where neither can be read. `ensure_available` is called before an allocation whose
-size grows with the scene (Gaussians, views): one that would not fit raises `InputError` naming what needs
-it and the setting that bounds it, so a command ends with one line (exit 2) instead of the kernel's OOM
+size grows with the scene (Gaussians, views): one that would not fit raises `OutOfMemoryError` naming what
+needs it and the setting that bounds it, so a command ends with one line (exit 3) instead of the kernel's OOM
 killer, which sends no message. `out_of_memory` tells an allocator's failure (Python's MemoryError, torch's
 "can't allocate memory", CUDA's out of memory) from other errors, for the CLI's one-line report.
 """
@@ -14,7 +14,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from openhype.core.errors import InputError
+from openhype.core.errors import OutOfMemoryError
 
 GIB = 2**30
 _CGROUP_FILES = (("memory.max", "memory.current"), ("memory.limit_in_bytes", "memory.usage_in_bytes"))
@@ -64,11 +64,11 @@ def gib(nbytes: float) -> str:
 
 
 def ensure_available(nbytes: int, what: str, bound: str) -> None:
-    """`InputError` when `nbytes` for `what` do not fit in what is available; `bound` says which setting or input
+    """`OutOfMemoryError` when `nbytes` for `what` do not fit in what is available; `bound` says which setting or input
     bounds it (e.g. "query.memory_mb (now 2048)")."""
     available = available_bytes()
     if available is not None and nbytes > available:
-        raise InputError(f"out of memory: {what} needs {gib(nbytes)}, {gib(available)} is available; "
+        raise OutOfMemoryError(f"out of memory: {what} needs {gib(nbytes)}, {gib(available)} is available; "
                          f"bounded by {bound}")
 
 

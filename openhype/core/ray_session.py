@@ -8,7 +8,8 @@ machine's), with this package's folder on its workers' PYTHONPATH, and shuts it 
 openhype and read the same paths (a shared file system), and a cluster with token authentication needs
 RAY_AUTH_MODE=token (and its token) here. A Ray already running in this process (`ray.init` by the caller)
 is used as it is. `finished(ray, refs, what)` yields the tasks' results as they finish, a task's
-`InputError` raised as one, and cancels what is left when its caller stops.
+`InputError` raised here as one of its own kind (an `OutOfMemoryError` stays one), and cancels what is left
+when its caller stops.
 """
 
 from __future__ import annotations
@@ -105,8 +106,8 @@ def finished(ray: Any, refs: list[Any], what: Callable[[Any], str]) -> Iterator[
                 result = ray.get(done[0])
             except ray.exceptions.RayError as error:
                 cause = getattr(error, "cause", None)
-                if isinstance(cause, InputError):
-                    raise InputError(str(cause)) from None
+                if isinstance(cause, InputError):  # its own kind (an out-of-memory refusal keeps its exit code)
+                    raise type(cause)(str(cause)) from None
                 raise RuntimeError(f"{what(done[0])} failed on Ray:\n{error}") from None
             yield done[0], result
     finally:

@@ -94,7 +94,7 @@ def test_the_budget_sets_the_channels_at_once_and_a_budget_beyond_the_machine_is
     engine = engine_for(store, config)
     scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
     assert scorer.channels_at_once() == 64 * 2**20 // (8 * field.num_gaussians)
-    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.memory_mb=100000000"]) == 2
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.memory_mb=100000000"]) == 3
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "out of memory" in err and "query.memory_mb (now 100000000)" in err
     assert not (run_copy / "eval" / "splat").exists()
