@@ -3,7 +3,7 @@
 A capture VxWxH is the synthetic room (`openhype synth`, seed 0: the room every splat of the benchmark shows) seen
 by V train views (and `--test-views` test views) of W x H pixels. Per capture, each command runs alone in its
 own process, timed by `/usr/bin/time -f "%e %M"` (seconds, peak RSS) and, with `--memory-gb G`, capped in a
-cgroup-v1 memory group of G GiB (`benchmarks.bench_scale.capped`):
+cgroup-v1 memory group of G GiB (`benchmarks.common.capped`):
 - synth (the scene; not a stage of a user's run), preprocess, train-ae: once per capture (OUT/VxWxH/run);
 - import: `openhype train COPY --from FILE` for each splat file of `--splats` in a copy of that run
   (OUT/VxWxH/NAME): a splat trained elsewhere given the hierarchy without training, i.e. the consensus (the
@@ -26,8 +26,7 @@ import os
 import sys
 from pathlib import Path
 
-from benchmarks.bench_import import fresh_copy
-from benchmarks.bench_scale import cpu_name, measured_command
+from benchmarks.common import cpu_name, fresh_copy, measured_command
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 

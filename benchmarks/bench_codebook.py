@@ -20,9 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_import import openhype
-from benchmarks.bench_scale import cache_bytes
-from benchmarks.bench_stability import metrics_of
+from benchmarks.common import cache_bytes, metrics_of, openhype
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 

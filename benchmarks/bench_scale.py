@@ -32,22 +32,18 @@ import argparse
 import json
 import math
 import os
-import platform
 import shutil
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-from benchmarks.bench_import import fresh_copy
+from benchmarks.common import cache_bytes, cpu_name, fresh_copy, measured_command
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 
 JITTER = 2e-3  # per coordinate of a copy's lifted feature (tangent units)
 SEED = 0
 COMMANDS = ("eval", "query", "prompt", "export", "segment", "view")
-CGROUP = Path("/sys/fs/cgroup/memory/openhype-bench-scale")
 NEW_PROMPT = "a wooden leg under the seat"
 
 
@@ -121,59 +117,9 @@ def command_line(name: str, run: Path, out: Path) -> list[str]:
             "view": [*cli, "view", str(run), "--port", "0", "--field", "splat"]}[name]
 
 
-def capped(command: list[str], memory_gb: float | None) -> list[str]:
-    """`command` under /usr/bin/time, in the benchmark's memory group when a cap is asked."""
-    timed = ["/usr/bin/time", "-f", "TIME %e %M", *command]
-    if memory_gb is None:
-        return timed
-    CGROUP.mkdir(exist_ok=True)
-    (CGROUP / "memory.limit_in_bytes").write_text(str(int(memory_gb * 2**30)))
-    return ["sh", "-c", f'echo $$ > {CGROUP}/cgroup.procs && exec "$@"', "capped", *timed]
-
-
 def measured(name: str, run: Path, out: Path, memory_gb: float | None) -> dict:
     """Seconds, peak RSS (GiB) and exit code of one command (the viewer: until it serves)."""
     return measured_command(command_line(name, run, out), memory_gb, serves=name == "view")
-
-
-def measured_command(command: list[str], memory_gb: float | None, serves: bool = False) -> dict:
-    """Seconds, peak RSS (GiB), exit code and output tail of `command` under /usr/bin/time (`capped`); a command
-    that `serves` (the viewer) is timed until it prints its address, then stopped."""
-    started = time.perf_counter()
-    process = subprocess.Popen(capped(command, memory_gb), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True)
-    lines, ready = [], None
-    for line in process.stdout:
-        lines.append(line)
-        if serves and line.startswith("view: ") and " at http" in line:
-            ready = time.perf_counter() - started
-            # the viewer under /usr/bin/time (the process `sh` became): stop it, and time reports its peak
-            for child in Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split():
-                os.kill(int(child), signal.SIGTERM)
-    process.wait()
-    timing = [line for line in lines if line.startswith("TIME ")]
-    seconds, peak = (float(timing[-1].split()[1]), int(timing[-1].split()[2]) / 2**20) if timing else (None, None)
-    code = process.returncode
-    if serves:
-        seconds, code = ready, (0 if ready is not None else process.returncode or 1)
-    return {"seconds": seconds, "peak_gib": peak, "exit": code,
-            "tail": "".join(line for line in lines if not line.startswith("TIME "))[-600:]}
-
-
-def cpu_name() -> str:
-    """The CPU's model name and the vector extensions that change torch's kernels."""
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.machine()
-    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
-    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
-    kept = [flag for flag in ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile") if flag in flags]
-    return f"{model or platform.machine()} ({', '.join(kept) or 'no AVX2'})"
-
-
-def cache_bytes(run: Path) -> int:
-    return sum(f.stat().st_size for f in (run / "cache").rglob("*") if f.is_file()) if (run / "cache").exists() else 0
 
 
 def table(record: dict) -> str:

@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.common import AVX2_KERNELS, metrics_of
 from openhype.core import atomic
 from openhype.core.errors import InputError, run_script
 from openhype.studies.compare import SEEDED_KEYS
 
-AVX2_KERNELS = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
 # each source of randomness by name: the seeds `compare.seed_config_of` sets, in `SEEDED_KEYS`' order
 SEED_KEYS = dict(zip(("noise", "autoencoder", "field"), SEEDED_KEYS, strict=True))
 METRICS = ("object", "part", "3d object", "3d part", "walks", "psnr")
@@ -62,15 +62,6 @@ def variants(groups: list[str], seeds: int) -> dict[str, tuple[str, dict[str, st
         for seed in range(1, seeds):
             runs[f"seed-{seed}"] = ("seeds", reference, {key: str(seed) for key in SEED_KEYS.values()})
     return runs
-
-
-def metrics_of(results: dict) -> dict[str, float]:
-    """The figures this benchmark compares, from an `openhype demo` results.json."""
-    summary, three_d = results["summary"], results.get("3d", {}).get("summary", {})
-    return {"object": summary["object"]["miou"], "part": summary["part"]["miou"],
-            "3d object": three_d.get("object", {}).get("miou", float("nan")),
-            "3d part": three_d.get("part", {}).get("miou", float("nan")),
-            "walks": results.get("walks", {}).get("steps_on_branch", float("nan")), "psnr": results["psnr"]}
 
 
 def run_variant(out: Path, scene: Path, name: str, environment: dict[str, str], settings: dict[str, str],

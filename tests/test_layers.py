@@ -1,7 +1,8 @@
 """The import direction of DESIGN.md, checked on every import of every module (top-level and inside
 functions): `hyperbolic` imports neither other package, `representations` does not import `openhype` (nor
 `hyperbolic`: it knows nothing of hyperbolic geometry), and inside `openhype` no module imports a higher
-layer. A module's layer is its folder: core -> stages -> query -> outputs -> studies -> verbs -> cli."""
+layer. A module's layer is its folder: core -> stages -> query -> outputs -> studies -> verbs -> cli.
+A benchmark script is imported by its own test only (DESIGN.md, "Packages and the direction of imports")."""
 
 from __future__ import annotations
 
@@ -133,3 +134,23 @@ def test_no_two_modules_import_each_other():
     # a package's __init__ re-exporting its own modules is not a cycle of concepts
     mutual = [pair for pair in mutual if not any(a == b.rpartition(".")[0] for a, b in (pair, pair[::-1]))]
     assert mutual == []
+
+
+def script_imports() -> list[str]:
+    """Imports of a benchmark script (benchmarks/NAME.py, but `common`) by a benchmark or a test: only the
+    script's own test (tests/benchmarks/test_NAME.py) may import it; shared helpers live in `benchmarks.common`
+    and `benchmarks.probes`, helpers of tests only in tests."""
+    scripts = {module_name(path) for path in (ROOT / "benchmarks").glob("*.py")} - {"benchmarks", "benchmarks.common"}
+    problems = []
+    for path in sorted([*(ROOT / "benchmarks").rglob("*.py"), *(ROOT / "tests").rglob("*.py")]):
+        importer = module_name(path)
+        own = f"benchmarks.{path.stem.removeprefix('test_')}" if path.parent == ROOT / "tests" / "benchmarks" else None
+        for line, target in imports_of(path):
+            script = next((s for s in scripts if target == s or target.startswith(s + ".")), None)
+            if script is not None and script not in (importer, own):
+                problems.append(f"{path.relative_to(ROOT)}:{line} imports {target}")
+    return sorted(set(problems))
+
+
+def test_no_benchmark_script_is_imported_but_by_its_own_test():
+    assert script_imports() == []

@@ -1,1 +1,2 @@
-"""Research probes and the browser driver that the benchmarks and tests share; no product code uses them."""
+"""Research probes, the browser driver and the synthetic inputs that the benchmarks and tests share; no product
+code uses them."""

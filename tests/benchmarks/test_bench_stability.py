@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.bench_stability import AVX2_KERNELS, SEED_KEYS, parting, variants
+from benchmarks.bench_stability import SEED_KEYS, parting, variants
+from benchmarks.common import AVX2_KERNELS
 
 ROOT = Path(__file__).resolve().parents[2]
 

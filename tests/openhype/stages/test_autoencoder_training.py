@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from benchmarks.bench_stability import AVX2_KERNELS
+from benchmarks.common import AVX2_KERNELS
 from benchmarks.probes.trees import random_tree_hierarchies
 from hyperbolic import lorentz, losses
 from openhype.core.config import AutoencoderConfig

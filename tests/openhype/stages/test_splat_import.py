@@ -12,7 +12,8 @@ import shutil
 import pytest
 import torch
 
-from benchmarks.bench_import import FORMATS, fresh_copy, write_nerfstudio_export, write_with_gsplat
+from benchmarks.common import fresh_copy
+from benchmarks.probes.splat_files import FORMATS, write_nerfstudio_export, write_with_gsplat
 from openhype.cli import main
 from openhype.core.run_store import RunStore
 from openhype.stages.image_metrics import psnr
