@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from benchmarks.probes.consensus import angle_between
+from benchmarks.probes.tracks import track_edges
 from openhype.core.config import TrainConfig
 from openhype.core.errors import InputError, run_script
 from openhype.core.latents import encode_masks
@@ -39,7 +40,6 @@ from openhype.stages.mask_matching import (
     consensus_targets,
     nearest_pairs,
     scored_matches,
-    track_edges,
     track_targets,
     tracks,
 )

@@ -168,13 +168,6 @@ def scored_matches(views: list[ViewGeometry], min_overlap: float = TrainConfig.c
     return np.asarray(edges, dtype=np.int64).reshape(-1, 2), np.asarray(scores, dtype=np.float64)
 
 
-def match_masks(views: list[ViewGeometry], min_overlap: float = TrainConfig.consensus_overlap,
-                depth_tolerance: float = TrainConfig.consensus_depth_tolerance,
-                neighbours: int = TrainConfig.consensus_neighbours, progress: bool = False) -> np.ndarray:
-    """(E, 2) the pairs of `scored_matches`, without their overlaps."""
-    return scored_matches(views, min_overlap, depth_tolerance, neighbours, progress)[0]
-
-
 def tracks(edges: np.ndarray, scores: np.ndarray, view_of: np.ndarray) -> np.ndarray:
     """(K,) int64 track of each of K masks (`view_of` (K,): the view of each): the masks that matches chain
     into one region, at most one per view. Matches join their tracks strongest first (`scores` (E,)), and one
@@ -201,21 +194,6 @@ def tracks(edges: np.ndarray, scores: np.ndarray, view_of: np.ndarray) -> np.nda
         views_of[a] |= views_of.pop(b)
     roots = np.array([root(k) for k in range(len(view_of))], dtype=np.int64)
     return np.unique(roots, return_inverse=True)[1].astype(np.int64)
-
-
-def track_edges(labels: np.ndarray) -> np.ndarray:
-    """(E, 2) every pair (i < j) of masks that share a track (`labels` (K,)): the sets `consensus_targets`
-    averages over. Pairs grow with the square of a track's length (a region seen by 200 views: 19,900)."""
-    order = np.argsort(labels, kind="stable")
-    starts = np.flatnonzero(np.diff(labels[order], prepend=-1))
-    pairs = []
-    for first, last in zip(starts, [*starts[1:], len(order)]):
-        members = order[first:last]
-        if len(members) > 1:
-            i, j = np.triu_indices(len(members), 1)
-            pairs.append(np.stack([members[i], members[j]], axis=1))
-    edges = np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)
-    return np.sort(edges, axis=1).astype(np.int64)
 
 
 MEDIAN_ITERATIONS = 20  # Weiszfeld steps; the direction moves less than 1e-4 rad after ~10 on the demo
@@ -271,7 +249,7 @@ def track_targets(targets: torch.Tensor, labels: np.ndarray, average: str = "mea
                   weights: torch.Tensor | None = None) -> torch.Tensor:
     """(K, D) targets -> (K, D): each target's direction replaced by the average unit direction of its track's
     (`labels` (K,), from `tracks`), its norm kept; `average` and `weights` as `consensus_targets`, which gives
-    the same for the `track_edges` of the labels. Memory: K x D, however long the tracks."""
+    the same over every pair of a track's masks. Memory: K x D, however long the tracks."""
     _check_average(average)
     units = torch.nn.functional.normalize(targets.double(), dim=-1)
     owner = torch.as_tensor(np.asarray(labels, dtype=np.int64))

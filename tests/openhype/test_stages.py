@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.probes.tracks import track_edges
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.latents import encode_masks
 from openhype.core.run_store import RunStore
-from openhype.stages.mask_matching import consensus_targets, match_masks, scored_matches, track_edges, tracks
+from openhype.stages.mask_matching import consensus_targets, scored_matches, tracks
 from openhype.stages.supervision import build_supervision, match_geometry, matched_targets
 from openhype.stages.training import new_field, train_field
 from representations.registry import registered_fields
@@ -183,9 +184,9 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     targets = build_supervision(mask_data, store.latents(), config.train).targets
     field = store.load_field("splat")
     cameras = [store.scene().frame(record.name).camera for record in mask_data.train]
-    edges = match_masks(match_geometry(field, cameras, mask_data, config.train.consensus_match_scale),
-                        config.train.consensus_overlap, config.train.consensus_depth_tolerance,
-                        config.train.consensus_neighbours)
+    edges, _ = scored_matches(match_geometry(field, cameras, mask_data, config.train.consensus_match_scale),
+                              config.train.consensus_overlap, config.train.consensus_depth_tolerance,
+                              config.train.consensus_neighbours)
     assert len(edges) > 0
 
     def encode(features):
@@ -215,8 +216,8 @@ def test_the_consensus_of_features_encodes_the_merged_features_and_keeps_unmatch
     assert not torch.allclose(by_area, averaged_targets)
     # train.consensus_match_scale: the views are matched at that share of their resolution
     full = dataclasses.replace(direct, consensus_space="targets", consensus_match_scale=1.0)
-    full_edges = match_masks(match_geometry(field, cameras, mask_data, 1.0), full.consensus_overlap,
-                             full.consensus_depth_tolerance, full.consensus_neighbours)
+    full_edges, _ = scored_matches(match_geometry(field, cameras, mask_data, 1.0), full.consensus_overlap,
+                                   full.consensus_depth_tolerance, full.consensus_neighbours)
     assert match_geometry(field, cameras[:1], mask_data, 1.0)[0].camera.width == cameras[0].width
     torch.testing.assert_close(matched_targets(field, cameras, mask_data, targets, full)[0],
                                consensus_targets(targets, full_edges))

@@ -4,15 +4,14 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.probes.tracks import track_edges
 from openhype.cli import main
 from openhype.core.run_store import RunStore
 from openhype.stages.mask_matching import (
     ViewGeometry,
     consensus_targets,
-    match_masks,
     nearest_pairs,
     scored_matches,
-    track_edges,
     track_targets,
     tracks,
     view_overlaps,
@@ -45,7 +44,7 @@ def ground_truth_views(store: RunStore) -> tuple[list[ViewGeometry], list[tuple[
 
 def test_masks_of_one_region_match_across_views_and_nested_masks_do_not(small_run):
     views, regions = ground_truth_views(RunStore(small_run))
-    edges = match_masks(views)
+    edges = scored_matches(views)[0]
     assert len(edges) > 0 and (edges[:, 0] < edges[:, 1]).all()
     same = np.array([regions[a] == regions[b] for a, b in edges])
     assert same.mean() >= 0.9  # a part never matches the object around it, only the same part elsewhere
@@ -78,13 +77,13 @@ def test_nearest_view_matching_compares_each_view_with_its_nearest_only(small_ru
     # a pair's matches do not depend on the other pairs: nearest-view matching keeps exactly the all-pairs
     # matches between the views it pairs
     offsets = np.cumsum([0] + [view.count for view in views])
-    every = match_masks(views, neighbours=0)
+    every = scored_matches(views, neighbours=0)[0]
     view_of = lambda edges: [tuple(pair) for pair in np.searchsorted(offsets, edges, side="right") - 1]  # noqa: E731
     expected = every[[pair in pairs for pair in view_of(every)]]
-    nearest = match_masks(views, neighbours=1)
+    nearest = scored_matches(views, neighbours=1)[0]
     np.testing.assert_array_equal(nearest, expected)
     assert 0 < len(nearest) < len(every)
-    np.testing.assert_array_equal(match_masks(views, neighbours=4), every)  # V - 1 neighbours: every pair
+    np.testing.assert_array_equal(scored_matches(views, neighbours=4)[0], every)  # V - 1 neighbours: every pair
 
 
 def test_tracks_chain_matches_strongest_first_with_one_mask_per_view():
@@ -95,7 +94,6 @@ def test_tracks_chain_matches_strongest_first_with_one_mask_per_view():
     stronger = tracks(edges, np.array([0.6, 0.8, 0.9, 0.7]), view_of)  # now 0-3 comes first, and 0-1 is refused
     assert stronger[0] == stronger[3] and stronger[1] == stronger[2] == stronger[4] and stronger[0] != stronger[1]
     assert list(tracks(np.zeros((0, 2), dtype=np.int64), np.zeros(0), view_of)) == [0, 1, 2, 3, 4]
-    np.testing.assert_array_equal(track_edges(np.array([0, 0, 1, 0, 2])), [[0, 1], [0, 3], [1, 3]])
 
 
 @pytest.mark.parametrize("average", ["mean", "median"])
@@ -115,7 +113,6 @@ def test_a_tracks_average_is_the_consensus_over_its_pairs(average):
 def test_tracks_gather_a_regions_masks_across_views_that_were_not_compared(small_run):
     views, regions = ground_truth_views(RunStore(small_run))
     edges, scores = scored_matches(views, neighbours=1)
-    np.testing.assert_array_equal(edges, match_masks(views, neighbours=1))
     assert len(scores) == len(edges) and (scores >= 0.5).all() and (scores <= 1).all()
     view_of = np.repeat(np.arange(len(views)), [view.count for view in views])
     labels = tracks(edges, scores, view_of)
@@ -132,7 +129,7 @@ def test_a_view_that_does_not_see_a_region_matches_nothing(tiny_run):
     views, _ = ground_truth_views(RunStore(tiny_run))
     far = views[1]
     behind = ViewGeometry(far.camera, torch.where(far.depth > 0, far.depth * 3.0, far.depth), far.mask_bits, far.count)
-    edges = match_masks([views[0], behind])  # every surface of the second view lies far behind the first's
+    edges, _ = scored_matches([views[0], behind])  # every surface of the second view lies far behind the first's
     assert len(edges) == 0
     overlaps = view_overlaps([views[0], behind])
     assert float(overlaps[1, 0]) == 0.0 and float(overlaps[0, 1]) < 0.05  # its points lie where the first sees none
@@ -148,11 +145,11 @@ def test_depth_tolerance_and_overlap_are_what_decide():
     shifted = torch.zeros_like(left)
     shifted[:, 4:14] = True  # 6 of its 10 columns are the first mask's
     first = ViewGeometry.of(camera, depth, left[None])
-    assert len(match_masks([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.5)) == 1
-    assert len(match_masks([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.7)) == 0
+    assert len(scored_matches([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.5)[0]) == 1
+    assert len(scored_matches([first, ViewGeometry.of(camera, depth, shifted[None])], min_overlap=0.7)[0]) == 0
     nearer = ViewGeometry.of(camera, depth * 0.9, left[None])  # 10% off: not the same surface at 5%
-    assert len(match_masks([first, nearer], depth_tolerance=0.05)) == 0
-    assert len(match_masks([first, nearer], depth_tolerance=0.15)) == 1
+    assert len(scored_matches([first, nearer], depth_tolerance=0.05)[0]) == 0
+    assert len(scored_matches([first, nearer], depth_tolerance=0.15)[0]) == 1
 
 
 def _camera():
