@@ -14,20 +14,15 @@ import pytest
 from PIL import Image
 
 from openhype.cli import main
-from openhype.core.config import SynthConfig
 from openhype.core.data import load_scene
 from openhype.core.data.nerfstudio import _default_split
 from openhype.core.errors import InputError
-from openhype.stages.synth import generate_scene
-
-TINY = SynthConfig(seed=1, train_views=6, test_views=3, width=64, height=48, surface_points=1500)
 
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("data") / "scene"
-    generate_scene(out, TINY, progress=False)
-    return out
+def source(generated_scene) -> Path:
+    """The folder of a synthetic scene of 6 train and 3 test views, 64x48 (read only: tests change a `copy`)."""
+    return generated_scene(seed=1, train_views=6, test_views=3, width=64, height=48, surface_points=1500).root
 
 
 @pytest.fixture

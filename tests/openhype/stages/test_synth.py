@@ -16,19 +16,16 @@ from openhype.core.data.synthetic_info import decode_rle
 from openhype.stages.synth import generate_scene
 from openhype.stages.synth.annotate import encode_rle
 
-TINY = SynthConfig(seed=3, train_views=6, test_views=3, width=96, height=72, surface_points=4000)
+
+@pytest.fixture(scope="module")
+def scene(generated_scene):
+    """A synthetic scene of 6 train and 3 test views, 96x72."""
+    return generated_scene(seed=3, train_views=6, test_views=3, width=96, height=72, surface_points=4000)
 
 
 @pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("synth") / "scene"
-    generate_scene(out, TINY, progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
-def scene(scene_dir):
-    return load_scene(scene_dir)
+def scene_dir(scene) -> Path:
+    return scene.root
 
 
 def test_files_are_real_formats(scene_dir):

@@ -29,7 +29,7 @@ def _write(folder: Path, name: str, document) -> Path:
     return path
 
 
-def _pixels(height: int, width: int, *boxes) -> np.ndarray:
+def box_mask(height: int, width: int, *boxes) -> np.ndarray:
     """(H, W) bool, True inside the inclusive (x0, y0, x1, y1) boxes."""
     mask = np.zeros((height, width), dtype=bool)
     for x0, y0, x1, y1 in boxes:
@@ -66,7 +66,7 @@ def test_reads_polygons_and_unions_repeated_categories(tmp_path):
     assert [p.prompt for p in frame.prompts] == ["mug", "spoon"]
     mug, spoon = frame.prompts
     assert mug.kind == spoon.kind == "object"
-    assert np.array_equal(mug.mask, _pixels(6, 8, (1, 1, 4, 3), (6, 4, 7, 5)))
+    assert np.array_equal(mug.mask, box_mask(6, 8, (1, 1, 4, 3), (6, 4, 7, 5)))
     assert mug.boxes == ((1, 1, 4, 3), (6, 4, 7, 5))
     # the triangle: x + y <= 4, its edges included
     expected = np.add.outer(np.arange(6), np.arange(8)) <= 4
@@ -84,7 +84,7 @@ def test_fractions_truncate_vertices_and_keep_the_pixels_of_boxes(tmp_path):
     assert frame.width == 8 and isinstance(frame.width, int)
     [mug] = frame.prompts
     # vertices cast to int32 (toward zero): the rectangle (1, 1)-(4, 3)
-    assert np.array_equal(mug.mask, _pixels(6, 8, (1, 1, 4, 3)))
+    assert np.array_equal(mug.mask, box_mask(6, 8, (1, 1, 4, 3)))
     # LangSplat hits pixel x when 0.5 <= x <= 3.7: x = 1..3; y = 2 only
     assert mug.boxes == ((1, 2, 3, 2),)
 
@@ -98,7 +98,7 @@ def test_coordinates_within_one_pixel_of_the_image_are_clipped(tmp_path):
     [frame] = read_lerf_ovs(tmp_path)
     [table] = frame.prompts
     assert table.boxes == ((0, 0, 7, 5), (2, 2, 7, 5))
-    top = _pixels(6, 8, (0, 0, 7, 2))
+    top = box_mask(6, 8, (0, 0, 7, 2))
     assert np.array_equal(table.mask[:3], top[:3]) and table.mask[3:].sum() > 0
 
 
@@ -152,36 +152,36 @@ def _disc(height, width, centre, radius) -> np.ndarray:
 def _shapes() -> dict[str, np.ndarray]:
     h, w = 24, 32
     shapes = {}
-    shapes["single pixel"] = _pixels(h, w, (5, 7, 5, 7))
-    shapes["corner pixels"] = _pixels(h, w, (0, 0, 0, 0), (w - 1, h - 1, w - 1, h - 1), (w - 1, 0, w - 1, 0))
+    shapes["single pixel"] = box_mask(h, w, (5, 7, 5, 7))
+    shapes["corner pixels"] = box_mask(h, w, (0, 0, 0, 0), (w - 1, h - 1, w - 1, h - 1), (w - 1, 0, w - 1, 0))
     shapes["full image"] = np.ones((h, w), dtype=bool)
-    shapes["thin lines"] = _pixels(h, w, (2, 3, 20, 3), (25, 1, 25, 20), (2, 10, 3, 10))
+    shapes["thin lines"] = box_mask(h, w, (2, 3, 20, 3), (25, 1, 25, 20), (2, 10, 3, 10))
     diagonal = np.zeros((h, w), dtype=bool)
     diagonal[np.arange(15), np.arange(15) + 3] = True  # 8-connected only
     diagonal[np.arange(10) + 5, 28 - np.arange(10)] = True
     shapes["diagonals"] = diagonal
-    shapes["thin L and comb"] = _pixels(h, w, (1, 1, 1, 15), (1, 15, 12, 15), (16, 2, 30, 2),
+    shapes["thin L and comb"] = box_mask(h, w, (1, 1, 1, 15), (1, 15, 12, 15), (16, 2, 30, 2),
                                         (16, 2, 16, 9), (20, 2, 20, 9), (24, 2, 24, 9), (28, 2, 28, 9))
-    shapes["checkerboard"] = (np.add.outer(np.arange(h), np.arange(w)) % 2 == 0) & _pixels(h, w, (4, 4, 13, 11))
-    shapes["components"] = _pixels(h, w, (0, 0, 3, 3), (10, 5, 12, 20), (20, 15, 31, 23)) | _disc(h, w, (24, 6), 4)
+    shapes["checkerboard"] = (np.add.outer(np.arange(h), np.arange(w)) % 2 == 0) & box_mask(h, w, (4, 4, 13, 11))
+    shapes["components"] = box_mask(h, w, (0, 0, 3, 3), (10, 5, 12, 20), (20, 15, 31, 23)) | _disc(h, w, (24, 6), 4)
     shapes["ring"] = _disc(h, w, (16, 12), 10) & ~_disc(h, w, (16, 12), 4)
-    shapes["one-pixel hole"] = _pixels(h, w, (3, 3, 9, 9)) & ~_pixels(h, w, (6, 6, 6, 6))
-    cheese = _pixels(h, w, (1, 1, 30, 22))
+    shapes["one-pixel hole"] = box_mask(h, w, (3, 3, 9, 9)) & ~box_mask(h, w, (6, 6, 6, 6))
+    cheese = box_mask(h, w, (1, 1, 30, 22))
     for x, y in ((5, 5), (12, 4), (20, 8), (26, 15), (8, 17), (16, 14), (16, 15)):
         cheese[y, x] = False
-    cheese &= ~_pixels(h, w, (3, 10, 6, 12))
+    cheese &= ~box_mask(h, w, (3, 10, 6, 12))
     shapes["many holes"] = cheese
     island = _disc(h, w, (16, 12), 11) & ~_disc(h, w, (16, 12), 7)
-    island |= _pixels(h, w, (15, 11, 17, 13))
+    island |= box_mask(h, w, (15, 11, 17, 13))
     shapes["island in a hole"] = island
-    diagonal_hole = _pixels(h, w, (2, 2, 8, 8))
+    diagonal_hole = box_mask(h, w, (2, 2, 8, 8))
     diagonal_hole[[4, 5], [4, 5]] = False  # a hole made of two diagonal pixels: two holes in 4-connectivity
     shapes["diagonal hole"] = diagonal_hole
     spiral = np.zeros((h, w), dtype=bool)
     spiral[1, 1:31] = spiral[1:23, 30] = spiral[22, 2:31] = spiral[3:23, 2] = True
     spiral[3, 2:28] = spiral[3:20, 27] = spiral[19, 5:28] = spiral[6:20, 5] = spiral[6, 5:24] = True
     shapes["spiral"] = spiral
-    shapes["frame touching the border"] = ~_pixels(h, w, (1, 1, w - 2, h - 2))
+    shapes["frame touching the border"] = ~box_mask(h, w, (1, 1, w - 2, h - 2))
     return shapes
 
 
@@ -249,8 +249,8 @@ def test_shapes_round_trip_exactly_through_files(tmp_path):
 
 
 def test_boxes_and_polygons_are_paired_by_cycling(tmp_path):
-    one_blob = _pixels(6, 8, (1, 1, 3, 3))
-    three_blobs = _pixels(6, 8, (0, 0, 0, 0), (3, 3, 4, 4), (7, 5, 7, 5))
+    one_blob = box_mask(6, 8, (1, 1, 3, 3))
+    three_blobs = box_mask(6, 8, (0, 0, 0, 0), (3, 3, 4, 4), (7, 5, 7, 5))
     boxes = ((1, 1, 3, 3), (0, 0, 7, 5), (2, 2, 2, 2))
     frame = LabelledFrame("f", "f.png", 6, 8, (LabelledPrompt("mug", "object", one_blob, boxes),
                                               LabelledPrompt("crumbs", "part", three_blobs, ((0, 0, 7, 5),))))

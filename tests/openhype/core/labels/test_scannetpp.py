@@ -11,15 +11,9 @@ from PIL import Image
 
 from openhype.core.errors import InputError
 from openhype.core.labels import LabelledFrame, LabelledPrompt, read_scannetpp, write_scannetpp
+from tests.openhype.core.labels.test_lerf_ovs import box_mask
 
 CAMERA = {"model": "PINHOLE", "fx": 120.5, "fy": 120.5, "cx": 4.0, "cy": 3.0, "c2w": [[1, 0, 0, 0]] * 4}
-
-
-def _pixels(height: int, width: int, *boxes) -> np.ndarray:
-    mask = np.zeros((height, width), dtype=bool)
-    for x0, y0, x1, y1 in boxes:
-        mask[y0:y1 + 1, x0:x1 + 1] = True
-    return mask
 
 
 def _png(path: Path, pixels: np.ndarray) -> None:
@@ -34,9 +28,9 @@ def _json(path: Path, document) -> Path:
 
 
 def test_reads_masks_boxes_kinds_and_the_camera(tmp_path):
-    seat = _pixels(6, 8, (1, 2, 5, 3))
-    leg = _pixels(6, 8, (1, 4, 1, 5))
-    other_leg = _pixels(6, 8, (5, 4, 5, 5))
+    seat = box_mask(6, 8, (1, 2, 5, 3))
+    leg = box_mask(6, 8, (1, 4, 1, 5))
+    other_leg = box_mask(6, 8, (5, 4, 5, 5))
     _png(tmp_path / "masks" / "seat.png", seat.astype(np.uint8) * 255)
     _png(tmp_path / "masks" / "leg_a.png", leg.astype(np.uint8))  # any nonzero value is inside
     _png(tmp_path / "masks" / "leg_b.png", other_leg.astype(np.uint8) * 7)
@@ -63,7 +57,7 @@ def test_reads_masks_boxes_kinds_and_the_camera(tmp_path):
 
 @pytest.mark.parametrize("encoding", ["L", "1", "I;16", "P", "RGB", "RGBA", "LA"])
 def test_mask_images_of_any_mode_read_nonzero_as_inside(tmp_path, encoding):
-    mask = _pixels(6, 8, (2, 1, 6, 4)) & ~_pixels(6, 8, (4, 2, 4, 3))
+    mask = box_mask(6, 8, (2, 1, 6, 4)) & ~box_mask(6, 8, (4, 2, 4, 3))
     image = Image.fromarray(mask.astype(np.uint8) * 200)
     if encoding == "1":
         image = Image.fromarray(mask)
@@ -98,7 +92,7 @@ def test_round_trip_is_exact(tmp_path):
         LabelledFrame("DSC00001", "DSC00001.JPG", h, w, (
             LabelledPrompt("lamp", "object", _ring(h, w), ((4, 1, 25, 18), (0, 0, 29, 19))),
             LabelledPrompt("shade of the lamp", "part", rng.random((h, w)) < 0.3, ((0, 0, 3, 3),)),
-            LabelledPrompt("speck", "object", _pixels(h, w, (29, 19, 29, 19)), ((29, 19, 29, 19),)),
+            LabelledPrompt("speck", "object", box_mask(h, w, (29, 19, 29, 19)), ((29, 19, 29, 19),)),
         ), camera=CAMERA),
         LabelledFrame("DSC00002", "DSC00002.JPG", h, w, (), camera={"anything": {"nested": [1, 2]}}),
         LabelledFrame("DSC00003", "DSC00003.png", 5, 4,
@@ -110,10 +104,10 @@ def test_round_trip_is_exact(tmp_path):
 
 
 def test_written_files_have_the_release_layout(tmp_path):
-    mask = _pixels(6, 8, (1, 1, 3, 3))
+    mask = box_mask(6, 8, (1, 1, 3, 3))
     frame = LabelledFrame("DSC00007", "DSC00007.JPG", 6, 8, (
         LabelledPrompt("cup", "object", mask, ((1, 1, 3, 3), (0, 0, 7, 5))),
-        LabelledPrompt("rim of the cup", "part", mask & _pixels(6, 8, (0, 1, 7, 1)), ((1, 1, 3, 1),))))
+        LabelledPrompt("rim of the cup", "part", mask & box_mask(6, 8, (0, 1, 7, 1)), ((1, 1, 3, 1),))))
     [path] = write_scannetpp(tmp_path, [frame])  # no camera: written as {}
     data = json.loads(path.read_text())
     assert data["info"] == {"name": "DSC00007.JPG", "width": 8, "height": 6, "camera": {}}
@@ -129,7 +123,7 @@ def test_written_files_have_the_release_layout(tmp_path):
 
 
 def _frame(name="f", camera=None) -> LabelledFrame:
-    mask = _pixels(6, 8, (1, 1, 3, 3))
+    mask = box_mask(6, 8, (1, 1, 3, 3))
     return LabelledFrame(name, f"{name}.jpg", 6, 8, (LabelledPrompt("cup", "object", mask, ((1, 1, 3, 3),)),),
                          camera=camera)
 
