@@ -2,10 +2,15 @@
 
 Convention: every reader returns `Gaussians` in the layout of `gaussians.py` (raw parameters: log-scales,
 opacity logits, wxyz quaternions, SH coefficients), so a splat read here renders as the tool that trained
-it rendered it. Bad input raises ValueError naming the file and what is wrong; sizes are checked against
-the header before anything is allocated, so a header that declares 10^9 vertices costs nothing, and the
-data are memory-mapped (a file of millions of Gaussians is read column by column).
+it rendered it. Bad input raises ValueError naming the file and what is wrong: a file fails for what
+it lacks (a splat property), never for how a valid PLY spells itself.
 
+- Any valid PLY is read, by plyfile: ascii or binary in either byte order, with extra elements (list
+  properties included), extra properties and comments, which are ignored; a property of any numeric type
+  is read as float32. The sizes the header declares are checked against the file before any data is read,
+  so a header that declares 10^9 vertices costs nothing. A binary element without list properties is
+  memory-mapped and converted column by column (a file of millions of Gaussians is not held twice); ascii
+  elements and elements with list properties are read into memory by plyfile first.
 - 3DGS PLY (INRIA, gsplat's exporter, nerfstudio's `ns-export gaussian-splat`, this project's export):
   element `vertex` with x, y, z, f_dc_0..2, f_rest_0..3(K-1)-1 (channel-major), opacity, scale_0..2,
   rot_0..3 and optionally nx, ny, nz (ignored) and this project's f_hyp_* features; SH degree 0-3.
@@ -22,11 +27,12 @@ data are memory-mapped (a file of millions of Gaussians is read column by column
 from __future__ import annotations
 
 import math
-import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
+from plyfile import PlyData, PlyListProperty, PlyParseError
 
 from representations.ply import COMMENT_PREFIX, FEATURE_PREFIX
 from representations.sh import SH_C0
@@ -35,10 +41,6 @@ from representations.splat.gaussians import Gaussians
 FORMATS = ("3dgs-ply", "compressed-ply", "splat")
 CHUNK_SIZE = 256  # Gaussians per chunk of the compressed PLY
 SPLAT_RECORD = np.dtype([("position", "<f4", 3), ("scale", "<f4", 3), ("rgba", "u1", 4), ("rotation", "u1", 4)])
-MAX_HEADER_BYTES = 1 << 20
-PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
-             "ushort": "<u2", "uint16": "<u2", "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
-             "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
 # opacities of 0 or 1 have no logit: a quantised opacity is kept this far inside (0, 1)
 OPACITY_MARGIN = 0.5 / 255
 
@@ -52,85 +54,62 @@ def read_splat_file(path: str | Path) -> tuple[Gaussians, dict[str, str], str]:
     with path.open("rb") as stream:
         magic = stream.read(4)
     if magic == b"ply\n" or magic == b"ply\r":
-        header = read_ply_header(path)
-        if "chunk" in header.elements:
-            return _compressed_gaussians(path, header), header.comments, "compressed-ply"
-        return _ply_gaussians(path, header), header.comments, "3dgs-ply"
+        ply = read_ply(path)
+        if "chunk" in ply:
+            return _compressed_gaussians(path, ply), openhype_comments(ply), "compressed-ply"
+        return _ply_gaussians(path, ply), openhype_comments(ply), "3dgs-ply"
     if path.suffix.lower() == ".ply":
         raise ValueError(f"{path}: not a PLY file (it does not start with 'ply')")
     return _splat_gaussians(path), {}, "splat"
 
 
-class PlyHeader:
-    """A binary little-endian PLY header: its elements in file order (name -> (count, structured dtype)),
-    the byte offset of the data, and the `openhype` comments."""
-
-    def __init__(self, elements: dict[str, tuple[int, np.dtype]], offset: int, comments: dict[str, str]):
-        self.elements, self.offset, self.comments = elements, offset, comments
-
-    def element(self, path: Path, name: str) -> np.ndarray:
-        """Element `name` as a read-only memory map (a structured array)."""
-        offset = self.offset
-        for other, (count, dtype) in self.elements.items():
-            if other == name:
-                return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(count,))
-            offset += count * dtype.itemsize
-        raise ValueError(f"{path}: the PLY has no element {name!r}")
-
-
-def read_ply_header(path: Path) -> PlyHeader:
-    """The header of a binary little-endian PLY; ValueError when it is not one, or when the file is shorter
-    than its elements need (checked before any data is read)."""
-    with path.open("rb") as stream:
-        head = stream.read(MAX_HEADER_BYTES)
-    end = head.find(b"end_header")
-    if end < 0:
-        raise ValueError(f"{path}: no end_header in the first {MAX_HEADER_BYTES} bytes (not a PLY, or a corrupt one)")
-    line_end = head.find(b"\n", end)
-    if line_end < 0:
-        raise ValueError(f"{path}: the file ends inside its header")
+def read_ply(path: Path) -> PlyData:
+    """The PLY at `path` as plyfile reads it, binary elements without list properties memory-mapped
+    read-only; ValueError naming the file when it is not a valid PLY or shorter than its header declares
+    (checked on the header alone, before any data is read)."""
     try:
-        lines = head[:end].decode("ascii").splitlines()
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: the PLY header is not ASCII text") from None
-    elements: dict[str, list] = {}
-    comments: dict[str, str] = {}
-    current = None
-    for number, raw in enumerate(lines[1:], start=2):
-        words = raw.split()
-        if not words:
-            continue
-        if words[0] == "format":
-            if words[1:2] != ["binary_little_endian"]:
-                raise ValueError(f"{path}: PLY format {' '.join(words[1:])} (only binary_little_endian is read)")
-        elif words[0] == "comment":
-            text = raw.split("comment", 1)[1].strip()
-            if text.startswith(COMMENT_PREFIX.strip() + " ") and "=" in text:
-                key, value = text[len(COMMENT_PREFIX):].split("=", 1)
-                comments[key] = value
-        elif words[0] == "element" and len(words) == 3 and re.fullmatch(r"\d+", words[2]):
-            current = words[1]
-            if current in elements:
-                raise ValueError(f"{path}: header line {number}: element {current!r} twice")
-            elements[current] = [int(words[2]), []]
-        elif words[0] == "property" and current is not None and len(words) == 3 and words[1] in PLY_TYPES:
-            names = [name for name, _ in elements[current][1]]
-            if words[2] in names:
-                raise ValueError(f"{path}: header line {number}: property {words[2]!r} twice")
-            elements[current][1].append((words[2], PLY_TYPES[words[1]]))
-        elif words[0] == "property" and current is not None and words[1:2] == ["list"]:
-            raise ValueError(f"{path}: header line {number}: list properties are not splat data")
-        elif words[0] != "obj_info":
-            raise ValueError(f"{path}: header line {number} is not valid PLY: {raw[:80]!r}")
-    offset = line_end + 1
-    typed = {name: (count, np.dtype(properties)) for name, (count, properties) in elements.items()}
-    needed = sum(count * dtype.itemsize for count, dtype in typed.values())
-    held = path.stat().st_size - offset
+        with path.open("rb") as stream:
+            # the header alone (plyfile 1.1's, pinned: one PLY grammar), to check sizes before reading data
+            header = PlyData._parse_header(stream)
+            held = path.stat().st_size - stream.tell()
+    except (PlyParseError, ValueError) as error:
+        raise ValueError(f"{path}: not a valid PLY header: {error}") from None
+    needed = _least_bytes(header)
     if held < needed:
-        declared = ", ".join(f"{count:,} {name}" for name, (count, _) in typed.items())
-        raise ValueError(f"{path}: truncated: the header declares {declared} ({needed:,} bytes), "
+        declared = ", ".join(f"{element.count:,} {element.name}" for element in header.elements)
+        raise ValueError(f"{path}: truncated: the header declares {declared} (at least {needed:,} bytes), "
                          f"the file holds {held:,} bytes after it")
-    return PlyHeader(typed, offset, comments)
+    try:
+        with warnings.catch_warnings():  # numpy's, on an empty ascii list: valid PLY
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            return PlyData.read(str(path), mmap="r")
+    except (PlyParseError, ValueError) as error:
+        raise ValueError(f"{path}: a truncated or corrupt PLY: {error}") from None
+
+
+def _least_bytes(header: PlyData) -> int:
+    """The fewest bytes the data of `header`'s elements can take: in binary each row's scalars and its lists'
+    lengths, in ascii one digit and one separator per value."""
+    total = 0
+    for element in header.elements:
+        if header.text:
+            row = 2 * len(element.properties)
+        else:
+            row = sum(np.dtype(prop.list_dtype()[0] if isinstance(prop, PlyListProperty) else prop.dtype()).itemsize
+                      for prop in element.properties)
+        total += max(element.count, 0) * row
+    return total
+
+
+def openhype_comments(ply: PlyData) -> dict[str, str]:
+    """The `openhype key=value` comments of the header, wherever they stand in it."""
+    comments = {}
+    for text in [*ply.comments, *(line for element in ply.elements for line in element.comments)]:
+        text = text.strip()
+        if text.startswith(COMMENT_PREFIX) and "=" in text:
+            key, value = text[len(COMMENT_PREFIX):].split("=", 1)
+            comments[key] = value
+    return comments
 
 
 def _sh_rest_count(count: int) -> bool:
@@ -148,8 +127,9 @@ def _finite(path: Path, name: str, values: np.ndarray) -> np.ndarray:
 
 
 def _columns(path: Path, vertex: np.ndarray, names: list[str], what: str) -> torch.Tensor:
-    """(N, len(names)) float32 of the named properties (`what` they are, for messages); ValueError naming
-    the first missing one, or when any value is not finite."""
+    """(N, len(names)) float32 of the named properties (`what` they are, for messages), filled one column at a
+    time from `vertex` (a memory map read once per column, whatever the file's type and byte order);
+    ValueError naming the first missing one, a list property, or when any value is not finite."""
     present = vertex.dtype.names or ()
     missing = [name for name in names if name not in present]
     if missing:
@@ -157,14 +137,21 @@ def _columns(path: Path, vertex: np.ndarray, names: list[str], what: str) -> tor
                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
     stacked = np.empty((len(vertex), len(names)), dtype=np.float32)
     for index, name in enumerate(names):
+        if vertex.dtype[name].kind not in "biuf":
+            raise ValueError(f"{path}: the vertex property {name!r} is a list, not one number per Gaussian")
         stacked[:, index] = vertex[name]
     return torch.from_numpy(_finite(path, what, stacked))
 
 
-def _ply_gaussians(path: Path, header: PlyHeader) -> Gaussians:
-    if "vertex" not in header.elements:
-        raise ValueError(f"{path}: the PLY has no vertex element")
-    vertex = header.element(path, "vertex")
+def _element(path: Path, ply: PlyData, name: str) -> np.ndarray:
+    """Element `name`'s rows (a structured array), or ValueError when the PLY has none."""
+    if name not in ply:
+        raise ValueError(f"{path}: the PLY has no {name} element")
+    return ply[name].data
+
+
+def _ply_gaussians(path: Path, ply: PlyData) -> Gaussians:
+    vertex = _element(path, ply, "vertex")
     if len(vertex) == 0:
         raise ValueError(f"{path}: the PLY holds no Gaussians")
     names = vertex.dtype.names
@@ -172,8 +159,10 @@ def _ply_gaussians(path: Path, header: PlyHeader) -> Gaussians:
     if not _sh_rest_count(n_rest):
         raise ValueError(f"{path}: {n_rest} f_rest properties; SH degrees 0-3 have 0, 9, 24 or 45")
     n_features = sum(name.startswith(FEATURE_PREFIX) for name in names)
-    n = len(vertex)
-    rest = _columns(path, vertex, [f"f_rest_{i}" for i in range(n_rest)], "f_rest") if n_rest else torch.zeros(n, 0)
+    n, bands = len(vertex), n_rest // 3
+    # f_rest is channel-major in the file (R bands, then G, then B): read in (band, channel) order
+    rest = _columns(path, vertex, [f"f_rest_{channel * bands + band}" for band in range(bands) for channel in range(3)],
+                    "f_rest")
     features = (_columns(path, vertex, [f"{FEATURE_PREFIX}{i}" for i in range(n_features)], "features") if n_features
                 else torch.zeros(n, 0))
     return _checked(path, Gaussians(
@@ -182,7 +171,7 @@ def _ply_gaussians(path: Path, header: PlyHeader) -> Gaussians:
         log_scales=_columns(path, vertex, ["scale_0", "scale_1", "scale_2"], "scales"),
         opacity_logits=_columns(path, vertex, ["opacity"], "opacities")[:, 0],
         sh0=_columns(path, vertex, ["f_dc_0", "f_dc_1", "f_dc_2"], "colours")[:, None, :],
-        shN=rest.reshape(n, 3, -1).transpose(1, 2).contiguous(),  # channel-major in the file
+        shN=rest.reshape(n, bands, 3),
         features=features,
     ))
 
@@ -196,13 +185,11 @@ def _logit(opacity: np.ndarray) -> np.ndarray:
     return np.log(p / (1 - p)).astype(np.float32)
 
 
-def _compressed_gaussians(path: Path, header: PlyHeader) -> Gaussians:
+def _compressed_gaussians(path: Path, ply: PlyData) -> Gaussians:
     chunk_names = ["min_x", "min_y", "min_z", "max_x", "max_y", "max_z", "min_scale_x", "min_scale_y",
                    "min_scale_z", "max_scale_x", "max_scale_y", "max_scale_z"]
     packed_names = ["packed_position", "packed_rotation", "packed_scale", "packed_color"]
-    if "vertex" not in header.elements:
-        raise ValueError(f"{path}: the compressed PLY has no vertex element")
-    chunks, vertex = header.element(path, "chunk"), header.element(path, "vertex")
+    chunks, vertex = _element(path, ply, "chunk"), _element(path, ply, "vertex")
     n = len(vertex)
     if n == 0:
         raise ValueError(f"{path}: the PLY holds no Gaussians")
@@ -243,8 +230,8 @@ def _compressed_gaussians(path: Path, header: PlyHeader) -> Gaussians:
     quats[rows[:, None], slots] = others
     quats[rows, largest] = np.sqrt(np.clip(1.0 - (others**2).sum(-1), 0.0, None))
     shN = torch.zeros(n, 0, 3)
-    if "sh" in header.elements:
-        sh = header.element(path, "sh")
+    if "sh" in ply:
+        sh = ply["sh"].data
         names = [name for name in (sh.dtype.names or ()) if name.startswith("f_rest_")]
         if len(sh) != n or not _sh_rest_count(len(names)):
             raise ValueError(f"{path}: the sh element has {len(sh):,} rows of {len(names)} f_rest properties "

@@ -1,6 +1,9 @@
 """Reading the splat files other tools write: gsplat's exporter (an independent writer) writes each format, the
-reader gets the same Gaussians back (exactly for the PLY, within the quantisation for the others), and damaged
+reader gets the same Gaussians back (exactly for the PLY, within the quantisation for the others); plyfile's
+writer (another) writes the 3DGS PLY in every spelling a valid PLY may take, each read back exactly; damaged
 files are refused with the file named, before anything large is allocated."""
+
+import warnings
 
 import numpy as np
 import pytest
@@ -10,7 +13,7 @@ from plyfile import PlyData, PlyElement
 from scipy.spatial import cKDTree
 
 from representations.sh import sh0_to_rgb
-from representations.splat.formats import read_splat_file
+from representations.splat.formats import read_ply, read_splat_file
 from representations.splat.gaussians import Gaussians
 
 
@@ -98,6 +101,112 @@ def test_inria_ply_with_normals_and_comments(tmp_path):
     assert len(loaded) == 4 and loaded.sh_degree == 3 and comments == {"curvature": "1.0"}
 
 
+def spelled_ply(gaussians, path, byte_order="<", text=False, types=None, shuffled=False, extra=False):
+    """`gaussians` as a 3DGS PLY with their f_hyp_* features, written by plyfile (not the project's writer) in
+    one spelling: `byte_order`, ascii when `text`, `types` (property -> numpy type, float32 otherwise),
+    the properties in reverse order when `shuffled`, and with `extra`: normals, uchar colours, an int32
+    and a double property, an element with a list property before the vertex element and one after it,
+    comments and obj_info."""
+    n, bands = len(gaussians), gaussians.shN.shape[1]
+    shN = gaussians.shN.numpy()
+    columns = {**{axis: gaussians.means[:, i].numpy() for i, axis in enumerate("xyz")},
+               **{f"f_dc_{c}": gaussians.sh0[:, 0, c].numpy() for c in range(3)},
+               **{f"f_rest_{c * bands + j}": shN[:, j, c] for c in range(3) for j in range(bands)},  # channel-major
+               "opacity": gaussians.opacity_logits.numpy(),
+               **{f"scale_{i}": gaussians.log_scales[:, i].numpy() for i in range(3)},
+               **{f"rot_{i}": gaussians.quats[:, i].numpy() for i in range(4)},
+               **{f"f_hyp_{i}": gaussians.features[:, i].numpy() for i in range(gaussians.features.shape[1])}}
+    if extra:
+        rng = np.random.default_rng(1)
+        columns = {"nx": np.zeros(n, np.float32), **columns, "red": rng.integers(0, 256, n).astype(np.uint8),
+                   "segment": rng.integers(-9, 9, n).astype(np.int32), "confidence": rng.random(n)}
+    names = list(columns)[::-1] if shuffled else list(columns)
+    types = types or {}
+    table = np.empty(n, dtype=[(name, types.get(name, columns[name].dtype if extra and name in
+                                                    ("red", "segment", "confidence") else np.float32))
+                               for name in names])
+    for name in names:
+        table[name] = columns[name]
+    elements = [PlyElement.describe(table, "vertex", comments=["openhype curvature=1.0"])]
+    if extra:
+        faces = np.empty(3, dtype=[("vertex_indices", "O"), ("flag", "u1")])
+        faces["vertex_indices"] = [np.array([0, 1, 2], np.int32), np.array([2, 3, 4, 5], np.int32),
+                                   np.array([], np.int32)]
+        faces["flag"] = [1, 0, 1]
+        camera = np.array([(np.arange(6.0),)], dtype=[("intrinsics", "O")])
+        elements = [PlyElement.describe(camera, "camera"), *elements, PlyElement.describe(faces, "face")]
+    PlyData(elements, text=text, byte_order=byte_order, comments=["written by another tool"],
+            obj_info=["num_cols 1"]).write(str(path))
+    return path
+
+
+SPELLINGS = {  # name -> how plyfile spells the PLY
+    "little-endian": {}, "big-endian": {"byte_order": ">"}, "ascii": {"text": True},
+    "double": {"types": {name: np.float64 for name in ("x", "y", "z", "opacity", "f_dc_1", "f_rest_7", "rot_2")}},
+    "extra elements and properties": {"extra": True, "shuffled": True},
+    "big-endian, extra": {"byte_order": ">", "extra": True},
+    "ascii, extra": {"text": True, "extra": True, "shuffled": True},
+}
+
+
+@pytest.mark.parametrize("spelling", SPELLINGS)
+def test_every_spelling_of_a_ply_reads_back_exactly(tmp_path, spelling):
+    gaussians = scene_like(degree=3)
+    gaussians = Gaussians(**{**gaussians.as_dict(), "features": torch.randn(len(gaussians), 5)})
+    path = spelled_ply(gaussians, tmp_path / "s.ply", **SPELLINGS[spelling])
+    with warnings.catch_warnings():  # nothing but the one line of a message may reach a user's terminal
+        warnings.simplefilter("error")
+        loaded, comments, kind = read_splat_file(path)
+    assert kind == "3dgs-ply" and comments == {"curvature": "1.0"}
+    for name, value in gaussians.as_dict().items():
+        assert getattr(loaded, name).dtype == torch.float32 and torch.equal(getattr(loaded, name), value), name
+
+
+def test_splat_properties_of_integer_types_read_as_their_values(tmp_path):
+    # a writer may store quantised values in small integers: the values are what counts
+    gaussians = scene_like(n=50, degree=0)
+    rounded = {**gaussians.as_dict(), "opacity_logits": gaussians.opacity_logits.round().clamp(-8, 8),
+               "quats": (gaussians.quats * 40).round().clamp(-127, 127)}
+    rounded["quats"][:, 0] = rounded["quats"][:, 0].abs() + 1  # no zero quaternion
+    gaussians = Gaussians(**rounded)
+    types = {"opacity": np.int8, **{f"rot_{i}": np.int16 for i in range(4)}}
+    loaded, _, _ = read_splat_file(spelled_ply(gaussians, tmp_path / "s.ply", byte_order=">", types=types))
+    for name, value in gaussians.as_dict().items():
+        assert torch.equal(getattr(loaded, name), value), name
+
+
+@pytest.mark.parametrize("byte_order", ["<", ">"])
+def test_a_binary_vertex_element_is_memory_mapped_beside_list_elements(tmp_path, byte_order):
+    path = spelled_ply(scene_like(n=20), tmp_path / "s.ply", byte_order=byte_order, extra=True)
+    assert isinstance(read_ply(path)["vertex"].data, np.memmap)
+
+
+def listed_x(path):
+    """The PLY at `path` with its property x made a list of one number per vertex."""
+    vertex = PlyData.read(str(path))["vertex"].data
+    names = vertex.dtype.names
+    table = np.empty(len(vertex), dtype=[(name, "O" if name == "x" else vertex.dtype[name]) for name in names])
+    for name in names:
+        table[name] = [np.array([value], np.float32) for value in vertex[name]] if name == "x" else vertex[name]
+    PlyData([PlyElement.describe(table, "vertex")]).write(str(path))
+    return path
+
+
+def declared(path, count, other):
+    """The PLY at `path` with the header's element line `element COUNT` made `element OTHER`."""
+    data = path.read_bytes()
+    path.write_bytes(data.replace(b"element " + count + b"\n", b"element " + other + b"\n", 1))
+    return path
+
+
+def cut_rows(path, keep):
+    """The file at `path` with its data cut after `keep` of its bytes past the header."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    path.write_bytes(data[:end + keep])
+    return path
+
+
 @pytest.mark.parametrize("make, expected", [
     (lambda p: inria_ply(p, drop=("opacity",)), "no property 'opacity'"),
     (lambda p: inria_ply(p, values={"scale_1": float("nan")}), "1 Gaussians have NaN or infinite scales"),
@@ -107,15 +216,31 @@ def test_inria_ply_with_normals_and_comments(tmp_path):
     (lambda p: p.write_bytes(inria_ply(p).read_bytes()[:-7]) and p, "truncated"),
     (lambda p: p.write_bytes(inria_ply(p).read_bytes().replace(b"element vertex 4", b"element vertex 1000000000"))
      and p, "truncated: the header declares 1,000,000,000 vertex"),
-    (lambda p: p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n") and p, "format ascii"),
-    (lambda p: p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n") and p, "no end_header"),
+    (lambda p: declared(spelled_ply(scene_like(n=5), p, extra=True), b"face 3", b"face 1000000000"),
+     "truncated: the header declares 1 camera, 5 vertex, 1,000,000,000 face"),  # lists: none allocated
+    (lambda p: declared(spelled_ply(scene_like(n=5), p, text=True), b"vertex 5", b"vertex 1000000000"),
+     "truncated: the header declares 1,000,000,000 vertex"),
+    (lambda p: cut_rows(spelled_ply(scene_like(n=5), p, text=True), 3000), r"truncated or corrupt PLY: element "
+                                                                          r"'vertex': row \d"),
+    (lambda p: cut_rows(spelled_ply(scene_like(n=5), p, extra=True), 1200), "truncated"),  # lists before the vertex
+    (lambda p: p.write_bytes(spelled_ply(scene_like(n=5), p, extra=True).read_bytes()[:-3]) and p,
+     "truncated or corrupt PLY: element 'face'"),  # within the lists after the vertex element
+    (lambda p: p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n") and p, "holds no Gaussians"),
+    (lambda p: p.write_bytes(b"ply\nformat binary_middle_endian 1.0\nelement vertex 1\nend_header\n") and p,
+     "not a valid PLY header"),
+    (lambda p: p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n") and p,
+     "not a valid PLY header"),
+    (lambda p: p.write_bytes(b"ply\nformat binary_little_endian 1.0\n\xff\xd8\xff\n") and p, "not a valid PLY header"),
+    (lambda p: p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\n"
+                             b"end_header\n1 2\n") and p, "not a valid PLY header"),
     (lambda p: p.write_text("not a splat") and p, "not a PLY file"),
+    (lambda p: listed_x(inria_ply(p)), "'x' is a list"),
 ])
 def test_damaged_ply_files_are_refused_naming_the_file(tmp_path, make, expected):
     path = make(tmp_path / "bad.ply")
     with pytest.raises(ValueError, match=expected) as error:
         read_splat_file(path)
-    assert str(error.value).startswith(str(path))
+    assert str(error.value).startswith(str(path)) and "\n" not in str(error.value)
 
 
 def test_damaged_splat_files_are_refused(tmp_path):
