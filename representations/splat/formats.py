@@ -2,7 +2,8 @@
 
 Convention: every reader returns `Gaussians` in the layout of `gaussians.py` (raw parameters: log-scales,
 opacity logits, wxyz quaternions, SH coefficients), so a splat read here renders as the tool that trained
-it rendered it. Bad input raises ValueError naming the file and what is wrong: a file fails for what
+it rendered it. The format is told by content (a PLY starts with `ply`) and then by name (`.splat`); any
+other file is refused. Bad input raises ValueError naming the file and what is wrong: a file fails for what
 it lacks (a splat property), never for how a valid PLY spells itself.
 
 - Any valid PLY is read, by plyfile: ascii or binary in either byte order, with extra elements (list
@@ -46,8 +47,8 @@ OPACITY_MARGIN = 0.5 / 255
 
 
 def read_splat_file(path: str | Path) -> tuple[Gaussians, dict[str, str], str]:
-    """The Gaussians of a splat file in any of `FORMATS` (told apart by content, not by name), the
-    `openhype key=value` header comments (PLY only) and the format's name."""
+    """The Gaussians of a splat file in any of `FORMATS` (a PLY told by its content, a .splat by its name),
+    the `openhype key=value` header comments (PLY only) and the format's name."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
@@ -58,9 +59,10 @@ def read_splat_file(path: str | Path) -> tuple[Gaussians, dict[str, str], str]:
         if "chunk" in ply:
             return _compressed_gaussians(path, ply), openhype_comments(ply), "compressed-ply"
         return _ply_gaussians(path, ply), openhype_comments(ply), "3dgs-ply"
-    if path.suffix.lower() == ".ply":
-        raise ValueError(f"{path}: not a PLY file (it does not start with 'ply')")
-    return _splat_gaussians(path), {}, "splat"
+    if path.suffix.lower() == ".splat":
+        return _splat_gaussians(path), {}, "splat"
+    raise ValueError(f"{path}: not a splat file: neither a PLY (it does not start with 'ply') nor named .splat "
+                     "(the formats read: 3DGS PLY, SuperSplat's compressed PLY, antimatter15's .splat)")
 
 
 def read_ply(path: Path) -> PlyData:

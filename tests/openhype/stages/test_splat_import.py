@@ -11,6 +11,7 @@ import shutil
 
 import pytest
 import torch
+from PIL import Image
 
 from benchmarks.bench_import import FORMATS, fresh_copy, write_nerfstudio_export, write_with_gsplat
 from openhype.cli import main
@@ -176,6 +177,9 @@ def test_bad_splat_files_and_arguments(rgb_only_run, exported, tmp_path, capsys)
     cut = tmp_path / "cut.ply"
     cut.write_bytes(exported["3dgs-ply"].read_bytes()[:-100])
     fails_cleanly(["train", str(copy), "--from", str(tmp_path / "none.ply")], capsys, "none.ply: no such splat", copy)
+    photo = tmp_path / "photo.jpg"  # a file of no splat format: refused for what it is, not as a bad .splat
+    Image.new("RGB", (64, 48), (200, 30, 30)).save(photo)
+    fails_cleanly(["train", str(copy), "--from", str(photo)], capsys, f"{photo}: not a splat file", copy)
     fails_cleanly(["train", str(copy), "--transforms", str(exported["transforms"])], capsys,
                   "--transforms: only with --from", copy)
     fails_cleanly(["train", str(copy), "--from", str(cut), "--steps", "5"], capsys, "not trained (no --steps", copy)

@@ -1,7 +1,7 @@
 """Reading the splat files other tools write: gsplat's exporter (an independent writer) writes each format, the
 reader gets the same Gaussians back (exactly for the PLY, within the quantisation for the others); plyfile's
 writer (another) writes the 3DGS PLY in every spelling a valid PLY may take, each read back exactly; damaged
-files are refused with the file named, before anything large is allocated."""
+files and files of no splat format are refused with the file named, before anything large is allocated."""
 
 import warnings
 
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from gsplat.exporter import export_splats
+from PIL import Image
 from plyfile import PlyData, PlyElement
 from scipy.spatial import cKDTree
 
@@ -181,6 +182,19 @@ def test_a_binary_vertex_element_is_memory_mapped_beside_list_elements(tmp_path,
     assert isinstance(read_ply(path)["vertex"].data, np.memmap)
 
 
+def test_files_of_no_splat_format_are_refused_naming_the_file_and_the_formats(tmp_path):
+    photo = tmp_path / "photo.jpg"
+    Image.new("RGB", (64, 48), (200, 30, 30)).save(photo)
+    renamed = tmp_path / "photo.ply"
+    renamed.write_bytes(photo.read_bytes())
+    for path in (photo, renamed):
+        with pytest.raises(ValueError) as error:
+            read_splat_file(path)
+        message = str(error.value)
+        assert message.startswith(f"{path}: not a splat file") and "\n" not in message
+        assert all(name in message for name in ("3DGS PLY", "compressed PLY", ".splat")), message
+
+
 def listed_x(path):
     """The PLY at `path` with its property x made a list of one number per vertex."""
     vertex = PlyData.read(str(path))["vertex"].data
@@ -233,7 +247,7 @@ def cut_rows(path, keep):
     (lambda p: p.write_bytes(b"ply\nformat binary_little_endian 1.0\n\xff\xd8\xff\n") and p, "not a valid PLY header"),
     (lambda p: p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\n"
                              b"end_header\n1 2\n") and p, "not a valid PLY header"),
-    (lambda p: p.write_text("not a splat") and p, "not a PLY file"),
+    (lambda p: p.write_text("not a splat") and p, "not a splat file"),
     (lambda p: listed_x(inria_ply(p)), "'x' is a list"),
 ])
 def test_damaged_ply_files_are_refused_naming_the_file(tmp_path, make, expected):

@@ -73,5 +73,5 @@ def test_lower_sh_degree_and_bad_input(tmp_path):
     with pytest.raises(ValueError, match="comment"):
         write_splat_ply(tmp_path / "c.ply", gaussians, comments={"bad key": 1})
     (tmp_path / "d.ply").write_text("not a ply")
-    with pytest.raises(ValueError, match="d.ply: not a PLY file"):
+    with pytest.raises(ValueError, match="d.ply: not a splat file"):
         read_splat_file(tmp_path / "d.ply")
