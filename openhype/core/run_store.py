@@ -315,7 +315,8 @@ class RunStore:
         return info
 
     def save_run_info(self, scene: Scene) -> None:
-        atomic.write_json(self.run_info_file, {"scene": str(Path(scene.root).resolve()), "scene_source": scene.source})
+        atomic.write_json(self.run_info_file, {"scene": str(Path(scene.root).resolve()), "scene_source": scene.source,
+                                               "downscale_factor": scene.downscale_factor})
         self._cache.pop("scene", None)
 
     def scene(self) -> Scene:
@@ -323,7 +324,8 @@ class RunStore:
         if "scene" not in self._cache:
             from openhype.core.data import load_scene
 
-            self._cache["scene"] = load_scene(Path(self.run_info()["scene"]))
+            info = self.run_info()
+            self._cache["scene"] = load_scene(Path(info["scene"]), downscale_factor=info.get("downscale_factor", 1))
         return self._cache["scene"]
 
     # -- preprocessing ---------------------------------------------------------------------------

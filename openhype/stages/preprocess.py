@@ -145,6 +145,8 @@ def relevant_settings(config: PreprocessConfig) -> dict[str, Any]:
     """The settings that change the outputs: the shared ones plus those of the chosen plug-ins."""
     settings: dict[str, Any] = {"masks": config.masks, "encoder": config.encoder,
                                 "min_mask_pixels": config.min_mask_pixels}
+    if config.downscale_factor != 1:  # other images (keys of runs at full size stay as they were)
+        settings.update(downscale_factor=config.downscale_factor)
     if config.masks == "sam":
         settings.update(sam_checkpoint=_file_identity(config.sam_checkpoint), sam_model_type=config.sam_model_type)
     if config.encoder == "openclip":
@@ -205,7 +207,7 @@ def _batch_records(scene_root: str, config: PreprocessConfig, jobs: list[tuple[s
     """One Ray task: `frame_records` of a batch of jobs, with the scene, generator and encoder built once."""
     from openhype.core.data import load_scene
 
-    scene = load_scene(Path(scene_root))
+    scene = load_scene(Path(scene_root), downscale_factor=config.downscale_factor)
     encoder = None if encodes_in_order(config) else encoder_from_config(config)
     return list(frame_records(scene, build_mask_generator(config, scene), encoder, config, jobs))
 

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> None:
     from openhype.core.data import load_scene
     from openhype.stages.preprocess import preprocess
 
-    scene = load_scene(Path(args.scene))
+    scene = load_scene(Path(args.scene), downscale_factor=config.preprocess.downscale_factor)
     with store.lock("preprocess"):
         result = preprocess(scene, store, config.preprocess, progress=not args.quiet, force=args.force,
                             executor=args.executor, ray_address=args.ray_address, workers=args.workers)

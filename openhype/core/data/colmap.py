@@ -4,7 +4,10 @@ Convention: COLMAP stores world-to-camera poses in the OpenCV camera frame with 
 +0.5, the project's convention, so only the inverse is taken. Images are looked up in the nearest
 `images/` folder above the model (`SCENE/images` for `SCENE/sparse/0`). COLMAP has no split: the
 LLFF/Mip-NeRF 360 hold-out applies, every 8th image by name (0, 8, 16, ...) is a test view.
-Pinhole models only; a distortion model is accepted when its coefficients are zero.
+Camera models: `openhype.core.data.lens.SUPPORTED_MODELS` (pinhole, radial, OpenCV and fisheye), undistorted
+into pinhole cameras. A registered image without its file is an error naming it: the model was made from
+those files, so a missing one means the wrong folder. `downscale_factor` N reads `images_N` beside
+`images` (nerfstudio's downscaled folders), the intrinsics divided by N.
 """
 
 from __future__ import annotations
@@ -17,13 +20,13 @@ import torch
 from openhype.core.data.colmap_files import check_model_files
 from openhype.core.data.frame import Frame
 from openhype.core.data.images import check_image
+from openhype.core.data.lens import Lens
 from openhype.core.data.poses import check_rigid
 from openhype.core.errors import InputError
 from representations.base import Camera
 
 MODEL_FILES = ("cameras", "images", "points3D")
 TEST_EVERY = 8
-PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
 
 
 def has_model(folder: Path) -> bool:
@@ -46,23 +49,13 @@ def _image_folder(model: Path) -> Path:
     raise InputError(f"{model}: no images/ folder found beside or above the COLMAP model")
 
 
-def _camera(colmap_camera, where: str) -> tuple[float, float, float, float, int, int]:
-    name = colmap_camera.model.name
-    if name not in PINHOLE_MODELS:
-        raise InputError(f"{where}: camera model {name} is not supported (pinhole cameras only)")
-    params = np.asarray(colmap_camera.params, dtype=np.float64)
-    extra = params[list(colmap_camera.extra_params_idxs())]
-    if np.any(extra != 0):
-        raise InputError(f"{where}: camera model {name} has non-zero distortion; undistort the images first")
-    fx, fy = colmap_camera.focal_length_x, colmap_camera.focal_length_y
-    if not (fx > 0 and fy > 0 and colmap_camera.width > 0 and colmap_camera.height > 0):
-        size = f"{colmap_camera.width}x{colmap_camera.height}"
-        raise InputError(f"{where}: invalid intrinsics (f={fx}, {fy}, size {size})")
-    return (float(fx), float(fy), float(colmap_camera.principal_point_x),
-            float(colmap_camera.principal_point_y), int(colmap_camera.width), int(colmap_camera.height))
+def _lens(colmap_camera, where: str) -> Lens:
+    return Lens.checked(colmap_camera.model.name, colmap_camera.width, colmap_camera.height,
+                        np.asarray(colmap_camera.params, dtype=np.float64), where)
 
 
-def load_colmap(model: Path, check_images: bool = True) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+def load_colmap(model: Path, check_images: bool = True, downscale_factor: int = 1
+                ) -> tuple[list[Frame], np.ndarray, np.ndarray]:
     """Frames (registered images, sorted by name) and the model's points and colours."""
     import pycolmap
 
@@ -79,18 +72,25 @@ def load_colmap(model: Path, check_images: bool = True) -> tuple[list[Frame], np
     if not images:
         raise InputError(f"{model}: the COLMAP model has no registered images")
     folder = _image_folder(model)
+    if downscale_factor > 1:
+        folder = folder.parent / f"images_{downscale_factor}"
+        if not folder.is_dir():
+            raise InputError(f"{folder}: folder not found (downscale factor {downscale_factor} reads the images "
+                             f"downscaled {downscale_factor} times there)")
     frames = []
     for index, image in enumerate(images):
         where = f"{model}: image {image.name}"
-        fx, fy, cx, cy, width, height = _camera(reconstruction.cameras[image.camera_id], where)
+        lens = _lens(reconstruction.cameras[image.camera_id], where)
+        if downscale_factor > 1:
+            lens = lens.scaled(downscale_factor)
         w2c = check_rigid(np.asarray(image.cam_from_world().matrix(), dtype=np.float64), where)
         c2w = np.linalg.inv(w2c)
         image_path = folder / image.name
         if check_images:
-            check_image(image_path, width, height)
+            check_image(image_path, lens.width, lens.height)
         split = "test" if index % TEST_EVERY == 0 else "train"
-        camera = Camera(fx, fy, cx, cy, width, height, torch.as_tensor(c2w, dtype=torch.float32))
-        frames.append(Frame(Path(image.name).stem, image_path, camera, split))
+        camera = Camera(*lens.pinhole(), lens.width, lens.height, torch.as_tensor(c2w, dtype=torch.float32))
+        frames.append(Frame(Path(image.name).stem, image_path, camera, split, lens if lens.distorted else None))
     points3d = [point for _, point in sorted(reconstruction.points3D.items())]  # file order
     points = np.array([p.xyz for p in points3d], dtype=np.float32).reshape(-1, 3)
     colors = (np.array([p.color for p in points3d], dtype=np.float32).reshape(-1, 3)) / 255.0

@@ -1,8 +1,10 @@
-"""One posed image of a scene: its name, image file, camera and split.
+"""One posed image of a scene: its name, image file, camera, split and lens.
 
-Convention: `camera` is a `representations.base.Camera` (OpenCV camera-to-world, pixel centres at +0.5);
-`split` is one of `SPLITS`. Its own module, so that the scene and the synthetic annotations, which both name
-frames, need not import each other.
+Convention: `camera` is a `representations.base.Camera` (OpenCV camera-to-world, pixel centres at +0.5), the
+pinhole camera every stage uses; `split` is one of `SPLITS`; `lens` is the captured image's lens
+(`openhype.core.data.lens`) when it has distortion, None when the image is already the pinhole camera's.
+Its own module, so that the scene and the synthetic annotations, which both name frames, need not import each
+other.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from openhype.core.data.lens import Lens
 from representations.base import Camera
 
 SPLITS = ("train", "test")
@@ -21,6 +24,7 @@ class Frame:
     image_path: Path
     camera: Camera
     split: str
+    lens: Lens | None = None
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:

@@ -1,11 +1,18 @@
-"""Loader for nerfstudio `transforms.json`.
+"""Loader for nerfstudio / instant-ngp `transforms.json`.
 
 Convention (as nerfstudio's dataparser reads the file): intrinsics `fl_x, fl_y, cx, cy, w, h` at the
 top level or per frame (a frame's value wins); `transform_matrix` is an OpenGL camera-to-world;
 `file_path` is relative to the file's folder. The split comes from `train_filenames` and
 `test_filenames` (else `val_filenames`); frames listed in neither are left out. Without those lists
 nerfstudio's default applies: ceil(90 %) of the frames, evenly spaced, train, the rest test.
-Lens distortion is not modelled: non-zero distortion coefficients are an error (undistort first).
+Lens distortion (`openhype.core.data.lens`): `camera_model` OPENCV, PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL,
+RADIAL or none (instant-ngp) is OpenCV's radial-tangential k1 k2 p1 p2 (COLMAP OPENCV), with k3 COLMAP's
+FULL_OPENCV; a non-zero k4 is refused there (nerfstudio's rays read it as an r^8 term, OpenCV as a rational
+one). OPENCV_FISHEYE is k1..k4 (COLMAP OPENCV_FISHEYE). Frames listed without an image are skipped with a
+note naming how many and the first few, as instant-ngp's shipped captures expect (the fox lists 67 frames
+for 50 images); none left is an error. The default split is taken over the frames that remain.
+`downscale_factor` N reads `images_N/<file name>` beside the file (nerfstudio's folders of images downscaled
+N times), the intrinsics divided by N.
 An optional `ply_file_path` gives points with colours. `read_dataparser_transforms` reads the
 `dataparser_transforms.json` a trained nerfstudio model keeps beside its config.yml.
 """
@@ -24,13 +31,16 @@ from plyfile import PlyData
 
 from openhype.core.data.frame import Frame
 from openhype.core.data.images import check_image
+from openhype.core.data.lens import Lens
 from openhype.core.data.poses import check_rigid, opengl_to_opencv
 from openhype.core.errors import InputError
 from representations.base import Camera
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
 DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
-SUPPORTED_MODELS = ("PINHOLE", "SIMPLE_PINHOLE", "OPENCV", "SIMPLE_RADIAL", "RADIAL")
+PERSPECTIVE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE", "OPENCV", "SIMPLE_RADIAL", "RADIAL")  # nerfstudio's perspective
+FISHEYE_MODEL = "OPENCV_FISHEYE"
+MISSING_NAMED = 3  # missing frames named in the note
 TRAIN_FRACTION = 0.9  # nerfstudio's default train_split_fraction
 
 
@@ -61,25 +71,38 @@ def read_dataparser_transforms(path: Path) -> tuple[np.ndarray, float]:
     return transform, float(scale)
 
 
-def _intrinsics(meta: dict, frame: dict, where: str) -> tuple[float, float, float, float, int, int]:
+def _number(value, key: str, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where}: {key!r} must be a number, got {value!r}")
+    return float(value)
+
+
+def _lens(meta: dict, frame: dict, model: str, where: str) -> Lens:
+    """The frame's lens as a COLMAP camera model (a frame's value wins over the top level's)."""
     values = {}
     for key in INTRINSIC_KEYS:
         value = frame.get(key, meta.get(key))
         if value is None:
             raise InputError(f"{where}: no intrinsics {key!r} (needed at the top level or in the frame)")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise InputError(f"{where}: intrinsics {key!r} must be a number, got {value!r}")
-        values[key] = value
-    for key in DISTORTION_KEYS:
-        value = frame.get(key, meta.get(key, 0.0))
-        if not isinstance(value, (int, float)) or value != 0:
-            raise InputError(f"{where}: distortion {key}={value!r} is not supported; undistort the images first")
+        values[key] = _number(value, f"intrinsics {key}", where)
+    k1, k2, k3, k4, p1, p2 = (_number(frame.get(key, meta.get(key, 0.0)), f"distortion {key}", where)
+                              for key in DISTORTION_KEYS)
     if values["fl_x"] <= 0 or values["fl_y"] <= 0:
         raise InputError(f"{where}: focal lengths must be positive")
     if values["w"] != int(values["w"]) or values["h"] != int(values["h"]) or values["w"] < 1 or values["h"] < 1:
         raise InputError(f"{where}: w and h must be positive integers")
-    return (float(values["fl_x"]), float(values["fl_y"]), float(values["cx"]), float(values["cy"]),
-            int(values["w"]), int(values["h"]))
+    intrinsics = (values["fl_x"], values["fl_y"], values["cx"], values["cy"])
+    width, height = int(values["w"]), int(values["h"])
+    if model == FISHEYE_MODEL:
+        if p1 or p2:
+            raise InputError(f"{where}: an OPENCV_FISHEYE camera has no tangential distortion, got p1={p1}, p2={p2}")
+        return Lens.checked(FISHEYE_MODEL, width, height, (*intrinsics, k1, k2, k3, k4), where)
+    if k4:
+        raise InputError(f"{where}: distortion k4={k4} of a {model} camera is not supported (nerfstudio reads it as "
+                         "an r^8 term, OpenCV as a rational one); give k1 k2 k3 p1 p2, or camera_model OPENCV_FISHEYE")
+    if k3:
+        return Lens.checked("FULL_OPENCV", width, height, (*intrinsics, k1, k2, p1, p2, k3, 0.0, 0.0, 0.0), where)
+    return Lens.checked("OPENCV", width, height, (*intrinsics, k1, k2, p1, p2), where)
 
 
 def _default_split(count: int) -> list[str]:
@@ -97,7 +120,8 @@ def _file_list(meta: dict, key: str, path: Path) -> set[str] | None:
     return {os.path.normpath(v) for v in value}
 
 
-def _split_of(meta: dict, file_paths: list[str], path: Path) -> list[str | None]:
+def _split_of(meta: dict, file_paths: list[str], path: Path, listed: list[str]) -> list[str | None]:
+    """The split of each of `file_paths` (those of `listed` that have an image)."""
     train = _file_list(meta, "train_filenames", path)
     test = _file_list(meta, "test_filenames", path)
     if test is None:
@@ -105,8 +129,7 @@ def _split_of(meta: dict, file_paths: list[str], path: Path) -> list[str | None]
     if train is None and test is None:
         return list(_default_split(len(file_paths)))
     train, test = train or set(), test or set()
-    listed = {os.path.normpath(p) for p in file_paths}
-    unknown = sorted((train | test) - listed)
+    unknown = sorted((train | test) - {os.path.normpath(p) for p in listed})
     if unknown:
         raise InputError(f"{path}: {unknown[0]} is listed in a split but no frame has that file_path"
                          + (f" ({len(unknown) - 1} more)" if len(unknown) > 1 else ""))
@@ -135,41 +158,74 @@ def read_ply_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return points, colors
 
 
-def load_transforms(path: Path, check_images: bool = True) -> tuple[list[Frame], np.ndarray | None, np.ndarray | None]:
-    """Frames and optional points/colours of the nerfstudio file at `path`."""
+def image_path_of(path: Path, file_path: str, downscale_factor: int) -> Path:
+    """Where the image of `file_path` is read: beside the file, or nerfstudio's `images_N/<name>`."""
+    if downscale_factor == 1:
+        return path.parent / file_path
+    return path.parent / f"images_{downscale_factor}" / Path(file_path).name
+
+
+def _skip_missing(path: Path, file_paths: list[str], downscale_factor: int, skip: bool) -> list[int]:
+    """Indices of the frames whose image exists; the others are skipped with a note, or refused."""
+    present = [i for i, p in enumerate(file_paths) if image_path_of(path, p, downscale_factor).is_file()]
+    missing = [p for i, p in enumerate(file_paths) if i not in set(present)]
+    if missing and (not skip or not present):
+        first = image_path_of(path, missing[0], downscale_factor)
+        more = f" ({len(missing) - 1} more listed frames have none)" if len(missing) > 1 else ""
+        raise InputError(f"{first}: image file not found (frame {file_paths.index(missing[0])}){more}")
+    if missing:
+        named = ", ".join(missing[:MISSING_NAMED]) + (", ..." if len(missing) > MISSING_NAMED else "")
+        print(f"note: {path}: {len(missing)} of {len(file_paths)} listed frames have no image and are skipped "
+              f"({named})", file=sys.stderr)
+    return present
+
+
+def load_transforms(path: Path, check_images: bool = True, downscale_factor: int = 1, skip_missing: bool = True
+                    ) -> tuple[list[Frame], np.ndarray | None, np.ndarray | None, list[str]]:
+    """Frames, optional points/colours and the file paths of the frames skipped for want of an image, of the
+    nerfstudio file at `path`. With `skip_missing` False a frame without its image is an error."""
     meta = read_json(path)
     raw_frames = meta.get("frames")
     if not isinstance(raw_frames, list) or not raw_frames:
         raise InputError(f"{path}: 'frames' must be a non-empty list")
-    model = meta.get("camera_model", "PINHOLE")
-    if model not in SUPPORTED_MODELS:
-        raise InputError(f"{path}: camera_model {model!r} is not supported (pinhole cameras only)")
-    file_paths = []
+    model = meta.get("camera_model", "OPENCV")
+    if model not in (*PERSPECTIVE_MODELS, FISHEYE_MODEL):
+        raise InputError(f"{path}: camera_model {model!r} is not supported (supported: "
+                         f"{', '.join((*PERSPECTIVE_MODELS, FISHEYE_MODEL))})")
+    if downscale_factor > 1 and not (path.parent / f"images_{downscale_factor}").is_dir():
+        raise InputError(f"{path.parent / f'images_{downscale_factor}'}: folder not found (downscale factor "
+                         f"{downscale_factor} reads the images downscaled {downscale_factor} times there)")
+    listed = []
     for index, raw in enumerate(raw_frames):
         if not isinstance(raw, dict) or not isinstance(raw.get("file_path"), str):
             raise InputError(f"{path}: frame {index} has no 'file_path'")
-        file_paths.append(raw["file_path"])
+        listed.append(raw["file_path"])
+    present = _skip_missing(path, listed, downscale_factor, skip_missing)
+    missing = [p for i, p in enumerate(listed) if i not in set(present)]
+    file_paths = [listed[i] for i in present]
     stems = [Path(p).stem for p in file_paths]
     unique_stems = len(set(stems)) == len(stems)
-    splits = _split_of(meta, file_paths, path)
+    splits = _split_of(meta, file_paths, path, listed)
     frames, left_out = [], 0
-    for index, (raw, file_path, split) in enumerate(zip(raw_frames, file_paths, splits)):
-        if split is None:  # nerfstudio leaves it out too; its image must still exist
-            if not (path.parent / file_path).is_file():
-                raise InputError(f"{path.parent / file_path}: image file not found (frame {index}, in no split)")
+    for position, (index, file_path, split) in enumerate(zip(present, file_paths, splits)):
+        if split is None:  # nerfstudio leaves it out too
             left_out += 1
             continue
+        raw = raw_frames[index]
         where = f"{path}: frame {index} ({file_path})"
-        fx, fy, cx, cy, width, height = _intrinsics(meta, raw, where)
+        lens = _lens(meta, raw, model, where)
+        if downscale_factor > 1:
+            lens = lens.scaled(downscale_factor)
         if "transform_matrix" not in raw:
             raise InputError(f"{where}: no 'transform_matrix'")
         c2w = opengl_to_opencv(check_rigid(raw["transform_matrix"], where))
-        image_path = path.parent / file_path
+        image_path = image_path_of(path, file_path, downscale_factor)
         if check_images:
-            check_image(image_path, width, height)
-        name = stems[index] if unique_stems else os.path.splitext(os.path.normpath(file_path))[0].replace(os.sep, "_")
-        camera = Camera(fx, fy, cx, cy, width, height, torch.as_tensor(c2w, dtype=torch.float32))
-        frames.append(Frame(name, image_path, camera, split))
+            check_image(image_path, lens.width, lens.height)
+        name = stems[position] if unique_stems else \
+            os.path.splitext(os.path.normpath(file_path))[0].replace(os.sep, "_")
+        camera = Camera(*lens.pinhole(), lens.width, lens.height, torch.as_tensor(c2w, dtype=torch.float32))
+        frames.append(Frame(name, image_path, camera, split, lens if lens.distorted else None))
     if not frames:
         raise InputError(f"{path}: no frame is listed in train_filenames or test_filenames")
     if left_out:
@@ -180,4 +236,4 @@ def load_transforms(path: Path, check_images: bool = True) -> tuple[list[Frame],
         if not isinstance(meta["ply_file_path"], str):
             raise InputError(f"{path}: ply_file_path must be a path")
         points, colors = read_ply_points(path.parent / meta["ply_file_path"])
-    return frames, points, colors
+    return frames, points, colors, missing

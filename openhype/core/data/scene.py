@@ -16,6 +16,7 @@ import torch
 
 from openhype.core.data.frame import SPLITS, Frame
 from openhype.core.data.images import read_rgb
+from openhype.core.data.lens import undistort
 from representations.base import SceneInit
 
 if TYPE_CHECKING:
@@ -33,6 +34,8 @@ class Scene:
     points: np.ndarray | None = None
     colors: np.ndarray | None = None
     synthetic: SyntheticInfo | None = None
+    missing: list[str] = dataclasses.field(default_factory=list)  # listed frames skipped for want of an image
+    downscale_factor: int = 1  # the images read are the capture's downscaled this many times (images_N)
 
     def split(self, name: str) -> list[Frame]:
         """The frames of split `name` ("train" or "test"), in file order."""
@@ -47,9 +50,10 @@ class Scene:
         raise KeyError(f"no frame named {name!r}")
 
     def load_image(self, frame: Frame) -> np.ndarray:
-        """(H, W, 3) uint8 RGB of `frame`; `InputError` naming the file if missing, corrupt or of
-        the wrong size."""
-        return read_rgb(frame.image_path, frame.camera.width, frame.camera.height)
+        """(H, W, 3) uint8 RGB of `frame` as its (pinhole) camera sees it, undistorted where its lens has
+        distortion; `InputError` naming the file if missing, corrupt or of the wrong size."""
+        image = read_rgb(frame.image_path, frame.camera.width, frame.camera.height)
+        return image if frame.lens is None else undistort(image, frame.lens)
 
     def scene_init(self) -> SceneInit:
         """Scene box over the camera centres and the (robust extent of the) points, padded; with the

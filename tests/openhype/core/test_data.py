@@ -96,13 +96,13 @@ def test_truncated_jpeg_is_caught_when_the_scene_loads(copy, tmp_path, capsys):
     assert "truncated" in message
 
 
-def test_a_split_naming_no_frame_and_a_missing_image_outside_the_splits_are_errors(copy, tmp_path, capsys):
+def test_a_split_naming_no_frame_and_a_missing_image_of_a_synthetic_scene_are_errors(copy, tmp_path, capsys):
     _edit_transforms(copy, lambda meta: meta["train_filenames"].append("images/typo.png"))
     assert "images/typo.png" in _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
     _edit_transforms(copy, lambda meta: meta["train_filenames"].remove("images/typo.png")
                      or meta["train_filenames"].remove("images/frame_00001.png"))
     (copy / "images" / "frame_00001.png").unlink()
-    assert "no split" in _scene_info_fails(copy, tmp_path, capsys, "frame_00001.png")
+    assert "not found" in _scene_info_fails(copy, tmp_path, capsys, "frame_00001.png")
 
 
 def test_transforms_without_intrinsics(copy, tmp_path, capsys):
@@ -192,8 +192,8 @@ def test_image_size_mismatch_and_distortion(copy):
     scene = load_scene(copy, check_images=False)
     with pytest.raises(InputError, match="frame_00005.png"):
         scene.load_image(scene.frame("frame_00005"))
-    _edit_transforms(copy, lambda meta: meta.update(k1=0.1))
-    with pytest.raises(InputError, match="distortion"):
+    _edit_transforms(copy, lambda meta: meta.update(k4=0.1))
+    with pytest.raises(InputError, match="distortion k4=0.1 of a PINHOLE camera is not supported"):
         load_scene(copy, check_images=False)
 
 
