@@ -202,3 +202,94 @@ def test_missing_scene_path(tmp_path):
         load_scene(tmp_path / "nowhere")
     with pytest.raises(InputError, match="no scene found"):
         load_scene(tmp_path)
+
+
+def _plain_nerfstudio(copy: Path, edit=None) -> Path:
+    """The synthetic copy as a plain nerfstudio capture (no scene.json), with `edit` applied to its transforms."""
+    (copy / "scene.json").unlink()
+    if edit is not None:
+        _edit_transforms(copy, edit)
+    return copy
+
+
+def test_frames_without_an_image_are_skipped_with_a_note(copy, tmp_path, capsys):
+    # as instant-ngp's fox ships: more frames listed than images, and no split lists
+    _plain_nerfstudio(copy, lambda meta: [meta.pop(key) for key in ("train_filenames", "val_filenames",
+                                                                     "test_filenames")])
+    for name in ("frame_00001", "frame_00004", "frame_00005", "frame_00007"):
+        (copy / "images" / f"{name}.png").unlink()
+    out = tmp_path / "summary.json"
+    assert main(["scene-info", str(copy), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "4 of 9 listed frames have no image and are skipped (images/frame_00001.png, images/frame_00004.png, " \
+        "images/frame_00005.png, ...)" in captured.err
+    assert "skipped: 4 listed frame(s) without an image" in captured.out
+    summary = json.loads(out.read_text())
+    assert summary["missing_frames"] == [f"images/frame_0000{i}.png" for i in (1, 4, 5, 7)]
+    scene = load_scene(copy)
+    assert [f.name for f in scene.frames] == ["frame_00000", "frame_00002", "frame_00003", "frame_00006",
+                                              "frame_00008"]
+    assert [f.split for f in scene.frames] == _default_split(5)  # the split of the frames that remain
+    capsys.readouterr()
+    out.unlink()
+    for path in (copy / "images").glob("*.png"):
+        path.unlink()
+    message = _scene_info_fails(copy, tmp_path, capsys, "frame_00000.png")
+    assert "image file not found" in message and "8 more listed frames have none" in message
+
+
+def test_downscaled_image_folders(copy, tmp_path, capsys):
+    _plain_nerfstudio(copy, lambda meta: meta.update(k1=-0.05, p1=0.001))
+    with pytest.raises(InputError, match="images_2: folder not found"):
+        load_scene(copy, downscale_factor=2)
+    (copy / "images_2").mkdir()
+    for path in (copy / "images").glob("*.png"):
+        Image.open(path).resize((32, 24), Image.BOX).save(copy / "images_2" / path.name)
+    full, half = load_scene(copy), load_scene(copy, downscale_factor=2)
+    assert half.frames[0].image_path.parent.name == "images_2" and half.downscale_factor == 2
+    lens, small = full.frames[0].lens, half.frames[0].lens
+    assert (small.width, small.height) == (32, 24) and small.distortion == lens.distortion
+    assert np.allclose(np.array(small.params[:4]) * 2, lens.params[:4])
+    camera, half_camera = full.frames[0].camera, half.frames[0].camera
+    assert abs(half_camera.fx * 2 - camera.fx) < 1e-6 * camera.fx and abs(half_camera.cx * 2 - camera.cx) < 1e-5
+    assert half.load_image(half.frames[0]).shape == (24, 32, 3)
+    assert main(["scene-info", str(copy), "--downscale-factor", "2"]) == 0
+    assert "at 32x24 (the images downscaled 2 times)" in capsys.readouterr().out
+    # COLMAP too: images_2 beside images
+    colmap_scene = tmp_path / "colmap"
+    shutil.copytree(copy / "images_2", colmap_scene / "images_2")
+    shutil.copytree(copy / "images", colmap_scene / "images")
+    shutil.copytree(copy / "sparse", colmap_scene / "sparse")
+    assert load_scene(colmap_scene, downscale_factor=2).frames[0].camera.width == 32
+
+
+def test_scene_info_prints_the_lens(copy, tmp_path, capsys):
+    _plain_nerfstudio(copy, lambda meta: meta.update(camera_model="OPENCV_FISHEYE", k1=0.02, k2=0.01))
+    out = tmp_path / "summary.json"
+    assert main(["scene-info", str(copy), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "camera: OPENCV_FISHEYE k1=0.02 k2=0.01 k3=0 k4=0, undistorted into a pinhole camera fx" in printed
+    assert "9 frame(s)" in printed
+    lens = json.loads(out.read_text())["lenses"][0]
+    assert lens["model"] == "OPENCV_FISHEYE" and lens["pinhole"]["width"] == 64 and lens["frames"] == 9
+
+
+def test_bad_captures_are_one_line_and_exit_2(copy, tmp_path, capsys):
+    _plain_nerfstudio(copy, lambda meta: meta.update(camera_model="EQUIRECTANGULAR"))
+    assert "camera_model 'EQUIRECTANGULAR' is not supported" in _scene_info_fails(copy, tmp_path, capsys,
+                                                                                   "transforms.json")
+    _edit_transforms(copy, lambda meta: meta.update(camera_model="OPENCV_FISHEYE", p1=0.01))
+    assert "no tangential distortion" in _scene_info_fails(copy, tmp_path, capsys, "transforms.json")
+    # an image of another size than its (distorted) camera
+    _edit_transforms(copy, lambda meta: meta.update(camera_model="OPENCV", p1=0.0, k1=0.05))
+    Image.new("RGB", (48, 64)).save(copy / "images" / "frame_00003.png")
+    assert "image is 48x64, its camera says 64x48" in _scene_info_fails(copy, tmp_path, capsys, "frame_00003.png")
+    # a COLMAP camera model pycolmap knows but the project does not undistort
+    scene = tmp_path / "colmap"
+    shutil.copytree(copy / "sparse", scene / "sparse")
+    shutil.copytree(copy / "images", scene / "images")
+    cameras = scene / "sparse" / "0" / "cameras.txt"
+    lines = cameras.read_text().splitlines()
+    fx, fy, cx, cy = lines[-1].split()[4:]
+    cameras.write_text("\n".join(lines[:-1] + [f"1 FOV 64 48 {fx} {fy} {cx} {cy} 0.1"]) + "\n")
+    assert "camera model FOV is not supported" in _scene_info_fails(scene, tmp_path, capsys, "sparse/0")
