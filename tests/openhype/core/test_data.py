@@ -261,6 +261,14 @@ def test_downscaled_image_folders(copy, tmp_path, capsys):
     shutil.copytree(copy / "images", colmap_scene / "images")
     shutil.copytree(copy / "sparse", colmap_scene / "sparse")
     assert load_scene(colmap_scene, downscale_factor=2).frames[0].camera.width == 32
+    # a run keeps the factor, so every stage after preprocess reads the same size; the preprocess key sees it
+    from openhype.core.config import PreprocessConfig
+    from openhype.core.run_store import RunStore
+    from openhype.stages.preprocess import relevant_settings
+
+    RunStore(tmp_path / "run").save_run_info(half)
+    assert RunStore(tmp_path / "run").scene().frames[0].camera.width == 32
+    assert relevant_settings(PreprocessConfig(downscale_factor=2)) != relevant_settings(PreprocessConfig())
 
 
 def test_scene_info_prints_the_lens(copy, tmp_path, capsys):
