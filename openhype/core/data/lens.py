@@ -53,6 +53,10 @@ class Lens:
                 and width > 0 and height > 0):
             raise InputError(f"{where}: invalid intrinsics (f={camera.focal_length_x}, {camera.focal_length_y}, "
                              f"size {width}x{height})")
+        try:
+            lens.pinhole()
+        except InputError as error:
+            raise InputError(f"{where}: {model} camera {list(values)}: {error}") from None
         return lens
 
     def camera(self):
@@ -106,11 +110,11 @@ def _pinhole(lens: Lens) -> tuple[float, float, float, float]:
     sides = {name: np.asarray(camera.cam_from_img(points), dtype=np.float64)
              for name, points in _border(lens.width, lens.height).items()}
     if not all(np.isfinite(side).all() for side in sides.values()):
-        raise InputError(f"{lens.model} camera {lens.params}: the distortion cannot be inverted at the image border")
+        raise InputError("the distortion cannot be inverted at the image border (not a lens of this image size)")
     left, right = sides["left"][:, 0].max(), sides["right"][:, 0].min()
     top, bottom = sides["top"][:, 1].max(), sides["bottom"][:, 1].min()
     if not (right > left and bottom > top):
-        raise InputError(f"{lens.model} camera {lens.params}: the undistorted image has no valid rectangle")
+        raise InputError("the undistorted image has no rectangle of captured pixels")
     fx, fy = lens.width / (right - left), lens.height / (bottom - top)
     return float(fx), float(fy), float(-left * fx), float(-top * fy)
 

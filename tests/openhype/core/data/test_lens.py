@@ -152,3 +152,13 @@ def test_a_lens_without_distortion_keeps_its_camera_and_pixels(tmp_path):
     frame = scene.frames[0]
     assert frame.lens is None and (frame.camera.fx, frame.camera.fy, frame.camera.cx, frame.camera.cy) == params[:4]
     assert np.array_equal(scene.load_image(frame), image)
+
+
+def test_a_distortion_that_cannot_be_inverted_is_bad_input(tmp_path, capsys):
+    from openhype.cli import main
+
+    write_colmap(tmp_path, "SIMPLE_RADIAL", (FOCAL, 48.0, 36.0, -0.5), render_pinhole(FOCAL, FOCAL, 48, 36), False)
+    assert main(["scene-info", str(tmp_path)]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1 and "sparse/0: image view.png: SIMPLE_RADIAL camera" in message
+    assert "cannot be inverted at the image border" in message
