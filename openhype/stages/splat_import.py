@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from openhype.core.config import Config
-from openhype.core.config_loader import keyed_settings, to_dict
+from openhype.core.config_loader import to_dict
 from openhype.core.data.nerfstudio import read_dataparser_transforms
 from openhype.core.data.scene import Scene
 from openhype.core.device import resolve_device
@@ -33,7 +33,7 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr
 from openhype.stages.supervision import build_supervision
-from openhype.stages.training import consensus_and_lift, load_images, resized
+from openhype.stages.training import consensus_and_lift, keyed_train_settings, load_images, refuse_clip_target, resized
 from representations.splat.field import SplatField
 from representations.splat.formats import read_splat_file
 from representations.splat.gaussians import Gaussians, similarity_transformed
@@ -46,8 +46,6 @@ CHECK_WIDTH = 320  # ... at most this wide
 # splat of 300 steps by 1.0; left in a nerfstudio frame they fall 7.7 and 5.8 dB below it (docs/results, "Your
 # own splat")
 MIN_PSNR_GAIN = 0.0
-TRAIN_KEYS = ("consensus", "consensus_space", "consensus_average", "consensus_weight", "consensus_match_scale",
-              "consensus_overlap", "consensus_depth_tolerance", "target")  # the settings the features come from
 
 
 def file_digest(path: Path) -> str:
@@ -87,11 +85,12 @@ def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
 
 
 def import_key(config: Config, digest: str, transforms_digest: str | None, autoencoder: str) -> str:
-    """The stamp key of a splat imported from a file of `digest`: the file, the frame map, the settings the
-    lifted features come from and the auto-encoder."""
-    train = {k: v for k, v in keyed_settings(to_dict(config.train), "train").items() if k in TRAIN_KEYS}
-    settings = {"kind": KIND, "imported": digest, "transforms": transforms_digest, "train": train,
-                "feature_dim": config.field.of(KIND).feature_dim, "background": list(config.field.of(KIND).background)}
+    """The stamp key of a splat imported from a file of `digest`: the file, the frame map, the train settings
+    the lifted features come from (`keyed_train_settings` of a field not trained), the background it renders
+    on and the auto-encoder (which fixes the targets and their width: `field.splat.feature_dim` is not read)."""
+    settings = {"kind": KIND, "imported": digest, "transforms": transforms_digest,
+                "train": keyed_train_settings(config, trained=False),
+                "background": list(config.field.of(KIND).background)}
     return stamp_key(settings, {"autoencoder": autoencoder})
 
 
@@ -104,8 +103,7 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     autoencoder = store.autoencoder_stamp()
     if autoencoder is None:
         raise InputError(f"{store.autoencoder_dir}: missing or unfinished; run `openhype train-ae {store.root}` first")
-    if config.train.target == "clip":
-        raise InputError("train.target=clip is queried on rendered features, which an imported splat has none of")
+    refuse_clip_target(config)
     if not path.is_file():
         raise InputError(f"{path}: no such splat file")
     if transforms is not None and not transforms.is_file():

@@ -226,15 +226,40 @@ def consensus_and_lift(store: RunStore, config: Config, field: GaussianField, ma
     return found, lift_targets(field, supervision, cameras)
 
 
+# train settings that change no field: its length (so training can be extended), how often it is saved, where
+# it runs
+UNKEYED_SETTINGS = ("steps", "checkpoint_every", "device")
+# train settings only the training loop reads (the loss, its schedule, the field's seed): a splat imported from
+# a file, never trained, is the same under any of them. Every other one (the targets, the consensus) keys an
+# import too, so a setting added later keys it unless it is named here.
+LOOP_SETTINGS = ("feature_loss", "feature_loss_weight", "reference_radius", "consensus_at", "gaussian_anchor",
+                 "rgb_only", "seed")
+
+
+def keyed_train_settings(config: Config, trained: bool = True) -> dict[str, Any]:
+    """The train settings a field's stamp key hashes, the one rule of every field's key: all but
+    `UNKEYED_SETTINGS`, and for a field that is not trained (`trained` False: a splat imported from a file) all
+    but `LOOP_SETTINGS` too."""
+    left_out = UNKEYED_SETTINGS + (() if trained else LOOP_SETTINGS)
+    return {k: v for k, v in keyed_settings(to_dict(config.train), "train").items() if k not in left_out}
+
+
+def refuse_clip_target(config: Config) -> None:
+    """`InputError` for `train.target=clip` on a splat whose feature parameters are never trained (trained on RGB
+    only, or imported): the clip row is queried on the encoder features a field learns to render."""
+    if config.train.target == "clip":
+        raise InputError("train.target=clip: the clip row is queried on the features a field learns to render, "
+                         "which a splat trained on RGB only (train.rgb_only) or imported (--from) never learns; "
+                         "train it without both")
+
+
 def field_key(store: RunStore, config: Config, kind: str) -> tuple[str, dict[str, str]]:
-    """The stamp key of field `kind` trained under `config` (all training settings but the step count,
-    the checkpoint interval and the device), and its inputs (the auto-encoder's digest)."""
+    """The stamp key of field `kind` trained under `config` (its settings and `keyed_train_settings`), and its
+    inputs (the auto-encoder's digest)."""
     autoencoder = store.autoencoder_stamp()
     if autoencoder is None:
         raise InputError(f"{store.autoencoder_dir}: missing or unfinished; run `openhype train-ae {store.root}` first")
-    train = {k: v for k, v in keyed_settings(to_dict(config.train), "train").items()
-             if k not in ("steps", "checkpoint_every", "device")}
-    settings = {"kind": kind, "field": to_dict(config.field.of(kind)), "train": train,
+    settings = {"kind": kind, "field": to_dict(config.field.of(kind)), "train": keyed_train_settings(config),
                 "scene": str(store.run_info()["scene"])}
     inputs = {"autoencoder": autoencoder.digest}
     return stamp_key(settings, inputs), inputs
@@ -261,8 +286,8 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
     rgb_only = config.train.rgb_only
     if rgb_only and not kind_has_gaussians(kind):
         raise InputError(f"train.rgb_only: the {kind} field has no Gaussians to lift features onto (set it to false)")
-    if rgb_only and config.train.target == "clip":
-        raise InputError("train.rgb_only: train.target=clip is queried on rendered features; set train.rgb_only=false")
+    if rgb_only:
+        refuse_clip_target(config)
     if config.train.gaussian_anchor > 0 and (rgb_only or not kind_has_gaussians(kind)):
         raise InputError(f"train.gaussian_anchor: the {kind} field trains no features to anchor (set it to 0)")
     name = store.field_name(kind, variant)

@@ -182,3 +182,26 @@ def test_bad_splat_files_and_arguments(rgb_only_run, exported, tmp_path, capsys)
     # a run whose splat was trained is not replaced without --force
     fails_cleanly(["train", str(rgb_only_run), "--from", str(exported["3dgs-ply"])], capsys,
                   "add --force to replace it", rgb_only_run)
+
+
+def test_an_import_is_kept_only_under_the_settings_its_features_come_from(rgb_only_run, exported, tmp_path, capsys):
+    copy = fresh(rgb_only_run, tmp_path)
+    ply = str(exported["3dgs-ply"])
+    assert main(["train", str(copy), "--from", ply, "--quiet"]) == 0
+    capsys.readouterr()
+    # the import sets the features' width itself: field.splat.feature_dim is not read, and keeps the splat
+    assert main(["train", str(copy), "--from", ply, "--quiet", "--set", "field.splat.feature_dim=7"]) == 0
+    assert "kept the splat already imported" in capsys.readouterr().out
+    # the consensus reads these: the splat imported under others is another field
+    for setting in ("train.consensus_neighbours=3", "train.consensus_sets=matches"):
+        fails_cleanly(["train", str(copy), "--from", ply, "--quiet", "--set", setting], capsys,
+                      "holds another splat field; add --force to replace it", copy)
+
+
+def test_clip_targets_are_refused_where_no_features_are_rendered(rgb_only_run, exported, run_copy, tmp_path, capsys):
+    expected = "train.target=clip: the clip row is queried on the features a field learns to render"
+    copy = fresh(rgb_only_run, tmp_path)
+    fails_cleanly(["train", str(copy), "--from", str(exported["3dgs-ply"]), "--set", "train.target=clip"], capsys,
+                  expected, copy)
+    fails_cleanly(["train", str(run_copy), "--field", "splat", "--steps", "2", "--force", "--set",
+                   "train.rgb_only=true", "--set", "train.target=clip"], capsys, expected, run_copy)
