@@ -208,7 +208,8 @@ class TrainConfig:
     gaussian_anchor: float = setting(0.0, minimum=0)
     # Fields with Gaussians only: train colour and geometry alone (3 channels a step instead of 3 + D), then
     # match the masks through the trained depth (the consensus) and lift the targets onto the Gaussians. The
-    # field then answers with its lifted features only (query.path=pixels and learned features refused).
+    # field then answers with its lifted features only: it renders them in place of its untrained feature
+    # parameters (so query.path=pixels reads them too); query.gaussian_features=learned and target clip refused.
     rgb_only: bool = False
     checkpoint_every: int = setting(500, minimum=1)
     seed: int = setting(0, minimum=0)
