@@ -7,14 +7,16 @@ found by that mark (`remove_partials`, run by the run store under its lock). Fin
 permissions a plain `open` would give (0666 minus the umask; folders 0777 minus the umask), not mkstemp's private 0600.
 `atomic_dir(path)` does the same for a whole output directory: the caller fills a temporary sibling
 directory, which replaces `path` only when the block finishes without an exception (swapped in one step
-where Linux allows it, `replace_dir`). `check_writable(path)` asks the file system up front, before a
-command's work, whether `path` could be written at all (a read-only mount, a forbidden folder).
+where Linux allows it, `replace_dir`; a folder another writer finished there meanwhile is replaced alike).
+`check_writable(path)` asks the file system up front, before a command's work, whether `path` could be
+written at all (a read-only mount, a forbidden folder).
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import json
 import math
 import os
@@ -128,17 +130,22 @@ def _exchange(first: Path, second: Path) -> bool:
 
 
 def replace_dir(source: Path, target: Path) -> None:
-    """Put the folder `source` at `target`, replacing what is there. Where the system can swap two paths
-    in one step, `target` is never missing; elsewhere the old folder is moved aside first (two renames)."""
-    if target.exists():
-        if not _exchange(source, target):
-            aside = Path(tempfile.mkdtemp(prefix=f".{target.name}{PARTIAL}old-", dir=target.parent))
-            os.replace(target, aside / target.name)
-            os.replace(source, target)
-            source = aside
-        shutil.rmtree(source)  # the old folder, now at `source` (or aside)
-    else:
+    """Put the folder `source` at `target`, replacing what is there: also a folder another writer put there
+    a moment ago (two commands under the shared lock caching the same thing), so the rename is tried first
+    and a folder found there is swapped out, never checked for beforehand. Where the system can swap two
+    paths in one step, `target` is never missing; elsewhere the old folder is moved aside first (two renames)."""
+    try:
+        os.replace(source, target)  # nothing there (or an empty folder)
+        return
+    except OSError as error:
+        if error.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+            raise
+    if not _exchange(source, target):
+        aside = Path(tempfile.mkdtemp(prefix=f".{target.name}{PARTIAL}old-", dir=target.parent))
+        os.replace(target, aside / target.name)
         os.replace(source, target)
+        source = aside
+    shutil.rmtree(source)  # the old folder, now at `source` (or aside)
 
 
 @contextlib.contextmanager

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from openhype.cli import main
@@ -98,3 +99,26 @@ def test_a_read_only_run_is_read_under_no_lock(run_copy, tmp_path, lock_file):
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert out.exists() and (run_copy / ".lock").exists() == lock_file
+
+
+def test_a_reader_that_caches_second_takes_the_place_of_the_folder_the_first_just_made(tmp_path, monkeypatch):
+    """eval, query and view (the shared lock) each cache RUN/cache/NAME-FEATURES: the other one finishes between
+    this one's last file and its rename, every time (the rename is hooked), and both end without an error."""
+    store = RunStore(tmp_path / "run")
+    arrays = {"decoded": np.ones((3, 2, 4), np.float16), "canonical": np.zeros((2, 4), np.float16),
+              "index": np.arange(5, dtype=np.int32)}
+    folder, real, others = store.gaussian_cache_dir("splat", "lifted"), os.replace, []
+
+    def other_reader_first(source, target):
+        if os.fspath(target) == os.fspath(folder) and not others:
+            others.append(source)
+            store.save_decoded_gaussians("splat", "lifted", "key", {}, arrays)  # the other reader, whole
+            assert (folder / "decoded.npy").exists()
+        return real(source, target)
+
+    monkeypatch.setattr(os, "replace", other_reader_first)
+    store.save_decoded_gaussians("splat", "lifted", "key", {}, arrays)
+    assert others, "the hook never ran"
+    cached = store.decoded_gaussians("splat", "lifted", "key")
+    assert {part: value.tolist() for part, value in cached.items()} == {p: v.tolist() for p, v in arrays.items()}
+    assert sorted(path.name for path in folder.parent.iterdir()) == [folder.name]  # no temporary left
