@@ -7,7 +7,9 @@ recomputes them. The whole folder is written atomically, so an interrupted run l
 outputs intact (and the downstream artifacts they stamp stay valid).
 Images are independent tasks (masks, tree and, for encoders without a noise stream, crop features), run in
 this process or on Ray (`executor`); each finished one is kept in RUN/preprocess.staged under the key, so
-a run interrupted (or failed) part way resumes with the images it has not finished. The features of the
+a run interrupted (or failed) part way resumes with the images it has not finished. The staging is removed
+only once the folder is written: its files are linked into the new folder, not moved, so a final write that
+fails (a full disk) keeps them too. The features of the
 label encoders, whose noise is one stream over the images, are encoded at the end in image order: every
 executor and every resumption writes the files one uninterrupted local run writes.
 Memory: one image's masks (N x H x W bytes) at a time in this process, and one batch's per Ray worker.
@@ -76,6 +78,13 @@ def cleaned_masks(mask_set: MaskSet, name: str, min_pixels: int = 1) -> tuple[Ma
     return kept, hierarchy
 
 
+def frame_pose(frame: Any) -> np.ndarray | None:
+    """The (4, 4) float64 camera-to-world pose of `frame` an encoder reads (`CropEncoder.encode_crops`), or None
+    for a frame without a camera."""
+    camera = getattr(frame, "camera", None)
+    return None if camera is None else np.asarray(camera.camera_to_world, dtype=np.float64)
+
+
 def process_image(image: np.ndarray, frame: Any, split: str, generator: MaskGenerator,
                   encoder: CropEncoder | None, synthetic: Any = None, min_pixels: int = 1) -> ImageMasks:
     """Masks, tree and features of one frame's image (H, W, 3) uint8 (without `encoder`: (N, 0) features,
@@ -92,10 +101,8 @@ def process_image(image: np.ndarray, frame: Any, split: str, generator: MaskGene
         object_ids, part_ids = synthetic.load_ids(frame)
         mask_set = describe_with_ground_truth(mask_set, synthetic, object_ids, part_ids)
     kept, hierarchy = cleaned_masks(mask_set, name, min_pixels)
-    camera = getattr(frame, "camera", None)
-    pose = None if camera is None else np.asarray(camera.camera_to_world, dtype=np.float64)
     features = np.zeros((len(kept), 0), dtype=np.float32) if encoder is None else \
-        encoder.encode_crops(image, kept, pose)
+        encoder.encode_crops(image, kept, frame_pose(frame))
     return image_masks(name, split, mask_set, hierarchy, features)
 
 
@@ -311,6 +318,14 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
     return PreprocessResult(reused=False, cache_key=key, manifest=manifest, resumed=total - len(todo))
 
 
+def _link_or_copy(source: Path, target: Path) -> None:
+    """`source` also at `target`: a hard link (the same bytes, no copy), or a copy where links are refused."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def _write_outputs(scene: Any, store: RunStore, config: PreprocessConfig, generator: MaskGenerator,
                    encoder: CropEncoder, staged: Path, frames: dict[str, list], key: str) -> dict[str, Any]:
     """RUN/preprocess from the staged images, in image order: the features of `encodes_in_order` encoders,
@@ -331,15 +346,13 @@ def _write_outputs(scene: Any, store: RunStore, config: PreprocessConfig, genera
                 source, relative = _staged_file(staged, split, index), f"{split}/{index:05d}.npz"
                 record = load_image_masks(source)
                 if in_order:
-                    camera = getattr(frame, "camera", None)
-                    pose = None if camera is None else np.asarray(camera.camera_to_world, dtype=np.float64)
-                    record = encoded(record, scene.load_image(frame), pose, encoder)
+                    record = encoded(record, scene.load_image(frame), frame_pose(frame), encoder)
                 if split == "train" and record.name in noisy:
                     record = with_feature_noise(record, config.noisy_view_sigma, config.noisy_view_seed)
                 if in_order or record.name in noisy:
                     save_image_masks(folder / relative, record)
-                else:  # the staged file is the final one
-                    os.replace(source, folder / relative)
+                else:  # the staged file is the final one: linked, so it is kept if the write fails after this
+                    _link_or_copy(source, folder / relative)
                 manifest["splits"][split].append({"name": record.name, "file": relative, "num_masks": len(record)})
         atomic.write_json(folder / MANIFEST, manifest)
         store.write_preprocess_stamp(folder, key, manifest)

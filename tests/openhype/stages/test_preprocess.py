@@ -1,5 +1,6 @@
 """Preprocessing end to end on a small synthetic scene: layout, trees, cache, bad input, CLI."""
 
+import errno
 import json
 
 import numpy as np
@@ -217,6 +218,27 @@ def test_an_interrupted_run_resumes_with_the_images_it_had_not_finished(scene, g
     assert result.resumed == 3 and len(calls) == 5 - 3  # 3 train + 2 test images, 3 of them finished before
     assert not run.preprocess_staged_dir.exists()
     _same_outputs(gt_run[0], run)  # the label encoder's noise stream as in one pass
+
+
+def test_a_failed_final_write_keeps_the_finished_images_for_the_rerun(scene, gt_run, tmp_path, monkeypatch):
+    from openhype.stages import preprocess as stage
+
+    run, calls, real_stamp, real_image = RunStore(tmp_path / "full"), [], RunStore.__dict__["write_preprocess_stamp"], \
+        stage.process_image
+    monkeypatch.setattr(stage, "encodes_in_order", lambda config: False)  # the staged files are the final ones
+
+    def disk_full(*args, **kwargs):  # the last write, once every image is in the new folder
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(RunStore, "write_preprocess_stamp", staticmethod(disk_full))
+    with pytest.raises(OSError, match="No space left"):
+        preprocess(scene, run, PreprocessConfig(), progress=False)
+    assert not run.preprocess_dir.exists() and len(list(run.preprocess_staged_dir.rglob("*.npz"))) == 5
+    monkeypatch.setattr(RunStore, "write_preprocess_stamp", real_stamp)
+    monkeypatch.setattr(stage, "process_image", lambda *a, **k: calls.append(a[1].name) or real_image(*a, **k))
+    result = preprocess(scene, run, PreprocessConfig(), progress=False)
+    assert result.resumed == 5 and calls == [] and not run.preprocess_staged_dir.exists()
+    assert len(load_mask_data(run.preprocess_dir).train) == 3
 
 
 def test_a_staging_of_other_settings_is_not_resumed(scene, gt_run, tmp_path, monkeypatch):
