@@ -1,20 +1,20 @@
 """Comparative runs: every field (and selected ablations) on one scene, with shared preprocessing.
 
 Convention: `OUT/seed-S/` is one run directory per seed S, which draws every source of randomness
-(`seed_config_of`: label noise, auto-encoder, field; its preprocessing and auto-encoder are shared by
-every row of that seed); fields live in `OUT/seed-S/field/KIND[-ABLATION]`. A
-row is a field with the configured method (by default: hyperbolic targets extrapolated to the boundary and
-merged across views, tangent-space MSE, softmax aggregation), an ablation, or the 2D baseline (no 3D
-field). A training ablation fixes what the field is supervised with, by which loss and whether the views'
-targets are merged first (`SUPERVISION_ABLATIONS`, the rows of the paper's "NeRF supervision" table and
-this project's choices); an aggregation ablation re-scores the same field. Rows carry the name of the
-paper's row where it has one. Metrics are averaged over seeds (mean and standard deviation). Training
-ablations are trained for every field. Each finished unit of work (a field or ablation with its rows, the
-2D baseline) is recorded in `OUT/seed-S/compare/UNIT.json` (the run store's compare records) with the
-config it ran under and the digest of the auto-encoder it used, so a compare that is killed keeps what it
-finished, and running it again with the same settings redoes only the rest. Preprocessing, the
-auto-encoder and trained fields are reused through their own stamps (a unit whose record is lost
-re-evaluates a field that is still current). `prepare_run` (the shared stages of a run directory) and
+(`seed_config_of`: label noise, auto-encoder, field; a config that sets one of them itself is refused,
+`refuse_seeded`, sweep's too; its preprocessing and auto-encoder are shared by every row of that seed); fields
+live in `OUT/seed-S/field/KIND[-ABLATION]`. A row is a field with the configured method (by default:
+hyperbolic targets extrapolated to the boundary and merged across views, tangent-space MSE, softmax
+aggregation), an ablation, or the 2D baseline (no 3D field). A training ablation fixes what the field is
+supervised with, by which loss and whether the views' targets are merged first (`SUPERVISION_ABLATIONS`, the
+rows of the paper's "NeRF supervision" table and this project's choices); an aggregation ablation re-scores
+the same field. Rows carry the name of the paper's row where it has one. Metrics are averaged over seeds (mean
+and standard deviation). Training ablations are trained for every field. Each finished unit of work (a field
+or ablation with its rows, the 2D baseline) is recorded in `OUT/seed-S/compare/UNIT.json` (the run store's
+compare records) with the config it ran under and the digest of the auto-encoder it used, so a compare that is
+killed keeps what it finished, and running it again with the same settings redoes only the rest.
+Preprocessing, the auto-encoder and trained fields are reused through their own stamps (a unit whose record is
+lost re-evaluates a field that is still current). `prepare_run` (the shared stages of a run directory) and
 `run_unit` (one `Unit` of one run directory) are the two steps every comparative command is made of;
 `openhype.studies.sweep` calls them too.
 """
@@ -159,6 +159,7 @@ def _check(fields: list[str], ablations: list[str]) -> None:
 
 # the settings `seed_config_of` draws with the seed: every source of randomness of a run
 SEEDED_KEYS = ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")
+SEEDED_BY = "set by --seeds (seed S draws with S)"  # why a study (compare, sweep) takes no value for them
 
 
 def seed_config_of(config: Config, seed: int) -> Config:
@@ -168,6 +169,17 @@ def seed_config_of(config: Config, seed: int) -> Config:
     return dataclasses.replace(config, preprocess=dataclasses.replace(config.preprocess, label_noise_seed=seed),
                                autoencoder=dataclasses.replace(config.autoencoder, seed=seed),
                                train=dataclasses.replace(config.train, seed=seed))
+
+
+def refuse_seeded(config: Config) -> None:
+    """`InputError` naming the first of `SEEDED_KEYS` that `config` sets to other than seed 0's value (the
+    default): a study (compare, sweep) draws them with each seed, and would replace the value silently."""
+    unseeded = seed_config_of(config, 0)
+    for key in SEEDED_KEYS:
+        section, name = key.split(".")
+        value = getattr(getattr(config, section), name)
+        if value != getattr(getattr(unseeded, section), name):
+            raise InputError(f"{key}={value}: {SEEDED_BY}; leave it out of --set and --config")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,6 +253,7 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
                 baseline: bool = True, seeds: int = 1, progress: bool = True) -> dict[str, Any]:
     """Run every row for every seed; write OUT/compare.json and OUT/compare.md; return the table."""
     _check(fields, ablations)
+    refuse_seeded(config)
     if seeds < 1:
         raise InputError(f"--seeds: must be at least 1, got {seeds}")
     scene = load_scene(scene_path)

@@ -4,7 +4,8 @@ Convention: an `Axis` is one dotted config key and its values (`--set-grid KEY=V
 YAML scalar or flow list as `--set` reads it); the grid is the product of its axes in the order given,
 the last axis varying fastest. A preset (`PRESETS`) is a named list of axes; `--set-grid` adds axes to
 it, and a key is swept once. A grid point (`Setting`) is the base config (defaults < --config < --set)
-with the point's values; where a point sets `autoencoder.latent_dim`, every registered field's
+with the point's values (a base that sets a seeded key, `compare.SEEDED_KEYS`, is refused as compare refuses it:
+the seeds draw them); where a point sets `autoencoder.latent_dim`, every registered field's
 `feature_dim` follows it (a field renders latents of that width) unless the point sets that itself or
 trains on clip targets (the encoder's width). Every point's config is checked when the grid is made,
 before any work; only the config module is needed, so a bad grid answers at once. A plan's size
@@ -27,13 +28,13 @@ from typing import Any
 from openhype.core.config import Config
 from openhype.core.config_loader import config_from_dict, parse_yaml
 from openhype.core.errors import InputError
-from openhype.studies.compare import SEEDED_KEYS
+from openhype.studies.compare import SEEDED_BY, SEEDED_KEYS, refuse_seeded
 from representations.registry import field_config_class, registered_fields
 
 # the sections a sweep may vary: what it preprocesses, auto-encodes, trains and queries
 SWEPT_SECTIONS = ("preprocess", "autoencoder", "field", "train", "query")
 NOT_SWEPT = {"field.kind": "choose the fields with --fields",
-             **{key: "set by --seeds (seed S draws with S)" for key in SEEDED_KEYS}}
+             **{key: SEEDED_BY for key in SEEDED_KEYS}}
 LATENT_DIM = "autoencoder.latent_dim"
 MAX_UNITS = 1000  # a plan above this (days of work on a laptop) is refused unless --max-units raises it
 
@@ -200,6 +201,7 @@ def sweep_grid(base: dict, preset: str | None, options: list[str], scenes: int, 
     """The axes of a sweep and its grid points, each config checked: the one place they are built. A plan of
     more than `max_units` units is refused from the axes alone, before any grid point is built; `announce`
     is then told the planned number of units."""
+    refuse_seeded(config_from_dict(base))
     axes = grid_axes(preset, options)
     units = check_plan_size(axes, scenes, seeds, fields, max_units)
     if announce is not None:

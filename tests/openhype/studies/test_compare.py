@@ -72,6 +72,17 @@ def test_compare_rejects_unknown_fields_and_ablations(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("verb", ["compare", "sweep"])
+@pytest.mark.parametrize("setting", ["train.seed=1", "autoencoder.seed=2", "preprocess.label_noise_seed=3"])
+def test_a_study_refuses_a_seed_its_seeds_draw(tmp_path, capsys, verb, setting):
+    out = tmp_path / "out"
+    extra = ["--preset", "steps"] if verb == "sweep" else []
+    assert main([verb, str(tmp_path), str(out), "--set", setting, *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and f"{setting}: set by --seeds" in err, err
+    assert not out.exists()
+
+
 def test_rows_carry_the_paper_names_of_their_supervision_and_aggregation():
     import dataclasses
 
