@@ -59,12 +59,18 @@ def _absolute_pythonpath() -> Iterator[None]:
             os.environ["PYTHONPATH"] = before
 
 
+def check_workers(workers: int | None) -> None:
+    """`InputError` for a `--workers` count below 1 (None: this machine's CPUs); the callers check it before
+    any work, `ray_session` again."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers: must be at least 1, got {workers}")
+
+
 @contextlib.contextmanager
 def ray_session(address: str | None = None, workers: int | None = None) -> Iterator[tuple[Any, int]]:
     """(ray, cpus) of a local Ray or a cluster (module docstring)."""
+    check_workers(workers)
     workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise InputError(f"--workers: must be at least 1, got {workers}")
     try:
         import ray
     except ImportError:

@@ -43,7 +43,7 @@ from openhype.core.mask_data import (
     save_image_masks,
 )
 from openhype.core.mask_tree import Hierarchy, build_hierarchy
-from openhype.core.ray_session import EXECUTORS
+from openhype.core.ray_session import EXECUTORS, check_workers
 from openhype.core.run_store import RunStore
 from openhype.stages.encoders import CropEncoder, encoder_from_config, normalise_rows
 from openhype.stages.masks import MaskGenerator, MaskSet, build_mask_generator
@@ -277,6 +277,7 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
         raise InputError(f"--executor: unknown {executor!r} (choose from {', '.join(EXECUTORS)})")
     if executor == "local" and (ray_address is not None or workers is not None):
         raise InputError(f"{'--ray-address' if ray_address is not None else '--workers'}: only with --executor ray")
+    check_workers(workers)
     synthetic = getattr(scene, "synthetic", None)
     if config.encoder == "label" and synthetic is None:
         raise InputError(f"{scene.root}: --encoder label needs a synthetic scene (ground-truth descriptions); "

@@ -18,6 +18,7 @@ from openhype.core.config_loader import to_dict
 from openhype.core.data import load_scene
 from openhype.core.device import resolve_device
 from openhype.core.errors import InputError
+from openhype.core.ray_session import check_workers
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation import native_views
 from openhype.studies.sweep.executors import open_executor
@@ -58,8 +59,7 @@ def run_sweep(scene_paths: list[Path], out: Path, base: Config, preset: str | No
                          f"(registered: {', '.join(registered_fields())})")
     if seeds < 1:
         raise InputError(f"--seeds: must be at least 1, got {seeds}")
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers: must be at least 1, got {workers}")
+    check_workers(workers)
     axes, settings = planned or sweep_grid(to_dict(base), preset, grid, len(scene_paths), seeds, len(fields),
                                            max_units)
     scenes = _scenes(scene_paths, out)

@@ -268,3 +268,12 @@ def test_ray_preprocessing_writes_the_files_of_the_local_run(scene, gt_run, tmp_
     assert main(nobody) == 2
     assert "127.0.0.1:1: unreachable" in capsys.readouterr().err
     assert not any((tmp_path / "bad").glob("preprocess*"))  # nothing staged, nothing written
+
+
+@pytest.mark.parametrize("workers", ["0", "-3"])
+def test_a_workers_count_below_one_is_refused_before_any_work(scene, tmp_path, capsys, workers):
+    run = tmp_path / "bad"
+    assert main(["preprocess", str(scene.root), str(run), "--executor", "ray", "--workers", workers, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--workers: must be at least 1, got {workers}" in err, err
+    assert not any(run.glob("preprocess*"))
