@@ -12,9 +12,9 @@ Groups (`--groups`):
 - sources: one seed changed at a time (label noise, auto-encoder, field), 2 threads, own kernels;
 - seeds: seeds 0..N-1 of all randomness at once (what `compare --seeds N` runs), 2 threads, own kernels.
 
-A variant whose record OUT/VARIANT/stability.json was made under the same settings is kept, so a killed
-run continues where it stopped. `--set KEY=VALUE` goes to every variant (e.g. autoencoder.precision=float32,
-the previous method). Name the CPU (lscpu) beside the figures.
+A variant whose record OUT/VARIANT/stability.json was made of the same scene under the same settings is
+kept, so a killed run continues where it stopped. `--set KEY=VALUE` goes to every variant (e.g.
+autoencoder.precision=float32, the previous method). Name the CPU (lscpu) beside the figures.
 
 Usage: python benchmarks/bench_stability.py OUT [--scene SCENE] [--groups rounding,sources,seeds] [--seeds 5]
        [--set KEY=VALUE ...]
@@ -76,16 +76,18 @@ def metrics_of(results: dict) -> dict[str, float]:
 def run_variant(out: Path, scene: Path, name: str, environment: dict[str, str], settings: dict[str, str],
                 common: list[str]) -> dict[str, float]:
     """Run (or keep) one variant's demo; its metrics."""
-    folder = out / name
+    folder, link = out / name, out / name / "scene"
     record_file = folder / "stability.json"
-    spec = {"environment": environment, "settings": settings, "common": common}
+    spec = {"scene": str(scene.resolve()), "environment": environment, "settings": settings, "common": common}
     if record_file.exists():
         record = json.loads(record_file.read_text())
         if record.get("spec") == spec:
             return record["metrics"]
     folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / "scene").exists():
-        (folder / "scene").symlink_to(scene.resolve(), target_is_directory=True)
+    if link.is_symlink() and link.resolve() != scene.resolve():  # made for another --scene
+        link.unlink()
+    if not link.exists():
+        link.symlink_to(scene.resolve(), target_is_directory=True)
     env = {k: v for k, v in os.environ.items() if k not in AVX2_KERNELS}
     env.update(environment)
     sets = [arg for key, value in settings.items() for arg in ("--set", f"{key}={value}")] + common

@@ -1,5 +1,6 @@
 """bench_stability: the demo's pipeline under threads, kernels and seeds, and where pairs of runs part."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -7,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.bench_stability import AVX2_KERNELS, SEED_KEYS, parting, variants
+from benchmarks import bench_stability
+from benchmarks.bench_stability import AVX2_KERNELS, SEED_KEYS, parting, run_variant, variants
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -27,6 +29,26 @@ def test_parting_names_the_first_stage_past_the_threshold_and_counts_rows_that_d
     cells, parted = parting(first, second)
     assert parted == "b" and cells[0].startswith("a 1e-05") and cells[2] == "c: 4 vs 5 rows"
     assert parting(first, first)[1] == "none"
+
+
+def test_a_record_is_kept_for_its_own_scene_only(tmp_path, monkeypatch):
+    demos = []
+
+    def demo(command, **kwargs):  # what `openhype demo FOLDER` leaves: results of the scene FOLDER/scene links to
+        folder = Path(command[command.index("demo") + 1])
+        demos.append((folder / "scene").resolve().name)
+        results = folder / "run" / "eval" / "splat" / "results.json"
+        results.parent.mkdir(parents=True, exist_ok=True)
+        results.write_text(json.dumps({"summary": {"object": {"miou": 50.0}, "part": {"miou": 20.0}}, "psnr": 30.0}))
+        return subprocess.CompletedProcess(command, 0, "", "")
+
+    monkeypatch.setattr(bench_stability.subprocess, "run", demo)
+    first, second = tmp_path / "first", tmp_path / "second"
+    for scene in (first, second):
+        scene.mkdir()
+    for scene in (first, first, second):
+        run_variant(tmp_path / "out", scene, "t1", {"OMP_NUM_THREADS": "1"}, {}, [])
+    assert demos == ["first", "second"]  # kept for its scene, made again (of the new one) for another
 
 
 def test_bad_groups_and_seeds_are_one_line_and_exit_2(tmp_path):
