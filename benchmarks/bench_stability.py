@@ -16,7 +16,7 @@ A variant whose record OUT/VARIANT/stability.json was made of the same scene und
 kept, so a killed run continues where it stopped. `--set KEY=VALUE` goes to every variant (e.g.
 autoencoder.precision=float32, the previous method). Name the CPU (lscpu) beside the figures.
 
-Usage: python benchmarks/bench_stability.py OUT [--scene SCENE] [--groups rounding,sources,seeds] [--seeds 5]
+Usage: python -m benchmarks.bench_stability OUT [--scene SCENE] [--groups rounding,sources,seeds] [--seeds 5]
        [--set KEY=VALUE ...]
 """
 

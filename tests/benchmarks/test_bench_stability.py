@@ -54,7 +54,7 @@ def test_a_record_is_kept_for_its_own_scene_only(tmp_path, monkeypatch):
 
 def test_bad_groups_and_seeds_are_one_line_and_exit_2(tmp_path):
     for args, expected in [(["--groups", "rounding,typo"], "unknown typo"), (["--seeds", "1"], "at least 2")]:
-        done = subprocess.run([sys.executable, "benchmarks/bench_stability.py", str(tmp_path / "out"), *args],
+        done = subprocess.run([sys.executable, "-m", "benchmarks.bench_stability", str(tmp_path / "out"), *args],
                               cwd=ROOT, capture_output=True, text=True)
         assert done.returncode == 2 and expected in done.stderr and done.stderr.count("\n") == 1, done.stderr
         assert not (tmp_path / "out").exists()
@@ -63,7 +63,7 @@ def test_bad_groups_and_seeds_are_one_line_and_exit_2(tmp_path):
 @pytest.mark.slow
 def test_the_rounding_group_runs_the_demo_four_times_and_prints_where_they_part(tiny_scene, tmp_path):
     quick = ["--set", "train.steps=2", "--set", "autoencoder.epochs=3"]
-    command = [sys.executable, "benchmarks/bench_stability.py", str(tmp_path / "out"), "--scene", str(tiny_scene),
+    command = [sys.executable, "-m", "benchmarks.bench_stability", str(tmp_path / "out"), "--scene", str(tiny_scene),
                "--groups", "rounding", *quick]
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
