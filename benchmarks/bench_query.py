@@ -32,8 +32,8 @@ from openhype.outputs.evaluation import (
     protocols_for,
     score_view,
 )
+from openhype.query.composited import GaussianScorer
 from openhype.query.engine import QueryEngine, engine_for
-from openhype.query.gaussian_path import GaussianScorer
 from openhype.query.gaussians import decode_gaussians
 from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians

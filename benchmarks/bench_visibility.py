@@ -31,8 +31,7 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     from openhype.core.run_store import RunStore
     from openhype.outputs import evaluation3d as metric
     from openhype.query.engine import engine_for
-    from openhype.query.gaussian_path import cached_decoded_gaussians
-    from openhype.query.gaussians import gaussian_relevancies
+    from openhype.query.gaussians import cached_decoded_gaussians, gaussian_relevancies
     from openhype.stages.lifting import gaussian_features, recorded_visibility
 
     store = RunStore(run).require()
@@ -48,8 +47,8 @@ def measure(run: Path, thresholds: list[float]) -> list[dict]:
     largest = recorded_visibility(field, [frame.camera for frame in scene.split("train")]).cpu().numpy()
     object_ids, part_ids, _ = metric.gaussian_truth(scene, field.to_gaussians(features))
     prompts = metric.scene_prompts(scene)
-    view = cached_decoded_gaussians(store, "splat", field, engine, write=False)
-    relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
+    gaussians = cached_decoded_gaussians(store, "splat", field, engine, write=False)
+    relevancies = gaussian_relevancies(engine, gaussians, [label for label, _, _ in prompts]).cpu()
     rows = []
     for threshold in thresholds:
         kept = largest >= threshold

@@ -239,7 +239,7 @@ class QueryConfig:
     gaussian_features: Literal["lifted", "learned"] = "lifted"
     # how a view is queried: pixels (decode the geodesic of every pixel's rendered feature: the exact path),
     # gaussians (a field with Gaussians only: each Gaussian's geodesic decoded once and cached in the run,
-    # every prompt scored per Gaussian, its relevancy composited per view; `openhype.query.gaussian_path`), or
+    # every prompt scored per Gaussian, its relevancy composited per view; `openhype.query.composited`), or
     # auto: gaussians for a field that has them, else pixels (docs/results/per-gaussian-features.md: within 1
     # point of the exact path over 3 seeds on two scenes, at a tenth of its time)
     path: Literal["auto", "pixels", "gaussians"] = "auto"

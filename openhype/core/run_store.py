@@ -14,7 +14,7 @@ Layout of `RUN/` (every path is derived here and nowhere else):
     compare/UNIT.json             records of `openhype compare`'s finished units (in its per-seed runs)
     cache/NAME-FEATURES/          decoded.npy, canonical.npy, index.npy, stamp.json: the decoded geodesics
                                   of field NAME's Gaussians (FEATURES: lifted | learned) for the query path
-                                  `query.path=gaussians` (`openhype.query.gaussian_path`); rebuilt when stale
+                                  `query.path=gaussians` (`openhype.query.gaussians`); rebuilt when stale
     pictures/                     relevancy strips, Poincare-disk plots, query pictures
 
 Validity (one mechanism for every stage): each artifact folder holds `stamp.json`, a `Stamp` with `key`

@@ -31,8 +31,9 @@ from openhype.core.progress import progress_bar
 from openhype.core.run_store import BASELINE_2D, RunStore
 from openhype.outputs.protocol import Protocol, score_map, score_steps, summarise
 from openhype.outputs.walk_fidelity import walk_fidelity
+from openhype.query.composited import GaussianScorer, takes_gaussian_path
 from openhype.query.engine import DecodedGeodesics, QueryEngine, aggregate, engine_for, renders_language
-from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians, takes_gaussian_path
+from openhype.query.gaussians import cached_decoded_gaussians
 from openhype.stages.image_metrics import psnr
 from representations.base import SceneField
 
@@ -44,7 +45,7 @@ _RELEVANCY_BUDGET = 1 << 26
 class ViewMaps:
     """What a source gives for one test frame: the tangent map (H, W, D), the render (H, W, 3) in
     [0, 1] or None, and the seconds it took to make the map; or, on the Gaussian path, no tangent map but
-    the view's `relevancy` maps (`openhype.query.gaussian_path.CameraRelevancy`; `seconds` is then the RGB
+    the view's `relevancy` maps (`openhype.query.composited.CameraRelevancy`; `seconds` is then the RGB
     render's)."""
 
     tangent_map: torch.Tensor | None

@@ -29,8 +29,7 @@ from openhype.core.run_store import RunStore
 from openhype.outputs.protocol import summarise
 from openhype.outputs.walk_fidelity import gaussian_walk_fidelity
 from openhype.query.engine import engine_for, renders_language
-from openhype.query.gaussian_path import cached_decoded_gaussians
-from openhype.query.gaussians import gaussian_relevancies, selected
+from openhype.query.gaussians import cached_decoded_gaussians, gaussian_relevancies, selected
 from openhype.stages.lifting import BARELY_VISIBLE, gaussian_features, recorded_visibility, seen
 from representations.base import has_gaussians
 
@@ -125,14 +124,14 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
         raise InputError(f"--3d: the {kind} field renders encoder features (train.target=clip); the 3D metric "
                          "walks hyperbolic geodesics")
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
-    gaussians = field.to_gaussians(features)
+    splat = field.to_gaussians(features)
     cut = CUT_SHARE * scene.scene_init().scene_scale
-    object_ids, part_ids, _ = gaussian_truth(scene, gaussians, surface)
-    opaque = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy()
+    object_ids, part_ids, _ = gaussian_truth(scene, splat, surface)
+    opaque = (torch.sigmoid(splat.opacity_logits) > OPAQUE).numpy()
     started = time.perf_counter()
-    view = cached_decoded_gaussians(store, kind, field, engine, write=False)  # the Gaussian query path's, if cached
+    gaussians = cached_decoded_gaussians(store, kind, field, engine, write=False)  # the Gaussian path's, if cached
     prompts = scene_prompts(scene)
-    relevancies = gaussian_relevancies(engine, view, [label for label, _, _ in prompts]).cpu()
+    relevancies = gaussian_relevancies(engine, gaussians, [label for label, _, _ in prompts]).cpu()
     seconds = time.perf_counter() - started
     every = score_gaussians(relevancies, prompts, object_ids, part_ids, config.query.threshold)
     opaque_only = score_gaussians(relevancies[:, torch.from_numpy(opaque)], prompts, object_ids[opaque],
@@ -145,7 +144,7 @@ def evaluate_3d(store: RunStore, config: Config, kind: str) -> dict[str, Any]:
     walks = gaussian_walk_fidelity(scene, engine, features, object_ids, part_ids, opaque & lifted)
     return {**every, "opaque": {**opaque_only, "gaussians": int(opaque.sum())},
             "visible": {**visible_only, "gaussians": int(visible.sum())}, "walks": walks,
-            "gaussians": int(len(gaussians)), "gaussians_on_the_surface": int((object_ids >= 0).sum()),
+            "gaussians": int(len(splat)), "gaussians_on_the_surface": int((object_ids >= 0).sum()),
             "features": config.query.gaussian_features, "query_s": seconds,
             "ground_truth": f"nearest of {len(surface.positions)} labelled surface points back-projected from "
                             f"every view (stride {STRIDE}); none beyond {CUT_SHARE} x scene scale = {cut:.4f}",

@@ -44,8 +44,7 @@ from openhype.outputs.segments import (
 )
 from openhype.outputs.walks import scene_phrases
 from openhype.query.engine import engine_for, renders_language
-from openhype.query.gaussian_path import cached_decoded_gaussians
-from openhype.query.gaussians import gaussian_relevancies
+from openhype.query.gaussians import cached_decoded_gaussians, gaussian_relevancies
 from openhype.stages.lifting import gaussian_features
 from representations.base import has_gaussians
 from representations.sh import sh0_to_rgb
@@ -64,22 +63,22 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
     if renders_language(store, kind):
         raise InputError(f"--field {kind}: the field renders encoder features (train.target=clip), not latents")
     features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
-    gaussians = field.to_gaussians(features)
+    splat = field.to_gaussians(features)
     cuts, parts = run_levels(store)
-    levels = segment_tree(features, torch.sigmoid(gaussians.opacity_logits), cuts[0], parts, OPAQUE)
+    levels = segment_tree(features, torch.sigmoid(splat.opacity_logits), cuts[0], parts, OPAQUE)
     nodes = tree_nodes(levels)
     scene = store.scene()
     phrases = scene_phrases(scene, phrases)
     spans = [level_span(level, len(levels.segments), engine.config.steps) for level in range(len(levels.segments))]
     if phrases:
-        view = cached_decoded_gaussians(store, kind, field, engine)
+        gaussians = cached_decoded_gaussians(store, kind, field, engine)
         for level, span in enumerate(spans):  # one level's (M, N) relevancies at a time
-            label_nodes(nodes, {level: gaussian_relevancies(engine, view, phrases, span=span).cpu()}, phrases)
+            label_nodes(nodes, {level: gaussian_relevancies(engine, gaussians, phrases, span=span).cpu()}, phrases)
     else:
         for node in nodes:
             node["labels"] = []
     tree: dict[str, Any] = {
-        "nodes": nodes, "field": kind, "features": config.query.gaussian_features, "gaussians": len(gaussians),
+        "nodes": nodes, "field": kind, "features": config.query.gaussian_features, "gaussians": len(splat),
         "counted": int(levels.counted.sum()), "counted_rule": f"a feature and opacity > {OPAQUE}",
         "cuts": {"level_0": cuts[0], "rule": "cosine distance: the median between sibling train masks' targets"},
         "parts": {"per_segment": parts, "dims": PART_DIMS,
@@ -89,9 +88,9 @@ def segment_run(store: RunStore, config: Config, kind: str, phrases: list[str], 
         "label_steps": {f"level_{level}": list(span) for level, span in enumerate(spans)},
         "made_from": {"field": store.current_field_stamp(kind).digest}}
     if scene.synthetic is not None:
-        tree.update(_metrics(scene, gaussians, levels, nodes))
+        tree.update(_metrics(scene, splat, levels, nodes))
     tree["seconds"] = time.perf_counter() - started
-    table = splat_table(gaussians, {f"segment_{level}": segments.astype("<i4")
+    table = splat_table(splat, {f"segment_{level}": segments.astype("<i4")
                                                   for level, segments in enumerate(levels.segments)})
     comments = {**feature_comments(store, kind, kind), "format": "3dgs",
                 "segments": "segment_L: the segment of level L (0 = coarsest; -1: none); tree.json names them"}

@@ -1,13 +1,16 @@
-"""Text queries straight on the Gaussians of a splat field: no rendering at all.
+"""The Gaussians of a splat field decoded and scored per Gaussian: no rendering at all.
 
 Convention: each Gaussian's feature parameter is a tangent vector at the origin (what the splat
 composites per pixel), so the traversal of `openhype.query.engine` runs on the Gaussians themselves: T points on
-each Gaussian's geodesic, decoded once (`DecodedGaussians`), then any number of prompts are scored from that
-with the same relevancy and aggregation as a rendered view. Relevancies are (M, N) for M prompts and N
-Gaussians. `step` chooses one geodesic step instead of the aggregate, `span` = (first, last) aggregates
-over those steps only: 1 is the finest (at the boundary), T the coarsest (next to the origin). The
-selection normalises like the evaluation protocol: min-max over the Gaussians, x2 - 1, clipped to [0, 1],
-kept when above the threshold.
+each Gaussian's geodesic, decoded once (`decode_gaussians`: those of its codebook centre, `openhype.query.codebook`)
+and cached in the run (`cached_decoded_gaussians`), then any number of prompts are scored from that with the
+same relevancy and aggregation as a rendered view. Scores are computed per decoded representative (K of them)
+and spread to the N Gaussians by `DecodedGaussians.spread`, the one place a Gaussian meets its representative.
+Relevancies are (M, N) for M prompts and N Gaussians. `step` chooses one geodesic step instead of the
+aggregate, `span` = (first, last) aggregates over those steps only: 1 is the finest (at the boundary), T the
+coarsest (next to the origin). The selection normalises like the evaluation protocol: min-max over the
+Gaussians, x2 - 1, clipped to [0, 1], kept when above the threshold. What composites these scores into a
+view's map (`query.path=gaussians`) is `openhype.query.composited`.
 """
 
 from __future__ import annotations
@@ -19,15 +22,19 @@ import torch
 
 from openhype.core.errors import InputError
 from openhype.core.memory_limits import require
+from openhype.core.run_store import RunStore, stamp_key
 from openhype.core.scaling import upper_half
 from openhype.query.codebook import feature_codebook
 from openhype.query.engine import DecodedGeodesics, QueryEngine
+from openhype.stages.lifting import gaussian_features
+from representations.base import GaussianField
 
 
 @dataclasses.dataclass
 class DecodedGaussians:
-    """The decoded geodesics of N Gaussians (a `DecodedGeodesics` of N x 1 "pixels"), the seconds it took and
-    whether it came from the run's cache (`openhype.query.gaussian_path.cached_decoded_gaussians`)."""
+    """The decoded geodesics of N Gaussians (a `DecodedGeodesics` of N x 1 "pixels": K representatives and the
+    (N,) int32 index of each Gaussian's), the seconds it took and whether it came from the run's cache
+    (`cached_decoded_gaussians`)."""
 
     decoded: DecodedGeodesics
     seconds: float
@@ -36,6 +43,10 @@ class DecodedGaussians:
     @property
     def count(self) -> int:
         return self.decoded.height
+
+    def spread(self, values: torch.Tensor, dim: int = 0) -> torch.Tensor:
+        """Values per representative (K along `dim`) -> per Gaussian (N along `dim`), each its representative's."""
+        return torch.index_select(values, dim, self.decoded.index.long().to(values.device))
 
 
 def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaussians:
@@ -55,13 +66,49 @@ def decode_gaussians(engine: QueryEngine, features: torch.Tensor) -> DecodedGaus
     return DecodedGaussians(decoded, time.perf_counter() - started)
 
 
+def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
+                             write: bool = True) -> DecodedGaussians:
+    """The decoded geodesics of field NAME's Gaussians (their `query.gaussian_features`,
+    `openhype.stages.lifting.gaussian_features`): from the run's cache (`RunStore.decoded_gaussians`) when it was
+    made from this field, auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the
+    decode's, or the load's. The cache holds the codebook's K x T x F float16 values (`query.codebook`: at most
+    252 MB at 20 steps, F = 384, whatever the Gaussians' count) and an (N,) int32 index, memory-mapped when
+    loaded."""
+    config = engine.config
+    source = config.gaussian_features
+    features = gaussian_features(field, source, str(store.field_dir(name)))
+    inputs = {"field": store.current_field_stamp(name).digest, "autoencoder": store.autoencoder_stamp().digest}
+    settings = {"features": source, "steps": config.steps, "exact": config.exact, "quantum": config.quantum,
+                "codebook": config.codebook,
+                "canonical_phrases": list(config.canonical_phrases),
+                "encoder": store.mask_data(splits=()).encoder_name}
+    key = stamp_key(settings, inputs)
+    started = time.perf_counter()
+    cached = store.decoded_gaussians(name, source, key)
+    if cached is not None and cached["index"].shape == (len(features),):
+        device = engine.device
+        decoded = DecodedGeodesics(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
+                                   torch.from_numpy(cached["canonical"]).to(device),
+                                   {"traversal_s": 0.0, "decoding_s": 0.0},
+                                   torch.from_numpy(cached["index"]).to(device, torch.int32))
+        return DecodedGaussians(decoded, time.perf_counter() - started, cached=True)
+    gaussians = decode_gaussians(engine, features)
+    if not write:
+        return gaussians
+    decoded = gaussians.decoded
+    store.save_decoded_gaussians(name, source, key, inputs, {
+        "decoded": decoded.decoded.cpu().numpy(), "canonical": decoded.canonical.cpu().numpy(),
+        "index": decoded.index.cpu().numpy()})
+    return gaussians
+
+
 def check_step(step: int | None, steps: int) -> None:
     if step is not None and not 1 <= step <= steps:
         raise InputError(f"--step {step}: the geodesic has steps 1 (finest, at the boundary) .. {steps} (coarsest)")
 
 
 @torch.no_grad()
-def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: list[str],
+def gaussian_relevancies(engine: QueryEngine, gaussians: DecodedGaussians, prompts: list[str],
                          step: int | None = None, span: tuple[int, int] | None = None) -> torch.Tensor:
     """(M, N) relevancy of each prompt on each Gaussian: aggregated over the geodesic (the config's
     aggregation and negatives), over its steps `span` = (first, last) only, or at geodesic `step` (1 =
@@ -69,9 +116,9 @@ def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: l
     if not prompts or any(not p.strip() for p in prompts):
         raise InputError("prompts: an empty prompt")
     check_step(step, engine.config.steps)
-    require(8 * len(prompts) * view.count, f"the relevancies of {len(prompts)} prompts on {view.count:,} Gaussians",
-            "the prompts' count")
-    decoded = view.decoded
+    require(8 * len(prompts) * gaussians.count,
+            f"the relevancies of {len(prompts)} prompts on {gaussians.count:,} Gaussians", "the prompts' count")
+    decoded = gaussians.decoded
     if step is not None:
         # only that step is scored: relevancy at a step depends on nothing but the step (T times less work)
         per = engine.representative_step_relevancies(_steps(decoded, step, step), prompts)[:, 0, :]  # (K, M)
@@ -81,7 +128,7 @@ def gaussian_relevancies(engine: QueryEngine, view: DecodedGaussians, prompts: l
         for end in span:
             check_step(end, engine.config.steps)
         per = engine.representative_relevancies(_steps(decoded, *span), prompts)
-    return per.T.contiguous()[:, decoded.index.long()]  # spread once, straight into (M, N)
+    return gaussians.spread(per.T, dim=1)  # spread once, straight into (M, N)
 
 
 def _steps(decoded: DecodedGeodesics, first: int, last: int) -> DecodedGeodesics:
@@ -98,4 +145,3 @@ def normalised(relevancy: torch.Tensor) -> torch.Tensor:
 def selected(relevancy: torch.Tensor, threshold: float) -> torch.Tensor:
     """(N,) bool: the Gaussians whose normalised relevancy is above `threshold`."""
     return normalised(relevancy) > threshold
-

@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> None:
         check_step(args.step, engine.config.steps)
         field = store.load_field(kind, engine.device)
         how = ""
-        from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians, takes_gaussian_path
+        from openhype.query.composited import GaussianScorer, takes_gaussian_path
+        from openhype.query.gaussians import cached_decoded_gaussians
 
         if takes_gaussian_path(config.query, field, f"the {kind} field", renders_language(store, kind)):
             import torch
@@ -134,27 +135,26 @@ def query_gaussians(args: argparse.Namespace, store, config, kind: str) -> None:
 
     from openhype.outputs.export import write_relevancy_ply
     from openhype.query.engine import engine_for
-    from openhype.query.gaussian_path import cached_decoded_gaussians
-    from openhype.query.gaussians import check_step, gaussian_relevancies, selected
+    from openhype.query.gaussians import cached_decoded_gaussians, check_step, gaussian_relevancies, selected
     from openhype.stages.lifting import gaussian_features
 
     check_step(args.step, config.query.steps)  # what the arguments alone decide, before the decode
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
     features = gaussian_features(field, config.query.gaussian_features, f"--gaussians: {store.field_dir(kind)}")
-    gaussians = field.to_gaussians(features)
+    splat = field.to_gaussians(features)
     started = time.perf_counter()
-    view = cached_decoded_gaussians(store, kind, field, engine)  # the features above, decoded once per run
-    relevancy = gaussian_relevancies(engine, view, [args.prompt], args.step)[0].cpu()
+    gaussians = cached_decoded_gaussians(store, kind, field, engine)  # the features above, decoded once per run
+    relevancy = gaussian_relevancies(engine, gaussians, [args.prompt], args.step)[0].cpu()
     seconds = time.perf_counter() - started
     threshold = config.query.threshold if args.threshold is None else args.threshold
     keep = selected(relevancy, threshold) if args.select else relevancy == relevancy  # all of them
     what = (f"geodesic step {args.step} of {config.query.steps} (1 = finest)" if args.step
             else f"{config.query.aggregation} aggregate over {config.query.steps} geodesic steps")
-    written = write_relevancy_ply(args.gaussians, store, gaussians, relevancy, keep, args.prompt, what)
-    print(f"query: '{args.prompt}' on {view.count} Gaussians ({config.query.gaussian_features} features; "
-          f"{what}) in {seconds:.2f} s ({'loading' if view.cached else 'decoding'} "
-          f"{view.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
+    written = write_relevancy_ply(args.gaussians, store, splat, relevancy, keep, args.prompt, what)
+    print(f"query: '{args.prompt}' on {gaussians.count} Gaussians ({config.query.gaussian_features} features; "
+          f"{what}) in {seconds:.2f} s ({'loading' if gaussians.cached else 'decoding'} "
+          f"{gaussians.seconds:.2f} s); relevancy {float(relevancy.min()):.3f}..{float(relevancy.max()):.3f}; "
           f"wrote {written} Gaussians to {args.gaussians}")
 
 

@@ -38,7 +38,7 @@ from openhype.outputs.pictures import to_uint8
 from openhype.outputs.viewer.cameras import browser_camera, look_at_point, pixel_at, pose_of, up_direction, vertical_fov
 from openhype.outputs.viewer.scoring import (
     BrowserRender,
-    GaussianScores,
+    GaussianColourer,
     PromptEncoder,
     Selection,
     render_view,
@@ -47,7 +47,7 @@ from openhype.outputs.viewer.scoring import (
 from openhype.outputs.viewer.splats import SHOW_MODES, SplatArrays, coloured, shown_subset, splat_arrays, subset
 from openhype.outputs.viewer.worker import LatestWorker
 from openhype.outputs.walks import markdown, scene_phrases, split_phrases, walk
-from openhype.query.gaussian_path import GaussianScorer, takes_gaussian_path
+from openhype.query.composited import GaussianScorer, takes_gaussian_path
 
 if TYPE_CHECKING:
     from openhype.core.config import Config
@@ -122,20 +122,21 @@ def check_port(host: str, port: int) -> None:
 class Viewer:
     """A running viewer (start it with `start_viewer`). Its GUI handles are attributes for tests:
     prompt, granularity, aggregate, show, phrases, status, view_image, hierarchy; `splats` is the Gaussian
-    handle of a splat field (None for a NeRF)."""
+    handle of a splat field (None for a NeRF), `colourer` its `GaussianColourer`. `splat` is a splat field's
+    arrays and decoded Gaussians (None for a NeRF)."""
 
     def __init__(self, store: RunStore, kind: str, field: SceneField, engine: QueryEngine, *,
-                 gaussians: tuple[SplatArrays, DecodedGaussians] | None, host: str, port: int, prompt: str = "",
+                 splat: tuple[SplatArrays, DecodedGaussians] | None, host: str, port: int, prompt: str = "",
                  map_width: int = 128, render_width: int = 192, log: Callable[[str], None] = print,
                  segments: LoadedSegments | None = None, max_splats: int = MAX_SPLATS):
         import viser
 
         self.store, self.kind, self.field, self.engine, self.log = store, kind, field, engine, log
-        self.segments = segments if gaussians is not None else None  # `openhype segment`'s tree, if written
+        self.segments = segments if splat is not None else None  # `openhype segment`'s tree, if written
         # the Gaussians' relevancies, scored once per selection for their colours and, on the Gaussian path
         # (query.path=gaussians: `scorer`, None on the pixel path), for the current view's map, composited
-        self.gaussian_scorer = GaussianScorer(engine, field, gaussians[1]) if gaussians is not None else None
-        on_gaussians = gaussians is not None and takes_gaussian_path(engine.config, field, kind)
+        self.gaussian_scorer = GaussianScorer(engine, field, splat[1]) if splat is not None else None
+        on_gaussians = splat is not None and takes_gaussian_path(engine.config, field, kind)
         self.scorer = self.gaussian_scorer if on_gaussians else None
         self.scene = store.scene()
         self.map_width, self.render_width = map_width, render_width
@@ -157,8 +158,8 @@ class Viewer:
             raise InputError(f"--port {port}: {host}:{port} is in use")
         self.url = f"http://{_url_host(host)}:{self.server.get_port()}"
         try:
-            self._add_scene(gaussians)
-            self.update_costs = self._measure_updates() if self.scores is not None else {}
+            self._add_scene(splat)
+            self.update_costs = self._measure_updates() if self.colourer is not None else {}
             self._add_gui(prompt)
         except BaseException:
             self.server.stop()
@@ -171,15 +172,15 @@ class Viewer:
         self.refresh()
 
     # -- the scene -------------------------------------------------------------------------------
-    def _add_scene(self, gaussians: tuple[SplatArrays, DecodedGaussians] | None) -> None:
+    def _add_scene(self, splat: tuple[SplatArrays, DecodedGaussians] | None) -> None:
         frames = self.scene.frames
         init = self.scene.scene_init()
-        self.scores: GaussianScores | None = None
+        self.colourer: GaussianColourer | None = None
         self.splats = None
-        if gaussians is not None:
-            arrays, view = gaussians
-            self.scores = GaussianScores(self.encoder, self.gaussian_scorer, arrays.rgbs,
-                                         self.segments.levels if self.segments is not None else None)
+        if splat is not None:
+            arrays = splat[0]
+            self.colourer = GaussianColourer(self.encoder, self.gaussian_scorer, arrays.rgbs,
+                                           self.segments.levels if self.segments is not None else None)
             self.shown = shown_subset(arrays, self.max_splats)
             sent = subset(arrays, self.shown)
             if self.shown is not None:
@@ -223,9 +224,9 @@ class Viewer:
         for name, selection in (("prompt", Selection(fresh, None, "both")),
                                 ("granularity", Selection(fresh, max(1, self.steps // 2), "both"))):
             started = time.perf_counter()
-            self.scores.colours(selection)
+            self.colourer.colours(selection)
             costs[name] = time.perf_counter() - started
-        self.log(f"view: on {len(self.scores.rgbs)} Gaussians a prompt change costs {costs['prompt']:.3f} s "
+        self.log(f"view: on {len(self.colourer.rgbs)} Gaussians a prompt change costs {costs['prompt']:.3f} s "
                  f"(new prompt, aggregate) and a Granularity change {costs['granularity']:.3f} s (one step), "
                  "scoring and colours")
         return costs
@@ -284,7 +285,7 @@ class Viewer:
         """Recompute what the GUI shows for the current selection (in the background); `typed`: the prompt
         changed by a keystroke, so the workers wait for typing to pause first."""
         job = Job(self.selection(), self._view, time.perf_counter(), typed=typed)
-        if self.scores is not None:
+        if self.colourer is not None:
             self._colour_worker.submit("colours", job)
         if job.view is not None:
             self._view_worker.submit("map", job)
@@ -314,7 +315,7 @@ class Viewer:
         waited = time.perf_counter() - started
         if job.typed and job.selection == self._coloured_for:
             return  # the browser resent the prompt shown already (a repeated message, a key that left it alike)
-        colouring = self.scores.colours(job.selection)
+        colouring = self.colourer.colours(job.selection)
         self.splats.rgbs = colouring.colours if self.shown is None else colouring.colours[self.shown]
         self._coloured_for = job.selection
         seconds = time.perf_counter() - job.submitted
@@ -352,21 +353,21 @@ class Viewer:
         started = time.perf_counter()
         view, selection = job.view, job.selection
         fresh = self._rendered is None or self._rendered[0] != view
-        if self.scores is None and (self._nerf_rgb is None or self._nerf_rgb[0] != view):
+        if self.colourer is None and (self._nerf_rgb is None or self._nerf_rgb[0] != view):
             if not self._view_worker.settled("map", SETTLE_S):
                 return
             with torch.no_grad():  # a NeRF: its RGB at the larger width first, it is quick
                 rgb = self.field.render(view.camera(self.render_width)).rgb.clamp(0, 1).cpu().numpy()
             self._nerf_rgb = (view, rgb)
             self._background(view, rgb)
-        rendered = self._rendered_view(view, wait=fresh and self.scores is not None)
+        rendered = self._rendered_view(view, wait=fresh and self.colourer is not None)
         if rendered is None:
             return
         relevancy = None if selection.show == "RGB" else view_relevancy(self.encoder, rendered, selection,
                                                                         self.scorer)
         self.view_image.image = to_uint8(coloured(rendered.rgb, relevancy, selection.show))
         seconds = time.perf_counter() - started
-        if self.scores is None:
+        if self.colourer is None:
             rgb = self._nerf_rgb[1]
             large = None if relevancy is None else _resized(relevancy, rgb.shape[:2])
             self._background(view, coloured(rgb, large, selection.show))
@@ -476,7 +477,7 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
     except ImportError:
         raise InputError("openhype view needs viser: pip install viser==1.1.1") from None
     from openhype.query.engine import engine_for, renders_language
-    from openhype.query.gaussian_path import cached_decoded_gaussians
+    from openhype.query.gaussians import cached_decoded_gaussians
     from openhype.stages.lifting import gaussian_features
     from representations.base import has_gaussians
 
@@ -486,20 +487,20 @@ def load_viewer(store: RunStore, config: Config, kind: str, *, host: str, port: 
                          "hyperbolic geodesics: view a field trained on tangent targets")
     engine = engine_for(store, config.query)
     field = store.load_field(kind, engine.device)
-    gaussians = None
+    splat = None
     if has_gaussians(field):
         features = gaussian_features(field, config.query.gaussian_features, str(store.field_dir(kind)))
         arrays = splat_arrays(field.to_gaussians(features))
-        view = cached_decoded_gaussians(store, kind, field, engine)
-        made = "loaded the decoded geodesics from the run's cache" if view.cached else "decoded the geodesics"
-        log(f"view: {made} of {len(arrays)} Gaussians in {view.seconds:.1f} s")
-        gaussians = (arrays, view)
+        gaussians = cached_decoded_gaussians(store, kind, field, engine)
+        made = "loaded the decoded geodesics from the run's cache" if gaussians.cached else "decoded the geodesics"
+        log(f"view: {made} of {len(arrays)} Gaussians in {gaussians.seconds:.1f} s")
+        splat = (arrays, gaussians)
     segments = None
-    if gaussians is not None:
+    if splat is not None:
         from openhype.outputs.segment_run import load_segments
 
-        segments = load_segments(store.segments_dir, len(gaussians[0]), store.current_field_stamp(kind).digest)
+        segments = load_segments(store.segments_dir, len(splat[0]), store.current_field_stamp(kind).digest)
         if segments is not None:
             log(f"view: the segments of {segments.path} (the Segments control)")
-    return Viewer(store, kind, field, engine, gaussians=gaussians, host=host, port=port, prompt=prompt,
+    return Viewer(store, kind, field, engine, splat=splat, host=host, port=port, prompt=prompt,
                   map_width=map_width, log=log, segments=segments, max_splats=max_splats)

@@ -3,12 +3,12 @@
 Convention: a `Selection` is what the GUI asks for: a prompt (empty: no relevancy), one geodesic step
 (1 = finest, at the boundary .. T = coarsest, next to the origin) or None for the aggregate over all
 steps, and a `Show` mode (`splats.SHOW_MODES`). The Gaussians are decoded once (from the run's cache:
-`openhype.query.gaussian_path.cached_decoded_gaussians`); a selection then costs `gaussian_relevancies` and a
-recolour (`GaussianScores.colours`, timed). A browser view is rendered by the field and, on the pixel path,
+`openhype.query.gaussians.cached_decoded_gaussians`); a selection is then scored once on their representatives
+by the query's `GaussianScorer` (`openhype.query.composited`) and the Gaussians recoloured from it
+(`GaussianColourer.colours`, timed). A browser view is rendered by the field and, on the pixel path,
 decoded once per camera (`render_view`, slow: seconds on a CPU); any selection is then scored on that cache
 (`view_relevancy`). On the Gaussian path (`query.path=gaussians`) nothing is decoded per view: the map is
-the composite of the Gaussians' relevancies (a `GaussianScorer`). Relevancy maps are (H, W), pictures
-(H, W, 3) float in [0, 1].
+the composite of the same scorer's relevancies. Relevancy maps are (H, W), pictures (H, W, 3) float in [0, 1].
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from openhype.outputs.viewer.splats import coloured
+from openhype.query.composited import GaussianScorer
 from openhype.query.engine import DecodedGeodesics, QueryEngine
-from openhype.query.gaussian_path import GaussianScorer
 from representations.base import Camera, SceneField
 
 
@@ -60,9 +60,10 @@ class Colouring:
     colour_s: float
 
 
-class GaussianScores:
-    """The Gaussians' relevancies (a `GaussianScorer`: each selection scored once, shared with the map of the
-    Gaussian path) and their RGB colours (N, 3): colours for any selection."""
+class GaussianColourer:
+    """The Gaussians' colours for any selection: their RGB colours (N, 3), or those tinted by the selection's
+    relevancy, scored by the query's `GaussianScorer` (each selection once, shared with the map of the Gaussian
+    path), or the colours of a segment level."""
 
     def __init__(self, encoder: PromptEncoder, scorer: GaussianScorer, rgbs: np.ndarray,
                  segment_levels: list[np.ndarray] | None = None):
@@ -79,7 +80,8 @@ class GaussianScores:
         relevancy = None
         if selection.prompt.strip() and selection.show != "RGB":
             self.encoder.prepare(selection.prompt)
-            relevancy = self.scorer.gaussian_relevancy(selection.prompt, selection.step)[0].cpu().numpy()
+            per, _ = self.scorer.representative_relevancy(selection.prompt, selection.step)
+            relevancy = self.scorer.gaussians.spread(per).cpu().numpy()
         scored = time.perf_counter()
         colours = coloured(self.rgbs, relevancy, selection.show)
         return Colouring(colours, relevancy, scored - started, time.perf_counter() - scored)

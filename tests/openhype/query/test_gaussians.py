@@ -1,4 +1,5 @@
-"""Text queries on the Gaussians (no rendering) and the 3D metric on a synthetic scene."""
+"""The Gaussians decoded (and cached in the run) and scored per Gaussian, no rendering; the 3D metric on a
+synthetic scene."""
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore
 from openhype.outputs.evaluation3d import evaluate_3d, gaussian_membership, gaussian_truth, ground_truth_points
 from openhype.query.engine import engine_for
-from openhype.query.gaussians import decode_gaussians, gaussian_relevancies, selected
+from openhype.query.gaussians import cached_decoded_gaussians, decode_gaussians, gaussian_relevancies, selected
 
 
 @pytest.fixture(scope="module")
@@ -36,21 +37,33 @@ def test_hand_set_features_select_exactly_the_gaussians_of_the_prompt(trained_en
         targets = lorentz.to_boundary(lorentz.logmap0(model.encode(texts), c=model.curvature), c=model.curvature)
     owner = torch.tensor([0] * 30 + [1] * 50)[torch.randperm(80, generator=torch.Generator().manual_seed(0))]
     features = targets[owner]  # every Gaussian carries one of the two prompts' latents
-    view = decode_gaussians(engine, features)
-    relevancy = gaussian_relevancies(engine, view, prompts)
+    gaussians = decode_gaussians(engine, features)
+    relevancy = gaussian_relevancies(engine, gaussians, prompts)
     for index in range(len(prompts)):
         assert torch.equal(selected(relevancy[index], 0.4), owner == index)
-    every_step = engine.step_relevancies(view.decoded, prompts)[:, :, 0, :]  # (M, N, T), finest first
+    every_step = engine.step_relevancies(gaussians.decoded, prompts)[:, :, 0, :]  # (M, N, T), finest first
     for step in (1, 7, engine.config.steps):
-        torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, step=step), every_step[..., step - 1])
+        at_step = gaussian_relevancies(engine, gaussians, prompts, step=step)
+        torch.testing.assert_close(at_step, every_step[..., step - 1])
     steps = engine.config.steps
-    torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, span=(1, steps)), relevancy)
-    torch.testing.assert_close(gaussian_relevancies(engine, view, prompts, span=(7, 7)), every_step[..., 6])
-    coarse = gaussian_relevancies(engine, view, prompts, span=(steps // 2 + 1, steps))  # the config's softmax
+    torch.testing.assert_close(gaussian_relevancies(engine, gaussians, prompts, span=(1, steps)), relevancy)
+    torch.testing.assert_close(gaussian_relevancies(engine, gaussians, prompts, span=(7, 7)), every_step[..., 6])
+    coarse = gaussian_relevancies(engine, gaussians, prompts, span=(steps // 2 + 1, steps))  # the config's softmax
     weights = torch.softmax(every_step[..., steps // 2:], dim=-1)
     torch.testing.assert_close(coarse, (weights * every_step[..., steps // 2:]).sum(-1))
     with pytest.raises(InputError, match="--step 0"):
-        gaussian_relevancies(engine, view, prompts, span=(0, 3))
+        gaussian_relevancies(engine, gaussians, prompts, span=(0, 3))
+
+
+def test_the_cache_is_rebuilt_when_the_field_changes(run_copy):
+    store, config = RunStore(run_copy), load_config(overrides=["query.path=gaussians"])
+    engine = engine_for(store, config.query)
+    cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
+    assert cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine).cached
+    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet", "--force"]) == 0
+    store = RunStore(run_copy)
+    again = cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
+    assert not again.cached and again.count == store.load_field("splat").num_gaussians
 
 
 def test_query_gaussians_writes_a_3dgs_ply_with_the_relevancy(tiny_run, tmp_path, capsys):

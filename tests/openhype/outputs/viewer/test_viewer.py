@@ -93,15 +93,15 @@ def _sent_colours(viewer) -> np.ndarray:
 @pytest.mark.browser
 def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
     rgb = _sent_colours(viewer)
-    np.testing.assert_allclose(rgb / 255.0, viewer.scores.rgbs, atol=1 / 255 + 1e-6)  # no prompt yet: RGB
+    np.testing.assert_allclose(rgb / 255.0, viewer.colourer.rgbs, atol=1 / 255 + 1e-6)  # no prompt yet: RGB
     with chromium_page(viewer.url, *VIEWPORT) as page:
         assert wait_until(lambda: len(viewer.server.get_clients()) == 1)
         type_into(page, "Prompt", "red chair")
         assert wait_until(lambda: viewer.prompt.value == "red chair")
         assert viewer.wait_idle(30)
         prompted = _sent_colours(viewer)
-        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["red chair"])[0].numpy()
-        np.testing.assert_allclose(prompted / 255.0, coloured(viewer.scores.rgbs, relevancy, "both"),
+        relevancy = gaussian_relevancies(viewer.engine, viewer.colourer.scorer.gaussians, ["red chair"])[0].numpy()
+        np.testing.assert_allclose(prompted / 255.0, coloured(viewer.colourer.rgbs, relevancy, "both"),
                                    atol=1 / 255 + 1e-6)
         # "both" paints the Gaussians in the upper half of the relevancy range: those changed, the rest did not
         upper = scaled(relevancy) > 0.75
@@ -118,8 +118,8 @@ def test_typing_a_prompt_and_moving_granularity_recolour_the_gaussians(viewer):
             assert viewer.wait_idle(30)
             colours[step] = _sent_colours(viewer)
             shots[step] = _canvas_shot(page)
-            expected = coloured(viewer.scores.rgbs, gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians,
-                                                                         ["red chair"], step)[0].numpy(), "both")
+            relevancy = gaussian_relevancies(viewer.engine, viewer.colourer.scorer.gaussians, ["red chair"], step)
+            expected = coloured(viewer.colourer.rgbs, relevancy[0].numpy(), "both")
             assert np.abs(colours[step] / 255.0 - expected).max() <= 1 / 255 + 1e-6
         assert not np.array_equal(colours[2], colours[18])
         changed = np.abs(shots[2] - shots[18]).max(axis=2) > 8
@@ -220,8 +220,8 @@ def test_clicking_a_point_lists_its_hierarchy_and_show_switches_the_colours(view
         page.get_by_role("option", name="relevancy", exact=True).click()
         assert wait_until(lambda: viewer.show.value == "relevancy")
         assert viewer.wait_idle(30)
-        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["table"])[0].numpy()
-        expected = coloured(viewer.scores.rgbs, relevancy, "relevancy")
+        relevancy = gaussian_relevancies(viewer.engine, viewer.colourer.scorer.gaussians, ["table"])[0].numpy()
+        expected = coloured(viewer.colourer.rgbs, relevancy, "relevancy")
         assert np.abs(_sent_colours(viewer) / 255.0 - expected).max() <= 1 / 255 + 1e-6
 
         viewport = page.viewport_size
@@ -354,7 +354,7 @@ def test_a_budget_sends_the_browser_the_most_visible_gaussians_and_scores_them_a
     viewer = load_viewer(RunStore(splat_run), load_config(), "splat", host="127.0.0.1", port=0, map_width=MAP_WIDTH,
                          log=lines.append, max_splats=200)
     try:
-        total = len(viewer.scores.rgbs)
+        total = len(viewer.colourer.rgbs)
         assert total > 200 and len(viewer.shown) == 200 and (np.diff(viewer.shown) > 0).all()
         field = viewer.field.to_gaussians()
         visible = torch.sigmoid(field.opacity_logits) * torch.exp(field.log_scales.double().mean(-1))
@@ -363,9 +363,9 @@ def test_a_budget_sends_the_browser_the_most_visible_gaussians_and_scores_them_a
         viewer.prompt.value = "table"
         viewer.refresh()
         assert viewer.wait_idle(30)
-        relevancy = gaussian_relevancies(viewer.engine, viewer.scores.scorer.gaussians, ["table"])[0].numpy()
+        relevancy = gaussian_relevancies(viewer.engine, viewer.colourer.scorer.gaussians, ["table"])[0].numpy()
         assert len(relevancy) == total  # every Gaussian scored; the browser gets the colours of those it has
-        expected = coloured(viewer.scores.rgbs, relevancy, viewer.show.value)[viewer.shown]
+        expected = coloured(viewer.colourer.rgbs, relevancy, viewer.show.value)[viewer.shown]
         np.testing.assert_allclose(_sent_colours(viewer) / 255.0, expected, atol=1 / 255 + 1e-6)  # viser sends uint8
     finally:
         viewer.stop()

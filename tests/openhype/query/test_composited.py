@@ -1,5 +1,5 @@
-"""The Gaussian query path (`query.path=gaussians`): the Gaussians decoded once and cached in the run,
-relevancy scored per Gaussian and composited per view."""
+"""The Gaussian query path (`openhype.query.composited`, `query.path=gaussians`): relevancy scored per decoded
+Gaussian and composited per view."""
 
 import json
 
@@ -10,8 +10,9 @@ import torch
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
+from openhype.query.composited import GaussianScorer
 from openhype.query.engine import engine_for
-from openhype.query.gaussian_path import GaussianScorer, cached_decoded_gaussians
+from openhype.query.gaussians import cached_decoded_gaussians
 from openhype.studies.compare import compare_units
 
 GAUSSIAN_PATH = ["--set", "query.path=gaussians"]
@@ -40,17 +41,6 @@ def test_eval_on_the_gaussian_path_names_it_and_caches_the_decode(run_copy):
     second = json.loads(store.results_file("splat").read_text())
     assert second["timings"]["gaussian_decode_cached"] is True
     assert [p["iou"] for p in first["prompts"]] == [p["iou"] for p in second["prompts"]]  # the cache is exact
-
-
-def test_the_cache_is_rebuilt_when_the_field_changes(run_copy):
-    store, config = RunStore(run_copy), load_config(overrides=["query.path=gaussians"])
-    engine = engine_for(store, config.query)
-    cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
-    assert cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine).cached
-    assert main(["train", str(run_copy), "--field", "splat", "--steps", "3", "--quiet", "--force"]) == 0
-    store = RunStore(run_copy)
-    again = cached_decoded_gaussians(store, "splat", store.load_field("splat"), engine)
-    assert not again.cached and again.count == store.load_field("splat").num_gaussians
 
 
 def test_a_composite_of_equal_relevancies_is_that_relevancy_everywhere(tiny_run):

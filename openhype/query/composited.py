@@ -1,12 +1,10 @@
-"""Queries at the cost of one render: the Gaussians are decoded once, every prompt is scored per Gaussian and
-its relevancy composited per view by the field's own rasteriser (`query.path = gaussians`).
+"""The Gaussian query path (`query.path = gaussians`): a view's relevancy at the cost of one render, every
+prompt scored on the decoded Gaussians and composited per view by the field's own rasteriser.
 
-Convention: a field with Gaussians answers per Gaussian with `query.gaussian_features`
-(`openhype.stages.lifting.gaussian_features`). Each Gaussian's geodesic is traversed and decoded once
-(`openhype.query.gaussians.decode_gaussians`) and cached in the run (`RunStore.decoded_gaussians`, stamped
-with the field's and the auto-encoder's digests and every setting the decode depends on). A prompt's
-relevancy per Gaussian, per step (N, T) or aggregated (N,), with the same negatives and aggregation as a
-pixel's, is computed once per prompt and kept; a view's map is the composite
+Convention: a field with Gaussians answers per Gaussian with `query.gaussian_features`; their geodesics are
+decoded once and cached in the run (`openhype.query.gaussians.cached_decoded_gaussians`). A prompt's
+relevancy per representative, per step (K, T) or aggregated (K,), with the same negatives and aggregation as a
+pixel's, is computed once per prompt and kept (`GaussianScorer`); a view's map is the composite
 sum_i w_i(p) r_i + (1 - a(p)) r_origin, with the origin's relevancy behind the Gaussians (where the
 rendered path's feature, the blend of the Gaussians' features, shrinks to the zero vector). The relevancy
 of a blend is not the blend of relevancies (the decoder is not linear), so this path is measured against
@@ -26,10 +24,8 @@ import torch
 from openhype.core.config import QueryConfig
 from openhype.core.errors import InputError
 from openhype.core.memory_limits import require
-from openhype.core.run_store import RunStore, stamp_key
-from openhype.query.engine import DecodedGeodesics, QueryEngine
-from openhype.query.gaussians import DecodedGaussians, decode_gaussians
-from openhype.stages.lifting import gaussian_features
+from openhype.query.engine import QueryEngine
+from openhype.query.gaussians import DecodedGaussians
 from representations.base import Camera, GaussianField, SceneField, has_gaussians
 
 
@@ -43,39 +39,6 @@ def takes_gaussian_path(config: QueryConfig, field: SceneField, where: str, lang
         what = "renders encoder features (no geodesic)" if language else "has no Gaussians"
         raise InputError(f"query.path=gaussians: {where} {what}; use query.path=pixels")
     return has_gaussians(field) and not language
-
-
-def cached_decoded_gaussians(store: RunStore, name: str, field: GaussianField, engine: QueryEngine,
-                             write: bool = True) -> DecodedGaussians:
-    """The decoded geodesics of field NAME's Gaussians: from the run's cache when it was made from this field,
-    auto-encoder and settings, else decoded now and (with `write`) cached; `seconds` is the decode's, or the
-    load's. The cache holds the codebook's K x T x F float16 values (`query.codebook`: at most 252 MB at 20
-    steps, F = 384, whatever the Gaussians' count) and an (N,) int32 index, memory-mapped when loaded."""
-    config = engine.config
-    source = config.gaussian_features
-    features = gaussian_features(field, source, str(store.field_dir(name)))
-    inputs = {"field": store.current_field_stamp(name).digest, "autoencoder": store.autoencoder_stamp().digest}
-    settings = {"features": source, "steps": config.steps, "exact": config.exact, "quantum": config.quantum,
-                "codebook": config.codebook,
-                "canonical_phrases": list(config.canonical_phrases),
-                "encoder": store.mask_data(splits=()).encoder_name}
-    key = stamp_key(settings, inputs)
-    started = time.perf_counter()
-    cached = store.decoded_gaussians(name, source, key)
-    if cached is not None and cached["index"].shape == (len(features),):
-        device = engine.device
-        decoded = DecodedGeodesics(len(features), 1, torch.from_numpy(cached["decoded"]).to(device),
-                                   torch.from_numpy(cached["canonical"]).to(device),
-                                   {"traversal_s": 0.0, "decoding_s": 0.0},
-                                   torch.from_numpy(cached["index"]).to(device, torch.int32))
-        return DecodedGaussians(decoded, time.perf_counter() - started, cached=True)
-    view = decode_gaussians(engine, features)
-    if not write:
-        return view
-    store.save_decoded_gaussians(name, source, key, inputs, {
-        "decoded": view.decoded.decoded.cpu().numpy(), "canonical": view.decoded.canonical.cpu().numpy(),
-        "index": view.decoded.index.cpu().numpy()})
-    return view
 
 
 class GaussianScorer:
@@ -122,7 +85,9 @@ class GaussianScorer:
         return self._per("gaussians", texts, key, compute), self._per("origin", texts, key, compute)[:, 0]
 
     def representative_relevancy(self, prompt: str, step: int | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(K,) and (): one prompt, aggregated or at geodesic `step`."""
+        """(K,) and (): one prompt, aggregated (the engine's settings) or at geodesic `step` (1 = finest). Kept per
+        prompt and setting: the viewer's colours (spread by `DecodedGaussians.spread`) and its map of the same
+        selection are scored once."""
         config = self.engine.config
         if step is None:
             per, origin = self.relevancies([prompt], config.aggregation, config.negatives)
@@ -130,13 +95,6 @@ class GaussianScorer:
             per, origin = self.step_relevancies([prompt], config.negatives)
             per, origin = per[..., step - 1], origin[..., step - 1]
         return per[0], origin[0]
-
-    def gaussian_relevancy(self, prompt: str, step: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N,) one prompt's relevancy per Gaussian and () at the origin: aggregated (the engine's settings), or at
-        geodesic `step` (1 = finest). Kept per prompt and setting: the viewer's colours and its map of the
-        same selection are scored once."""
-        per, origin = self.representative_relevancy(prompt, step)
-        return per[self.gaussians.decoded.index.long()], origin
 
     def channels_at_once(self) -> int:
         """How many channels are spread to the Gaussians and composited at a time: an (N, C) float32 block and the
@@ -147,11 +105,11 @@ class GaussianScorer:
         """(M, K, ...) relevancies per representative, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
         shape = per_representative.shape
         channels = per_representative.reshape(shape[0], shape[1], -1).permute(1, 0, 2).reshape(shape[1], -1)  # (K, C)
-        index = self.gaussians.decoded.index.long().to(channels.device)
         step = self.channels_at_once()
         images, alpha = [], None
         for start in range(0, channels.shape[1], step):
-            image, alpha = self.field.composite_values(camera, channels[:, start:start + step][index])
+            spread = self.gaussians.spread(channels[:, start:start + step])  # (N, C) of at most `step` channels
+            image, alpha = self.field.composite_values(camera, spread)
             images.append(image)
         image = images[0] if len(images) == 1 else torch.cat(images, dim=-1)
         behind = (1.0 - alpha)[..., None] * origin.reshape(1, 1, -1).to(image.device)
