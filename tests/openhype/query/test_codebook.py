@@ -33,17 +33,21 @@ def test_well_separated_groups_get_one_centre_each():
     torch.testing.assert_close(codebook.centres[codebook.index.long()], means[groups], atol=0.01, rtol=0)
 
 
-def test_each_gaussian_answers_with_its_centres_decode(tiny_run):
+def test_each_gaussian_answers_with_its_nearest_centres_decode(tiny_run):
     store = RunStore(tiny_run)
     engine = engine_for(store, load_config(overrides=["query.codebook=8"]).query)
     features = torch.randn(200, store.load_field("splat").feature_dim, generator=torch.Generator().manual_seed(2))
-    decoded = decode_gaussians(engine, features)
-    assert decoded.count == 200 and decoded.decoded.representatives <= 8
-    assert decoded.decoded.index.shape == (200,) and decoded.decoded.index.dtype == torch.int32
+    gaussians = decode_gaussians(engine, features)
+    assert gaussians.count == 200 and gaussians.decoded.representatives <= 8
+    assert gaussians.decoded.index.shape == (200,) and gaussians.decoded.index.dtype == torch.int32
+    # the expectation takes only the centres from the codebook: each Gaussian's nearest centre found by brute
+    # force, and its geodesic decoded and scored as a pixel of its own (no codebook index, no spread)
+    centres = feature_codebook(features, 8).centres
+    nearest = torch.cdist(features, centres).argmin(dim=1)
+    assert len(set(nearest.tolist())) > 1  # the Gaussians do not all share one centre
     prompts = ["red chair", "legs of the table"]
-    codebook = feature_codebook(features, 8)
-    on_centres = gaussian_relevancies(engine, decode_gaussians(engine, codebook.centres), prompts)  # (M, 8)
-    torch.testing.assert_close(gaussian_relevancies(engine, decoded, prompts), on_centres[:, codebook.index.long()])
+    own = engine.relevancies(engine.decode_view(centres[nearest][:, None, :]), prompts)[:, :, 0]  # (M, 200)
+    torch.testing.assert_close(gaussian_relevancies(engine, gaussians, prompts), own)
 
 
 def test_eval_with_a_small_codebook_caches_it_memory_mapped_and_scores_the_same_from_it(run_copy):
