@@ -41,8 +41,9 @@ class SynthConfig:
 class PreprocessConfig:
     """Masks, containment trees and crop features."""
 
-    # Read the capture's images downscaled this many times from nerfstudio's images_N folders (intrinsics
-    # divided by N; `openhype.core.data.loader`); the run keeps it (RUN/run.json), so every stage reads that size.
+    # Read the capture's images downscaled this many times: nerfstudio's images_N folders, or each image
+    # resized on read without them (intrinsics divided by N; `openhype.core.data.loader`); the run keeps it
+    # (RUN/run.json), so every stage reads that size.
     downscale_factor: int = setting(1, minimum=1, maximum=64)
     masks: Literal["gt", "classical", "sam"] = "gt"
     encoder: Literal["label", "openclip"] = "label"

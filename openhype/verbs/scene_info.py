@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> None:
         summary["parts"] = [p.label for p in scene.synthetic.parts]
     if args.out:
         atomic.write_json(args.out, summary)
-    scale = f" (the images downscaled {scene.downscale_factor} times)" if scene.downscale_factor > 1 else ""
+    resized = f", resized on read: no images_{scene.downscale_factor} folder" if scene.frames[0].resized_from else ""
+    scale = f" (the images downscaled {scene.downscale_factor} times{resized})" if scene.downscale_factor > 1 else ""
     print(f"scene-info: {scene.source} scene at {scene.root}: {summary['frames']['train']} train / "
           f"{summary['frames']['test']} test frames at {first.width}x{first.height}{scale}, "
           f"{summary['points']} points")

@@ -7,7 +7,8 @@ LLFF/Mip-NeRF 360 hold-out applies, every 8th image by name (0, 8, 16, ...) is a
 Camera models: `openhype.core.data.lens.SUPPORTED_MODELS` (pinhole, radial, OpenCV and fisheye), undistorted
 into pinhole cameras. A registered image without its file is an error naming it: the model was made from
 those files, so a missing one means the wrong folder. `downscale_factor` N reads `images_N` beside
-`images` (nerfstudio's downscaled folders), the intrinsics divided by N.
+`images` (nerfstudio's downscaled folders), or without that folder resizes each image on read; the intrinsics
+divided by N.
 """
 
 from __future__ import annotations
@@ -72,25 +73,25 @@ def load_colmap(model: Path, check_images: bool = True, downscale_factor: int = 
     if not images:
         raise InputError(f"{model}: the COLMAP model has no registered images")
     folder = _image_folder(model)
-    if downscale_factor > 1:
+    resized = downscale_factor > 1 and not (folder.parent / f"images_{downscale_factor}").is_dir()
+    if downscale_factor > 1 and not resized:
         folder = folder.parent / f"images_{downscale_factor}"
-        if not folder.is_dir():
-            raise InputError(f"{folder}: folder not found (downscale factor {downscale_factor} reads the images "
-                             f"downscaled {downscale_factor} times there)")
     frames = []
     for index, image in enumerate(images):
         where = f"{model}: image {image.name}"
-        lens = _lens(reconstruction.cameras[image.camera_id], where)
+        lens = stored = _lens(reconstruction.cameras[image.camera_id], where)
         if downscale_factor > 1:
             lens = lens.scaled(downscale_factor)
         w2c = check_rigid(np.asarray(image.cam_from_world().matrix(), dtype=np.float64), where)
         c2w = np.linalg.inv(w2c)
         image_path = folder / image.name
+        resized_from = (stored.width, stored.height) if resized else None
         if check_images:
-            check_image(image_path, lens.width, lens.height)
+            check_image(image_path, *(resized_from or (lens.width, lens.height)))
         split = "test" if index % TEST_EVERY == 0 else "train"
         camera = Camera(*lens.pinhole(), lens.width, lens.height, torch.as_tensor(c2w, dtype=torch.float32))
-        frames.append(Frame(Path(image.name).stem, image_path, camera, split, lens if lens.distorted else None))
+        frames.append(Frame(Path(image.name).stem, image_path, camera, split, lens if lens.distorted else None,
+                            resized_from))
     points3d = [point for _, point in sorted(reconstruction.points3D.items())]  # file order
     points = np.array([p.xyz for p in points3d], dtype=np.float32).reshape(-1, 3)
     colors = (np.array([p.color for p in points3d], dtype=np.float32).reshape(-1, 3)) / 255.0

@@ -2,7 +2,9 @@
 
 Convention: `camera` is a `representations.base.Camera` (OpenCV camera-to-world, pixel centres at +0.5), the
 pinhole camera every stage uses; `split` is one of `SPLITS`; `lens` is the captured image's lens
-(`openhype.core.data.lens`) when it has distortion, None when the image is already the pinhole camera's.
+(`openhype.core.data.lens`) when it has distortion, None when the image is already the pinhole camera's;
+`resized_from` is the stored image's (width, height) when it is resized on read to the lens's size (a downscale
+factor without nerfstudio's `images_N` folder), None when it is read at its stored size.
 Its own module, so that the scene and the synthetic annotations, which both name frames, need not import each
 other.
 """
@@ -25,6 +27,7 @@ class Frame:
     camera: Camera
     split: str
     lens: Lens | None = None
+    resized_from: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:

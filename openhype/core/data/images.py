@@ -5,7 +5,9 @@ Convention: images come back as `(H, W, 3)` uint8 RGB. Grey becomes RGB; 16-bit 
 background for images with alpha). EXIF orientation: the camera's size decides. An image stored at the
 camera's size is used as stored, as COLMAP, nerfstudio and instant-ngp read it (none of them applies the
 EXIF orientation, so their poses refer to the stored pixels); one whose EXIF-rotated size is the camera's
-(the poses were made on the displayed image) is rotated as displayed. Every failure (missing, unreadable,
+(the poses were made on the displayed image) is rotated as displayed. An image read at another size than
+stored (`stored`: its size on disk) is resized by area averaging (cv2.INTER_AREA, as a downscaled copy is
+made). Every failure (missing, unreadable,
 truncated, wrong size) is an `InputError` that names the file.
 """
 
@@ -62,6 +64,12 @@ def check_image(path: Path, width: int, height: int) -> None:
     _oriented(path, _decode(path), width, height)
 
 
-def read_rgb(path: Path, width: int, height: int) -> np.ndarray:
-    """The image at `path` as (H, W, 3) uint8 RGB, checked against the camera's size."""
-    return _rgb(_oriented(path, _decode(path), width, height))
+def read_rgb(path: Path, width: int, height: int, stored: tuple[int, int] | None = None) -> np.ndarray:
+    """The image at `path` as (H, W, 3) uint8 RGB, checked against the camera's size, or against `stored`
+    (width, height) and then resized to the camera's."""
+    if stored is None:
+        return _rgb(_oriented(path, _decode(path), width, height))
+    import cv2
+
+    image = _rgb(_oriented(path, _decode(path), *stored))
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)

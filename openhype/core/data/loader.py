@@ -3,8 +3,8 @@
 Detection order: a path to a `.json` file is a nerfstudio transforms file; a folder with a
 `scene.json` of the synthetic format is a synthetic scene (its nerfstudio files, plus ids and
 prompts); a folder with `transforms.json` is nerfstudio; otherwise a COLMAP model in `sparse/0`,
-`sparse` or the folder itself. `downscale_factor` N reads nerfstudio's `images_N` folders (not for the
-synthetic format, whose id maps and depth exist at one size).
+`sparse` or the folder itself. `downscale_factor` N reads nerfstudio's `images_N` folders, or resizes on read
+without them (not for the synthetic format, whose id maps and depth exist at one size).
 """
 
 from __future__ import annotations

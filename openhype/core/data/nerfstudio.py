@@ -12,7 +12,7 @@ one). OPENCV_FISHEYE is k1..k4 (COLMAP OPENCV_FISHEYE). Frames listed without an
 note naming how many and the first few, as instant-ngp's shipped captures expect (the fox lists 67 frames
 for 50 images); none left is an error. The default split is taken over the frames that remain.
 `downscale_factor` N reads `images_N/<file name>` beside the file (nerfstudio's folders of images downscaled
-N times), the intrinsics divided by N.
+N times), or without that folder resizes each image on read; the intrinsics divided by N.
 An optional `ply_file_path` gives points with colours. `read_dataparser_transforms` reads the
 `dataparser_transforms.json` a trained nerfstudio model keeps beside its config.yml.
 """
@@ -159,10 +159,12 @@ def read_ply_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def image_path_of(path: Path, file_path: str, downscale_factor: int) -> Path:
-    """Where the image of `file_path` is read: beside the file, or nerfstudio's `images_N/<name>`."""
-    if downscale_factor == 1:
+    """Where the image of `file_path` is read: beside the file, or nerfstudio's `images_N/<name>` when that
+    folder exists (without it, the image beside the file is resized on read)."""
+    folder = path.parent / f"images_{downscale_factor}"
+    if downscale_factor == 1 or not folder.is_dir():
         return path.parent / file_path
-    return path.parent / f"images_{downscale_factor}" / Path(file_path).name
+    return folder / Path(file_path).name
 
 
 def _skip_missing(path: Path, file_paths: list[str], downscale_factor: int, skip: bool) -> list[int]:
@@ -192,9 +194,7 @@ def load_transforms(path: Path, check_images: bool = True, downscale_factor: int
     if model not in (*PERSPECTIVE_MODELS, FISHEYE_MODEL):
         raise InputError(f"{path}: camera_model {model!r} is not supported (supported: "
                          f"{', '.join((*PERSPECTIVE_MODELS, FISHEYE_MODEL))})")
-    if downscale_factor > 1 and not (path.parent / f"images_{downscale_factor}").is_dir():
-        raise InputError(f"{path.parent / f'images_{downscale_factor}'}: folder not found (downscale factor "
-                         f"{downscale_factor} reads the images downscaled {downscale_factor} times there)")
+    resized = downscale_factor > 1 and not (path.parent / f"images_{downscale_factor}").is_dir()
     listed = []
     for index, raw in enumerate(raw_frames):
         if not isinstance(raw, dict) or not isinstance(raw.get("file_path"), str):
@@ -213,19 +213,20 @@ def load_transforms(path: Path, check_images: bool = True, downscale_factor: int
             continue
         raw = raw_frames[index]
         where = f"{path}: frame {index} ({file_path})"
-        lens = _lens(meta, raw, model, where)
+        lens = stored = _lens(meta, raw, model, where)
         if downscale_factor > 1:
             lens = lens.scaled(downscale_factor)
         if "transform_matrix" not in raw:
             raise InputError(f"{where}: no 'transform_matrix'")
         c2w = opengl_to_opencv(check_rigid(raw["transform_matrix"], where))
         image_path = image_path_of(path, file_path, downscale_factor)
+        resized_from = (stored.width, stored.height) if resized else None
         if check_images:
-            check_image(image_path, lens.width, lens.height)
+            check_image(image_path, *(resized_from or (lens.width, lens.height)))
         name = stems[position] if unique_stems else \
             os.path.splitext(os.path.normpath(file_path))[0].replace(os.sep, "_")
         camera = Camera(*lens.pinhole(), lens.width, lens.height, torch.as_tensor(c2w, dtype=torch.float32))
-        frames.append(Frame(name, image_path, camera, split, lens if lens.distorted else None))
+        frames.append(Frame(name, image_path, camera, split, lens if lens.distorted else None, resized_from))
     if not frames:
         raise InputError(f"{path}: no frame is listed in train_filenames or test_filenames")
     if left_out:

@@ -52,7 +52,7 @@ class Scene:
     def load_image(self, frame: Frame) -> np.ndarray:
         """(H, W, 3) uint8 RGB of `frame` as its (pinhole) camera sees it, undistorted where its lens has
         distortion; `InputError` naming the file if missing, corrupt or of the wrong size."""
-        image = read_rgb(frame.image_path, frame.camera.width, frame.camera.height)
+        image = read_rgb(frame.image_path, frame.camera.width, frame.camera.height, frame.resized_from)
         return image if frame.lens is None else undistort(image, frame.lens)
 
     def scene_init(self) -> SceneInit:

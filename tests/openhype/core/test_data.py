@@ -235,13 +235,22 @@ def test_frames_without_an_image_are_skipped_with_a_note(copy, tmp_path, capsys)
 
 def test_downscaled_image_folders(copy, tmp_path, capsys):
     _plain_nerfstudio(copy, lambda meta: meta.update(k1=-0.05, p1=0.001))
-    with pytest.raises(InputError, match="images_2: folder not found"):
-        load_scene(copy, downscale_factor=2)
+    resized = load_scene(copy, downscale_factor=2)  # no images_2 yet: each image resized on read
+    frame = resized.frames[0]
+    assert frame.image_path.parent.name == "images" and frame.resized_from == (64, 48)
+    assert main(["scene-info", str(copy), "--downscale-factor", "2"]) == 0
+    assert "(the images downscaled 2 times, resized on read: no images_2 folder)" in capsys.readouterr().out
     (copy / "images_2").mkdir()
     for path in (copy / "images").glob("*.png"):
         Image.open(path).resize((32, 24), Image.BOX).save(copy / "images_2" / path.name)
     full, half = load_scene(copy), load_scene(copy, downscale_factor=2)
     assert half.frames[0].image_path.parent.name == "images_2" and half.downscale_factor == 2
+    assert half.frames[0].resized_from is None
+    assert [getattr(half.frames[0].camera, k) for k in ("fx", "fy", "cx", "cy", "width", "height")] == \
+        [getattr(frame.camera, k) for k in ("fx", "fy", "cx", "cy", "width", "height")]
+    # the resize on read is the box average the folder holds (up to the rounding of a uint8)
+    on_read, stored = resized.load_image(frame), half.load_image(half.frames[0])
+    assert on_read.shape == stored.shape and np.abs(on_read.astype(int) - stored.astype(int)).max() <= 1
     lens, small = full.frames[0].lens, half.frames[0].lens
     assert (small.width, small.height) == (32, 24) and small.distortion == lens.distortion
     assert np.allclose(np.array(small.params[:4]) * 2, lens.params[:4])
@@ -256,6 +265,10 @@ def test_downscaled_image_folders(copy, tmp_path, capsys):
     shutil.copytree(copy / "images", colmap_scene / "images")
     shutil.copytree(copy / "sparse", colmap_scene / "sparse")
     assert load_scene(colmap_scene, downscale_factor=2).frames[0].camera.width == 32
+    shutil.rmtree(colmap_scene / "images_2")
+    colmap_resized = load_scene(colmap_scene, downscale_factor=2)
+    assert colmap_resized.frames[0].camera.width == 32 and colmap_resized.frames[0].resized_from == (64, 48)
+    assert colmap_resized.load_image(colmap_resized.frames[0]).shape == (24, 32, 3)
     # a run keeps the factor, so every stage after preprocess reads the same size; the preprocess key sees it
     from openhype.core.config import PreprocessConfig
     from openhype.core.run_store import RunStore
