@@ -8,7 +8,7 @@ maps blocks above its mmap threshold fresh from the kernel and unmaps them on fr
 its heap, so every step first-touches new pages; in this project's 2-core VM those page faults cost as
 much as the arithmetic. With the mmap threshold at its maximum (32 MiB) and trimming off, freed blocks
 are reused. Measured on the demo field (61k Gaussians, 192x144, compiled pair list): 330-341 ms per
-full-resolution training step before, 178-246 ms after (docs/results/README.md, "The rasteriser"). The
+full-resolution training step before, 178-246 ms after (docs/results/rasteriser.md). The
 cost: the process keeps its peak heap until it exits.
 """
 

@@ -98,7 +98,7 @@ class AutoencoderConfig:
     denoised_rank: int = setting(0, minimum=0)
     # the arithmetic training runs in: float32 amplifies the kernels' rounding (AVX2 against AVX-512, a
     # thread count) into another latent layout; float64 trains to nearly the same one on every CPU
-    # (docs/results, "Figures that hold on any machine"); the stored model is float32 either way
+    # (docs/results/stability.md); the stored model is float32 either way
     precision: Literal["float32", "float64"] = "float64"
 
 
@@ -178,7 +178,7 @@ class TrainConfig:
     feature_loss: Literal["geodesic", "tangent_mse", "angle_norm", "geodesic_at_radius"] = "tangent_mse"
     reference_radius: float = setting(1.0, above=0)
     # Multi-view consensus of the targets (`openhype.stages.supervision.matched_targets`; the default,
-    # docs/results/README.md "The consensus of features"): after `consensus_at` of the steps (a third: the
+    # docs/results/consensus-of-features.md): after `consensus_at` of the steps (a third: the
     # splat's first resolution doubling, when its depth is good enough to match by) the field's depth matches
     # every train mask to
     # the masks of the other views that show the same region (`openhype.stages.mask_matching`: a symmetric overlap

@@ -47,7 +47,7 @@ SAMPLE_MAX = 9000  # ... with those added to cover every region (`covering_sampl
 COVER_DRAW = 1000  # uncovered Gaussians added per round
 QUERY_BLOCK = 262_144  # Gaussians looked up in the sample's tree at a time
 SEED = 0
-PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results reports the unseen scene
+PART_DIMS = 12  # chosen from 4, 8, 12, 16 on the room's compare runs; docs/results/segments.md reports the unseen scene
 RESTARTS = 10  # k-means runs from seeded greedy k-means++ starts (scikit-learn's n_init); the best is kept
 KMEANS_SAMPLE = 50_000  # Gaussians a segment's k-means fits on (the synthetic scenes' largest: 31,000)
 

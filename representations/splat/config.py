@@ -14,7 +14,7 @@ from representations.settings import setting
 @dataclasses.dataclass(frozen=True)
 class StrategyConfig:
     """Densification and pruning (`strategy.DefaultStrategy` runs them): gsplat DefaultStrategy values,
-    except the schedule sized for the demo's 1000 steps (docs/results/README.md, "The training schedule"): refining from
+    except the schedule sized for the demo's 1000 steps (docs/results/training-schedule.md): refining from
     step 333 every 67 steps (gsplat's 500 / 100 scaled by 2/3 with the steps) and a growth threshold of 3e-4
     instead of 2e-4 (fewer Gaussians; the original schedule's test PSNR in 46% of its training time)."""
 

@@ -95,7 +95,7 @@ def object_miou(run) -> float:
 
 
 # the smallest PSNR (dB) of a round trip's renders against the original's: the PLY is exact; the quantised
-# formats lose what their bits lose (on the demo: compressed 39.7, .splat 41.1 dB; docs/results "Your own splat")
+# formats lose what their bits lose (on the demo: compressed 39.7, .splat 41.1 dB; docs/results/own-splat.md)
 ROUND_TRIP_PSNR = {"3dgs-ply": 45.0, "compressed-ply": 30.0, "splat": 30.0, "nerfstudio": 45.0}
 
 
