@@ -147,11 +147,44 @@ def test_the_compare_verbs_help_lists_every_ablation_once():
     assert sorted(names) == sorted(ABLATIONS)  # the help is written by hand: the verb does not import the study
 
 
-def test_a_seed_draws_every_source_of_randomness_and_seed_0_is_the_defaults():
-    from openhype.core.config import Config
-    from openhype.studies.compare import SEEDED_KEYS, seed_config_of
+# every source of randomness of a run: the label encoder's noise, the auto-encoder's, the field's
+SEEDED = ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")
 
-    assert seed_config_of(Config(), 0) == Config()
-    seeded = seed_config_of(Config(), 3)
-    assert [getattr(getattr(seeded, key.split(".")[0]), key.split(".")[1]) for key in SEEDED_KEYS] == [3, 3, 3]
-    assert SEEDED_KEYS == ("preprocess.label_noise_seed", "autoencoder.seed", "train.seed")
+
+def test_every_unit_of_a_seed_runs_with_that_seed_in_every_seeded_setting(tmp_path, monkeypatch):
+    # compare's own loop, its two steps (`prepare_run`, `run_unit`) recording the config each is given in place
+    # of running: every unit of seed S, of every kind, runs with S in every seeded setting, and the settings in
+    # which the seeds' configs differ are the ones `SEEDED_KEYS` names (by which sweep refuses them)
+    from types import SimpleNamespace
+
+    import openhype.studies.compare as compare
+    from openhype.core.config import Config
+    from openhype.core.config_loader import changed_settings
+    from openhype.core.run_store import RunStore
+
+    ran: dict[tuple[str, str], dict] = {}  # (run directory, "prepare" or unit) -> the settings it ran with
+
+    def prepare_run(scene, store, config, progress=True):
+        ran[(store.root.name, "prepare")] = changed_settings(config)
+
+    def run_unit(store, unit, progress=True):
+        ran[(store.root.name, unit.name)] = changed_settings(unit.config)
+        return compare.UnitResult({}, False, 0.0)
+
+    monkeypatch.setattr(compare, "load_scene", lambda path: None)
+    monkeypatch.setattr(compare, "prepare_run", prepare_run)
+    monkeypatch.setattr(compare, "run_unit", run_unit)
+    monkeypatch.setattr(RunStore, "mask_data", lambda store, splits=(): SimpleNamespace(encoder_dim=384,
+                                                                                        encoder_name="label"))
+    assert main(["compare", str(tmp_path / "scene"), str(tmp_path / "out"), "--fields", "splat,nerf",
+                 "--ablations", "clip,all-pairs-matching,pixel-path,max", "--seeds", "3", "--quiet"]) == 0
+    units = {unit for _, unit in ran}
+    assert {"prepare", "splat", "splat-clip", "nerf-all-pairs-matching", "splat-pixel-path", "2d-baseline"} <= units
+    assert set(ran) == {(f"seed-{seed}", unit) for seed in range(3) for unit in units}
+    for (run, unit), settings in ran.items():
+        seed, first = int(run.removeprefix("seed-")), ran[("seed-0", unit)]
+        # seed 0 is the defaults: the seeded settings are not among those changed
+        assert {key: settings.get(key, 0) for key in SEEDED} == dict.fromkeys(SEEDED, seed), (run, unit)
+        drawn = {key for key in settings.keys() | first.keys() if settings.get(key) != first.get(key)}
+        assert drawn == (set(compare.SEEDED_KEYS) if seed else set()), (run, unit, drawn)
+    assert compare.seed_config_of(Config(), 0) == Config()
