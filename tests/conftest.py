@@ -4,7 +4,9 @@
 field trained for 2 steps with its registry smoke settings. Tests that change a run take `run_copy`
 (a private copy of it), so the shared one stays as built. `trained_run` is a run trained far enough to
 score above chance (12 train, 4 test views, 96x72; the auto-encoder's default epochs; a splat of 1,500
-steps; about 2 minutes): the quality floors and the Gaussian path's margin (slow tests) read it.
+steps; about 2 minutes), built once: the quality floors and the Gaussian path's margin (slow tests) take
+`trained_run_copy` (a private copy, a few MB) to write into, so no result depends on the order the tests ran in;
+a test that changes the shared run or its scene fails at its teardown (`fingerprint`).
 
 Markers (pyproject.toml): `slow` (a test of more than about 10 s), `browser` (drives chromium), `ray` (starts
 a local Ray), `gpu` (runs the CUDA path where torch sees a GPU, and checks the refusal where it does not).
@@ -14,7 +16,9 @@ a local Ray), `gpu` (runs the CUDA path where torch sees a GPU, and checks the r
 
 from __future__ import annotations
 
+import hashlib
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -89,14 +93,45 @@ def tiny_run(tiny_scene) -> Path:
 TRAINED_SCENE = ["--train-views", "12", "--test-views", "4", "--width", "96", "--height", "72"]
 
 
+def fingerprint(root: Path) -> dict[str, str]:
+    """Relative path -> "folder" or the sha256 of the file, of everything under `root` but the lock files
+    (a reading command may create one; it holds no data)."""
+    return {str(path.relative_to(root)): "folder" if path.is_dir() else hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(root.rglob("*")) if path.name != ".lock"}
+
+
+def changes(built: dict[str, str], now: dict[str, str]) -> list[str]:
+    """The paths added, removed or rewritten between two `fingerprint`s."""
+    return sorted(path for path in built.keys() | now.keys() if built.get(path) != now.get(path))
+
+
 @pytest.fixture(scope="session")
-def trained_run(tmp_path_factory) -> Path:
+def trained_root(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """The folder of the trained scene and run, built once, and its `fingerprint` as built."""
     root = tmp_path_factory.mktemp("trained")
     assert main(["synth", str(root / "scene"), *TRAINED_SCENE, "--quiet"]) == 0
     assert main(["preprocess", str(root / "scene"), str(root / "run"), "--quiet"]) == 0
     assert main(["train-ae", str(root / "run"), "--quiet"]) == 0
     assert main(["train", str(root / "run"), "--field", "splat", "--steps", "1500", "--quiet"]) == 0
-    return root / "run"
+    return root, fingerprint(root)
+
+
+@pytest.fixture
+def trained_run(trained_root) -> Iterator[Path]:
+    """The shared trained run, to read only: the test fails at teardown if it or its scene changed."""
+    root, built = trained_root
+    assert not changes(built, fingerprint(root)), f"an earlier test changed the shared trained run {root}"
+    yield root / "run"
+    changed = changes(built, fingerprint(root))
+    assert not changed, f"the test changed the shared trained run ({', '.join(changed)}): take trained_run_copy"
+
+
+@pytest.fixture
+def trained_run_copy(trained_run, tmp_path) -> Path:
+    """A private copy of `trained_run` (same scene) that a test may change."""
+    copy = tmp_path / "run"
+    shutil.copytree(trained_run, copy, ignore=shutil.ignore_patterns(".lock"))
+    return copy
 
 
 @pytest.fixture

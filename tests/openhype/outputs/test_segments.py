@@ -249,11 +249,11 @@ def test_a_written_tree_reads_back_and_a_damaged_or_stale_one_does_not(tmp_path)
 
 
 @pytest.mark.slow
-def test_the_segments_of_a_trained_run_find_its_objects_and_parts(trained_run):
+def test_the_segments_of_a_trained_run_find_its_objects_and_parts(trained_run_copy):
     # measured on the trained run (AMD EPYC; 2 threads, 1 thread): objects mIoU 54.1, 56.5; parts 38.9, 38.1; parts
     # under their object's segment 84.2%, 94.7%; the geometry-only baseline 23.1, 22.0 / 24.8, 24.2 / 52.6%, 47.4%
-    assert main(["segment", str(trained_run)]) == 0
-    tree = json.loads((trained_run / "segments" / "tree.json").read_text())
+    assert main(["segment", str(trained_run_copy)]) == 0
+    tree = json.loads((trained_run_copy / "segments" / "tree.json").read_text())
     metric, baseline = tree["metric"], tree["geometry_baseline"]
     assert metric["objects"]["miou"] >= 40.0 and metric["parts"]["miou"] >= 30.0, metric
     assert metric["objects"]["miou"] >= baseline["objects"]["miou"] + 15.0, (metric, baseline)

@@ -103,15 +103,15 @@ def test_a_sampled_pixel_walks_as_query_pixel_prints_it(tiny_run):
 
 
 @pytest.mark.slow
-def test_eval_3d_walks_the_gaussians_on_objects(trained_run, capsys):
+def test_eval_3d_walks_the_gaussians_on_objects(trained_run_copy, capsys):
     # the trained run: the tiny run's Gaussians all walk alike, so a walk given to the wrong Gaussian passed there
-    assert main(["eval", str(trained_run), "--field", "splat", "--quiet", "--3d"]) == 0
-    walks = json.loads((trained_run / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
+    assert main(["eval", str(trained_run_copy), "--field", "splat", "--quiet", "--3d"]) == 0
+    walks = json.loads((trained_run_copy / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
     assert walks["points"] > 0 and walks["background"] > 0
     assert "Gaussians on objects" in capsys.readouterr().out
     # counted again: the opaque, lifted Gaussians on objects, drawn as the metric draws them, each walked as
     # `query --pixel` walks a point
-    store = RunStore(trained_run)
+    store = RunStore(trained_run_copy)
     config = load_config()
     engine, field, scene = engine_for(store, config.query), store.load_field("splat"), store.scene()
     features = gaussian_features(field, config.query.gaussian_features, "test")
@@ -137,10 +137,10 @@ def test_eval_3d_walks_the_gaussians_on_objects(trained_run, capsys):
 
 
 @pytest.mark.slow
-def test_the_walks_of_a_trained_run_stay_on_their_branch(trained_run):
+def test_the_walks_of_a_trained_run_stay_on_their_branch(trained_run_copy):
     # measured on the trained run (AMD EPYC; 2 threads, 1 thread): 39.1%, 39.8% of the steps on the branch, step 20
     # names the object 31.2%, 31.6%; a walk naming labels at random stays on its branch 2 steps of 27 (7.4%)
-    assert main(["eval", str(trained_run), "--field", "splat", "--quiet"]) == 0
-    walks = json.loads((trained_run / "eval" / "splat" / "results.json").read_text())["walks"]
+    assert main(["eval", str(trained_run_copy), "--field", "splat", "--quiet"]) == 0
+    walks = json.loads((trained_run_copy / "eval" / "splat" / "results.json").read_text())["walks"]
     assert walks["phrases"] == 27
     assert walks["steps_on_branch"] >= 30.0 and walks["coarsest_is_object"] >= 20.0, walks

@@ -167,12 +167,12 @@ def test_the_default_path_takes_the_gaussians_of_a_field_that_has_them(run_copy)
 
 
 @pytest.mark.slow
-def test_the_gaussian_path_scores_within_two_points_of_the_exact_path(trained_run):
+def test_the_gaussian_path_scores_within_two_points_of_the_exact_path(trained_run_copy):
     # measured on the trained run (AMD EPYC; 2 threads, 1 thread): object mIoU 20.0, 20.3 against 20.2, 19.8 exact;
     # part 12.4, 11.9 against 12.6, 11.7. The margin is two points (the demo's spread over seeds is about 1.4)
     summaries = {}
     for path in ("pixels", "gaussians"):
-        assert main(["eval", str(trained_run), "--field", "splat", "--quiet", "--set", f"query.path={path}"]) == 0
-        summaries[path] = json.loads((trained_run / "eval" / "splat" / "results.json").read_text())["summary"]
+        assert main(["eval", str(trained_run_copy), "--field", "splat", "--quiet", "--set", f"query.path={path}"]) == 0
+        summaries[path] = json.loads((trained_run_copy / "eval" / "splat" / "results.json").read_text())["summary"]
     for kind in ("object", "part"):
         assert abs(summaries["gaussians"][kind]["miou"] - summaries["pixels"][kind]["miou"]) <= 2.0, summaries
