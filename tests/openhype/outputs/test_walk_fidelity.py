@@ -1,5 +1,7 @@
 """Walk fidelity: the shares of a hand-made set of walks, the sampling of labelled pixels, and `eval` on the
-tiny run (field and 2D baseline), whose walks are the ones `query --pixel` prints."""
+tiny run (field and 2D baseline) and on the trained run's Gaussians, whose walks are the ones `query --pixel`
+prints: counted again with this file's own draw (`_draw`) and ground truth (`_surface_ids`), never the
+product's `sample_points` and `gaussian_truth`, so a bug in either fails here."""
 
 import json
 
@@ -10,12 +12,11 @@ import torch
 from openhype.cli import main
 from openhype.core.config_loader import load_config
 from openhype.core.run_store import RunStore
-from openhype.outputs.evaluation3d import OPAQUE, gaussian_truth
+from openhype.outputs.evaluation3d import CUT_SHARE, OPAQUE, STRIDE
 from openhype.outputs.walk_fidelity import (
     PER_REGION,
     SEED,
     best_labels,
-    labelled_pixels,
     sample_points,
     summarise_walks,
 )
@@ -24,6 +25,46 @@ from openhype.query.engine import engine_for
 from openhype.stages.lifting import gaussian_features, seen
 
 PART, OBJECT, OTHER, OTHER_PART = 0, 1, 2, 3
+
+
+def _draw(objects: np.ndarray, parts: np.ndarray, per_region: int, rng: np.random.Generator) -> list[int]:
+    """The draw of the module's docstring, by another route than `sample_points`: each point on an object put
+    in its region in one pass (its part, else its object's rest), then up to `per_region` of each region,
+    parts before objects, in id order. `objects`, `parts`: (N,) ids, 0 = none."""
+    regions: dict[tuple[int, int], list[int]] = {}
+    for index, (entry, part) in enumerate(zip(objects.tolist(), parts.tolist())):
+        if entry > 0:
+            regions.setdefault((0, part) if part > 0 else (1, entry), []).append(index)
+    return [int(index) for region in sorted(regions) for index in rng.permutation(regions[region])[:per_region]]
+
+
+def _branch(info, entry: int, part: int) -> list[str]:
+    """The labels of a point's branch: its object's, and its part's if it lies on one."""
+    return [info.object(int(entry)).label] + ([info.part(int(part)).label] if part > 0 else [])
+
+
+def _surface_ids(scene, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(object ids, part ids) (N,) of Gaussians at `means` (N, 3) by the 3D metric's rule, by another route than
+    `gaussian_truth`: every STRIDE-th pixel of every view that has a depth lifted through K^-1 and the pose, and
+    each Gaussian given the ids of the nearest of them by exhaustive search, -1 beyond the cut."""
+    points, ids = [], []
+    for frame in scene.frames:
+        camera, depth = frame.camera, scene.synthetic.load_depth(frame)
+        object_ids, part_ids = scene.synthetic.load_ids(frame)
+        rows, cols = np.mgrid[0:camera.height:STRIDE, 0:camera.width:STRIDE].reshape(2, -1)
+        keep = np.isfinite(depth[rows, cols])
+        rows, cols = rows[keep], cols[keep]
+        intrinsics = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        at_unit_depth = np.linalg.solve(intrinsics, np.stack([cols + 0.5, rows + 0.5, np.ones(len(rows))]))
+        pose = camera.camera_to_world.double().numpy()
+        points.append((pose[:3, :3] @ (at_unit_depth * depth[rows, cols].astype(np.float64)) + pose[:3, 3:]).T)
+        ids.append(np.stack([object_ids[rows, cols], part_ids[rows, cols]], axis=1))
+    points, ids = np.concatenate(points), np.concatenate(ids)
+    nearest = np.concatenate([np.argmin((chunk ** 2).sum(1)[:, None] - 2 * chunk @ points.T
+                                        + (points ** 2).sum(1)[None], axis=1)
+                              for chunk in np.array_split(means, max(1, len(means) // 256))])
+    far = np.linalg.norm(means - points[nearest], axis=1) > CUT_SHARE * scene.scene_init().scene_scale
+    return np.where(far, -1, ids[nearest, 0]), np.where(far, -1, ids[nearest, 1])
 
 
 def test_the_shares_of_hand_made_walks():
@@ -70,20 +111,26 @@ def test_eval_writes_the_walks_of_the_field_and_of_the_2d_baseline(run_copy, cap
         for key in ("steps_on_branch", "clean", "finest_is_part", "coarsest_is_object"):
             assert 0.0 <= walks[key] <= 100.0, (field, key, walks[key])
         assert "walks of" in out and "clean" in out
-    # the field's share of steps on the branch, counted again from the walks `query --pixel` prints
+    # the field's share of steps on the branch, counted again from the walks `query --pixel` prints, at the
+    # pixels the docstring's draw takes (`_draw`), each scored against the view's id maps
     store = RunStore(run_copy)
     engine, field = engine_for(store, load_config().query), store.load_field("splat")
     scene = store.scene()
-    phrases = scene_phrases(scene)
-    on_branch = total = 0
-    for frame, pixels, parts, objects, _ in labelled_pixels(scene, phrases):
+    info, phrases = scene.synthetic, scene_phrases(scene)
+    on_branch = total = room = 0
+    for view, frame in enumerate(scene.split("test")):
+        object_ids, part_ids = (ids.reshape(-1) for ids in info.load_ids(frame))
+        room += int((object_ids == 0).sum())
+        pixels = _draw(object_ids, part_ids, PER_REGION, np.random.default_rng([SEED, view]))
         with torch.no_grad():
-            tangents = field.render(frame.camera, pixels=torch.from_numpy(pixels)).feature
-        for tangent, part, whole in zip(tangents, parts, objects):
-            named = [phrases.index(step.top[0][0]) for step in walk(engine, tangent, phrases)]
-            on_branch += sum(index in (part, whole) for index in named)
+            tangents = field.render(frame.camera, pixels=torch.tensor(pixels, dtype=torch.long)).feature
+        for pixel, tangent in zip(pixels, tangents):
+            branch = _branch(info, object_ids[pixel], part_ids[pixel])
+            named = [step.top[0][0] for step in walk(engine, tangent, phrases)]
+            on_branch += sum(label in branch for label in named)
             total += len(named)
     splat = json.loads((run_copy / "eval" / "splat" / "results.json").read_text())["walks"]
+    assert splat["background"] == room
     assert total == splat["points"] * splat["steps"]
     assert splat["steps_on_branch"] == pytest.approx(100.0 * on_branch / total)
 
@@ -109,27 +156,25 @@ def test_eval_3d_walks_the_gaussians_on_objects(trained_run_copy, capsys):
     walks = json.loads((trained_run_copy / "eval" / "splat" / "results.json").read_text())["3d"]["walks"]
     assert walks["points"] > 0 and walks["background"] > 0
     assert "Gaussians on objects" in capsys.readouterr().out
-    # counted again: the opaque, lifted Gaussians on objects, drawn as the metric draws them, each walked as
-    # `query --pixel` walks a point
+    # counted again: the opaque, lifted Gaussians, each given the ids of its nearest labelled surface point
+    # (`_surface_ids`), those on objects drawn as the docstring says (`_draw`), each walked as `query --pixel`
+    # walks a point
     store = RunStore(trained_run_copy)
     config = load_config()
     engine, field, scene = engine_for(store, config.query), store.load_field("splat"), store.scene()
     features = gaussian_features(field, config.query.gaussian_features, "test")
     gaussians = field.to_gaussians(features)
-    object_ids, part_ids, _ = gaussian_truth(scene, gaussians)
+    object_ids, part_ids = _surface_ids(scene, gaussians.means.double().numpy())
     counted = (torch.sigmoid(gaussians.opacity_logits) > OPAQUE).numpy() & seen(features).numpy()
     assert walks["background"] == int((counted & (object_ids <= 0)).sum())
-    objects = np.where(counted, object_ids, 0)
-    parts = np.where(counted & (object_ids > 0), np.maximum(part_ids, 0), 0)
-    draw = PER_REGION * len(scene.split("test"))
-    chosen, _, _, _ = sample_points(np.maximum(objects, 0), parts, draw, np.random.default_rng(SEED))
+    on_object = counted & (object_ids > 0)
+    objects, parts = np.where(on_object, object_ids, 0), np.where(on_object, part_ids, 0)
+    chosen = _draw(objects, parts, PER_REGION * len(scene.split("test")), np.random.default_rng(SEED))
     phrases = scene_phrases(scene)
-    info = scene.synthetic
     on_branch = total = 0
     for index in chosen:
+        branch = _branch(scene.synthetic, objects[index], parts[index])
         named = [step.top[0][0] for step in walk(engine, features[index], phrases)]
-        branch = [info.object(int(objects[index])).label]
-        branch += [info.part(int(parts[index])).label] if parts[index] else []
         on_branch += sum(label in branch for label in named)
         total += len(named)
     assert walks["points"] == len(chosen) and walks["steps"] * len(chosen) == total
