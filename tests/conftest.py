@@ -1,12 +1,12 @@
-"""Shared fixtures: one tiny synthetic scene and one tiny trained run for the whole session.
+"""Shared fixtures: one tiny synthetic scene, one tiny trained run and one trained run for the whole session.
 
 `tiny_run` is synth (4 train, 2 test views, 48x36) -> preprocess -> train-ae (5 epochs) -> every registered
 field trained for 2 steps with its registry smoke settings. Tests that change a run take `run_copy`
 (a private copy of it), so the shared one stays as built. `trained_run` is a run trained far enough to
 score above chance (12 train, 4 test views, 96x72; the auto-encoder's default epochs; a splat of 1,500
-steps; about 2 minutes), built once: the quality floors and the Gaussian path's margin (slow tests) take
-`trained_run_copy` (a private copy, a few MB) to write into, so no result depends on the order the tests ran in;
-a test that changes the shared run or its scene fails at its teardown (`fingerprint`).
+steps; about 2 minutes), built once and read only: the quality floors and the Gaussian path's margin (slow
+tests) write into `trained_run_copy` (a private copy, about 120 MB, well under a second), so no result depends
+on the order the tests ran in, and a test that changes the shared run or its scene fails (`fingerprint`).
 
 Markers (pyproject.toml): `slow` (a test of more than about 10 s), `browser` (drives chromium), `ray` (starts
 a local Ray), `gpu` (runs the CUDA path where torch sees a GPU, and checks the refusal where it does not).
