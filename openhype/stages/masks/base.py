@@ -76,7 +76,7 @@ class MaskSet:
 
 def drop_small(mask_set: MaskSet, min_pixels: int) -> MaskSet:
     """The masks with at least `min_pixels` pixels (too small to crop or supervise otherwise)."""
-    areas = mask_set.masks.reshape(len(mask_set), -1).sum(axis=1)
+    areas = mask_set.masks.sum(axis=(1, 2))  # (N,); reshape(N, -1) cannot infer a width when N is 0
     return mask_set.subset(areas >= max(int(min_pixels), 1))
 
 

@@ -9,7 +9,7 @@ import torch
 from openhype.core.config import PreprocessConfig
 from openhype.core.errors import InputError
 from openhype.core.mask_tree import build_hierarchy
-from openhype.stages.masks import MaskSet, build_mask_generator
+from openhype.stages.masks import MaskSet, build_mask_generator, drop_small
 from openhype.stages.masks.classical import ClassicalMasks
 from openhype.stages.masks.sam import SamMasks, load_sam, masks_from_sam_records
 
@@ -110,6 +110,12 @@ def test_sam_generator_runs_the_real_automatic_mask_path_with_a_tiny_model():
     assert len(masks) > 0 and masks.masks.dtype == bool and masks.shape == image.shape[:2]
     assert (masks.masks.reshape(len(masks), -1).sum(axis=1) >= 5).all()
     assert generator.settings()["points_per_side"] == 4
+
+
+def test_dropping_small_masks_of_an_empty_set_gives_an_empty_set():
+    # a generator that keeps nothing (SAM's filters) must reach preprocess's "found no masks", not a traceback
+    kept = drop_small(MaskSet(masks=np.zeros((0, 6, 8), dtype=bool)), 5)
+    assert len(kept) == 0 and kept.shape == (6, 8)
 
 
 def test_sam_records_convert_to_masks_including_rle():
