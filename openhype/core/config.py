@@ -45,6 +45,12 @@ class PreprocessConfig:
     encoder: Literal["label", "openclip"] = "label"
     sam_checkpoint: str | None = None
     sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
+    # SAM's automatic mask generator (segment-anything's defaults, tuned for ViT-H): a grid of
+    # sam_points_per_side^2 point prompts; a mask is kept when its predicted IoU exceeds sam_pred_iou_thresh
+    # and its stability score reaches sam_stability_score_thresh (lower both to keep more masks)
+    sam_points_per_side: int = setting(32, minimum=1, maximum=1024)
+    sam_pred_iou_thresh: float = setting(0.88, maximum=1)
+    sam_stability_score_thresh: float = setting(0.95, maximum=1)
     openclip_model: str = setting("ViT-B-16", nonempty=True)
     openclip_checkpoint: str | None = None
     # Label encoder: how a mask's feature errs. iid: its own description plus noise drawn per mask

@@ -146,7 +146,9 @@ def relevant_settings(config: PreprocessConfig) -> dict[str, Any]:
     settings: dict[str, Any] = {"masks": config.masks, "encoder": config.encoder,
                                 "min_mask_pixels": config.min_mask_pixels}
     if config.masks == "sam":
-        settings.update(sam_checkpoint=_file_identity(config.sam_checkpoint), sam_model_type=config.sam_model_type)
+        settings.update(sam_checkpoint=_file_identity(config.sam_checkpoint), sam_model_type=config.sam_model_type,
+                        sam_points_per_side=config.sam_points_per_side, sam_pred_iou_thresh=config.sam_pred_iou_thresh,
+                        sam_stability_score_thresh=config.sam_stability_score_thresh)
     if config.encoder == "openclip":
         settings.update(openclip_model=config.openclip_model,
                         openclip_checkpoint=_file_identity(config.openclip_checkpoint))

@@ -9,7 +9,9 @@ processes the images as Ray tasks: on a local Ray of --workers CPUs, or on a clu
 HOST:PORT; its workers must import openhype and read SCENE at the same path). The outputs are the same.
 
 Mask generators: gt (a synthetic scene's parts, objects, groups and room), classical (weight-free
-superpixel merging, any scene), sam (segment-anything; needs --set preprocess.sam_checkpoint=PATH).
+superpixel merging, any scene), sam (segment-anything; needs --set preprocess.sam_checkpoint=PATH; its
+generator's preprocess.sam_points_per_side, sam_pred_iou_thresh, sam_stability_score_thresh: segment-anything's
+defaults 32, 0.88, 0.95).
 Encoders: label (synthetic scenes: ground-truth descriptions embedded with all-MiniLM-L6-v2 plus
 noise calibrated to CLIP's similarity range), openclip (needs --set preprocess.openclip_checkpoint=PATH).
 """

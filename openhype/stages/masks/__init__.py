@@ -33,7 +33,10 @@ def build_mask_generator(config: Any, scene: Any = None) -> MaskGenerator:
 
         return SamMasks.from_checkpoint(config.sam_checkpoint, config.sam_model_type,
                                         device=resolve_device(config.device, "preprocess.device"),
-                                        min_pixels=config.min_mask_pixels)
+                                        min_pixels=config.min_mask_pixels,
+                                        points_per_side=config.sam_points_per_side,
+                                        pred_iou_thresh=config.sam_pred_iou_thresh,
+                                        stability_score_thresh=config.sam_stability_score_thresh)
     raise InputError(f"preprocess.masks: unknown mask generator {kind!r} "
                      f"(known: {', '.join(MASK_GENERATORS)})")
 

@@ -112,6 +112,22 @@ def test_sam_generator_runs_the_real_automatic_mask_path_with_a_tiny_model():
     assert generator.settings()["points_per_side"] == 4
 
 
+def test_the_sam_settings_reach_the_automatic_mask_generator(monkeypatch):
+    # the checkpoint's loading is the one part replaced: the tiny model has no registry type
+    monkeypatch.setattr("openhype.stages.masks.sam.load_sam", lambda *args, **kwargs: tiny_sam())
+    opened = build_mask_generator(PreprocessConfig(masks="sam", sam_checkpoint="sam.pth", sam_points_per_side=4,
+                                                   sam_pred_iou_thresh=-100.0, sam_stability_score_thresh=0.0,
+                                                   min_mask_pixels=5))
+    assert {key: opened.settings()[key] for key in ("points_per_side", "pred_iou_thresh", "stability_score_thresh")} \
+        == {"points_per_side": 4, "pred_iou_thresh": -100.0, "stability_score_thresh": 0.0}
+    assert len(opened._generator.point_grids[0]) == 16
+    assert len(opened.generate(drawn_image())) > 0
+    # segment-anything's defaults keep none of a random model's masks (what the opened filters are for)
+    default = build_mask_generator(PreprocessConfig(masks="sam", sam_checkpoint="sam.pth", sam_points_per_side=4))
+    assert default.settings()["pred_iou_thresh"] == 0.88 and default.settings()["stability_score_thresh"] == 0.95
+    assert len(default.generate(drawn_image())) == 0
+
+
 def test_dropping_small_masks_of_an_empty_set_gives_an_empty_set():
     # a generator that keeps nothing (SAM's filters) must reach preprocess's "found no masks", not a traceback
     kept = drop_small(MaskSet(masks=np.zeros((0, 6, 8), dtype=bool)), 5)

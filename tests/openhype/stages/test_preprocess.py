@@ -11,7 +11,7 @@ from openhype.core.errors import InputError
 from openhype.core.mask_data import load_mask_data
 from openhype.core.run_store import RunStore
 from openhype.query.engine import text_encoder
-from openhype.stages.preprocess import preprocess, process_image
+from openhype.stages.preprocess import preprocess, process_image, relevant_settings
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +97,14 @@ def test_second_run_reuses_and_a_changed_setting_recomputes(scene, gt_run):
     assert before.shape == after.shape and not np.allclose(before, after)
     back = preprocess(scene, run, PreprocessConfig(), progress=False)  # recomputed: same numbers
     assert not back.reused and np.array_equal(load_mask_data(run.preprocess_dir).train[0].features, before)
+
+
+def test_the_sam_generator_settings_key_a_sam_run_and_leave_earlier_keys_as_they_were():
+    earlier = relevant_settings(PreprocessConfig(masks="sam", sam_checkpoint="sam.pth"))
+    assert not any(key in earlier for key in ("sam_points_per_side", "sam_pred_iou_thresh",
+                                              "sam_stability_score_thresh"))
+    for key, value in (("sam_points_per_side", 16), ("sam_pred_iou_thresh", 0.5), ("sam_stability_score_thresh", 0.5)):
+        assert relevant_settings(PreprocessConfig(masks="sam", sam_checkpoint="sam.pth", **{key: value}))[key] == value
 
 
 def test_classical_masks_are_described_by_majority_vote(scene, tmp_path):
