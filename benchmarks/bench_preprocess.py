@@ -6,7 +6,8 @@
 Without --scene a small synthetic scene is generated in a temporary folder. Generators are timed
 alone (masks only), encoders on the ground-truth masks of the same images (features only), and one
 full pass (gt + label: masks, tree, features) per image. OpenCLIP runs with random weights (the
-speed does not depend on the weights); SAM runs only when a checkpoint is given. Prints numbers.
+speed does not depend on the weights); SAM runs only when a checkpoint is given (`bench_real_models.py`
+measures SAM ViT-B / ViT-H with random weights at a capture's own size). Prints numbers.
 """
 
 from __future__ import annotations
