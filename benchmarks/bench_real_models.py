@@ -31,7 +31,6 @@ import argparse
 import json
 import multiprocessing
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -40,23 +39,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.common import cpu_name
 from openhype.core.errors import InputError, run_script
 
 SAM_TYPES = ("vit_b", "vit_h")
 SA1B_MASKS_PER_IMAGE = 100  # the SAM paper's SA-1B: 1.1B masks on 11M images
 OPEN_FILTERS = {"sam_pred_iou_thresh": -1e9, "sam_stability_score_thresh": 0.0}
-
-
-def cpu_name() -> str:
-    """The CPU's model name and whether it has AVX2 / AVX-512 (which change torch's kernels)."""
-    try:
-        info = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return platform.machine()
-    model = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "")
-    flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
-    kept = [flag for flag in ("avx2", "avx512f") if flag in flags]
-    return f"{model or platform.machine()} ({', '.join(kept) or 'no AVX2'})"
 
 
 def random_sam_checkpoint(folder: Path, model_type: str) -> Path:
