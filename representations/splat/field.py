@@ -22,6 +22,7 @@ from representations.base import Camera, GaussianField, RenderOutput, SceneInit
 from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
+from representations.splat.projection import project_gaussians
 from representations.splat.rasterize import rasterize, rasterize_visibility, row_bands, uses_gsplat
 from representations.splat.strategy import DefaultStrategy
 
@@ -104,16 +105,29 @@ class SplatField(GaussianField):
         """The row ranges the image is composited in (`rasterize.row_bands`: each band's pair list bounded); [None]
         (the whole image) for a small image or under gsplat. Sums, maxima and rows over the bands are exactly
         those of the whole image."""
-        spans = row_bands(*self._activated()[:3], camera.world_to_camera.to(self.device),
-                          camera.intrinsics.to(self.device), camera.width, camera.height, backend=self.config.backend)
-        return [None] if len(spans) == 1 else spans
+        return self._view(camera)[1]
+
+    def _view(self, camera: Camera) -> tuple[dict[str, torch.Tensor] | None, list[tuple[int, int] | None]]:
+        """One view's projection (detached; None where gsplat projects it itself) and its bands (`bands`), which all
+        composite from that one projection: a view projects its N Gaussians once."""
+        device = self.device
+        if uses_gsplat(self.config.backend, device):
+            return None, [None]
+        with torch.no_grad():
+            projected = project_gaussians(*(tensor.detach() for tensor in self._activated()[:3]),
+                                          camera.world_to_camera.to(device), camera.intrinsics.to(device),
+                                          camera.width, camera.height)
+        spans = row_bands(projected, camera.width, camera.height)
+        return projected, ([None] if len(spans) == 1 else spans)
 
     @torch.no_grad()
     def visibility(self, camera: Camera) -> torch.Tensor:
+        projected, bands = self._view(camera)
         largest = None
-        for rows in self.bands(camera):
+        for rows in bands:
             weights = rasterize_visibility(*self._activated(), camera.world_to_camera.to(self.device),
-                                           camera.intrinsics.to(self.device), camera.width, camera.height, rows)
+                                           camera.intrinsics.to(self.device), camera.width, camera.height, rows,
+                                           projected)
             largest = weights if largest is None else torch.maximum(largest, weights)
         return largest
 
@@ -127,10 +141,12 @@ class SplatField(GaussianField):
         if values.ndim != 2 or values.shape[0] != self.num_gaussians:
             raise ValueError(f"composite_values: values must be ({self.num_gaussians}, C), got {tuple(values.shape)}")
         images, alphas = [], []
-        for rows in self.bands(camera):
+        projected, bands = self._view(camera)
+        for rows in bands:
             image, alpha, _, _ = rasterize(*self._activated(), values.to(device, torch.float32),
                                            camera.world_to_camera.to(device), camera.intrinsics.to(device),
-                                           camera.width, camera.height, backend=self.config.backend, rows=rows)
+                                           camera.width, camera.height, backend=self.config.backend, rows=rows,
+                                           projected=projected)
             images.append(image)
             alphas.append(alpha)
         return torch.cat(images), torch.cat(alphas)
@@ -148,13 +164,15 @@ class SplatField(GaussianField):
         # gsplat keeps no per-pair weights: under it the visibility is a pass of its own
         together = visibility and not uses_gsplat(self.config.backend, device)
         weighted, most = None, None
-        for rows in self.bands(camera):
+        projected, bands = self._view(camera)
+        for rows in bands:
             start, stop = rows or (0, camera.height)
             with torch.enable_grad():
                 colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
                 image, _, _, meta = rasterize(*geometry, colours, camera.world_to_camera.to(device),
                                               camera.intrinsics.to(device), camera.width, camera.height,
-                                              backend=self.config.backend, rows=rows, visibility=together)
+                                              backend=self.config.backend, rows=rows, visibility=together,
+                                              projected=projected)
                 (part,) = torch.autograd.grad(image, colours, values[start:stop].to(device, image.dtype))
             weighted = part if weighted is None else weighted + part
             if together:
@@ -186,11 +204,12 @@ class SplatField(GaussianField):
             [values.pow(2).mean(-1, keepdim=True)] if feature_energy else [])
         channels = torch.cat(parts, dim=-1)
         # a render that trains needs the whole image's graph (and its meta for densification); one without
-        # gradients is composited band by band, its pair lists bounded (`bands`)
-        bands = [None] if torch.is_grad_enabled() else self.bands(camera)
+        # gradients is composited band by band from one projection, its pair lists bounded (`bands`)
+        projected, bands = (None, [None]) if torch.is_grad_enabled() else self._view(camera)
         pieces = [rasterize(*self._activated(), channels, camera.world_to_camera.to(device),
                             camera.intrinsics.to(device), camera.width, camera.height, backend=self.config.backend,
-                            geometry_channels=None if self.config.features_move_geometry else 3, rows=rows)
+                            geometry_channels=None if self.config.features_move_geometry else 3, rows=rows,
+                            projected=projected)
                   for rows in bands]
         image, alpha, depth = (torch.cat([piece[k] for piece in pieces]) for k in range(3))
         meta = pieces[0][3] if len(pieces) == 1 else {"bands": len(pieces)}

@@ -59,7 +59,8 @@ def uses_gsplat(backend: str, device: torch.device) -> bool:
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
               *, backend: str = "auto", geometry_channels: int | None = None, rows: tuple[int, int] | None = None,
-              visibility: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+              visibility: bool = False, projected: dict[str, torch.Tensor] | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
     """Render one image.
 
     means (N, 3), quats (N, 4), scales (N, 3), opacities (N,), colors (N, C), viewmat (4, 4),
@@ -70,16 +71,19 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     composited with the geometry detached, as the paper's language field detaches positions. With `rows` =
     (start, stop) only those rows of the image are composited (H = stop - start; the torch path): exactly those
     rows of the whole image, for a bounded pair list (`row_bands`). With `visibility` (the torch path), meta
-    also holds "visibility" (N,): `rasterize_visibility` of the same pass.
+    also holds "visibility" (N,): `rasterize_visibility` of the same pass. `projected` (the torch path): the whole
+    image's `project_gaussians` of these means, quats and scales, taken instead of projecting them again (the bands
+    of one view share one projection; a detached one moves no geometry).
     """
     _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
     width, height = int(width), int(height)
     if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
         raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
-    if uses_gsplat(backend, means.device) and rows is None and not visibility:
+    if uses_gsplat(backend, means.device) and rows is None and not visibility and projected is None:
         return _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height,
                                  geometry_channels)
-    projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
+    if projected is None:
+        projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
     if rows is not None:
         projected, height = _band(projected, rows, height), rows[1] - rows[0]
     channels = torch.cat([colors, projected["depths"][:, None].to(colors.dtype)], dim=-1)
@@ -113,25 +117,20 @@ def _band(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int
 MAX_BAND_PAIRS = 1 << 26
 
 
-def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor,
-              width: int, height: int, backend: str = "auto", max_pairs: int | None = None
+def row_bands(projected: dict[str, torch.Tensor], width: int, height: int, max_pairs: int | None = None
               ) -> list[tuple[int, int]]:
-    """Row ranges [start, stop) covering one image (inputs as `rasterize`), each with at most `max_pairs` candidate
-    pairs (the pixels of the projected boxes that fall in its rows; one row at least), in order: an image
-    composited band by band (`rasterize(rows=...)`) holds one band's pairs at a time. One band under gsplat (it tiles).
-    `max_pairs` None: `MAX_BAND_PAIRS`."""
+    """Row ranges [start, stop) covering one image, chosen from its projection (`project_gaussians` of the whole
+    image, the one its bands then composite from: `rasterize(rows=..., projected=...)`), each with at most
+    `max_pairs` candidate pairs (the pixels of the projected boxes that fall in its rows; one row at least), in
+    order: an image composited band by band holds one band's pairs at a time. `max_pairs` None: `MAX_BAND_PAIRS`."""
     width, height = int(width), int(height)
     max_pairs = MAX_BAND_PAIRS if max_pairs is None else max_pairs
-    if uses_gsplat(backend, means.device):
-        return [(0, height)]
-    with torch.no_grad():
-        projected = project_gaussians(means.detach(), quats.detach(), scales.detach(), viewmat, K, width, height)
     visible = (projected["radii"] > 0).all(-1)
-    x0, x1, y0, y1 = pixel_box(projected["means2d"][visible], projected["radii"][visible], width, height)
+    x0, x1, y0, y1 = pixel_box(projected["means2d"].detach()[visible], projected["radii"][visible], width, height)
     first, last = y0.long(), y1.long() + 1  # last: one past the box's last row
     across = x1 - x0 + 1
     across = torch.where(last > first, across.clamp_min(0), torch.zeros_like(across))
-    change = torch.zeros(height + 1, dtype=torch.float64, device=means.device)
+    change = torch.zeros(height + 1, dtype=torch.float64, device=first.device)
     change.index_add_(0, first, across).index_add_(0, last, -across)
     per_row = torch.cumsum(change[:height], 0).cpu().numpy()
     bands, start, held = [], 0, 0.0
@@ -146,12 +145,15 @@ def row_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, vi
 @torch.no_grad()
 def rasterize_visibility(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
                          viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
-                         rows: tuple[int, int] | None = None) -> torch.Tensor:
+                         rows: tuple[int, int] | None = None, projected: dict[str, torch.Tensor] | None = None
+                         ) -> torch.Tensor:
     """(N,) each Gaussian's visibility in one image: its largest compositing weight alpha * T over the image's
-    pixels (inputs as `rasterize`; `rows`: over those rows only).
-    The torch path on any device (gsplat's kernels keep no per-pair weights): the same pairs, the same weights."""
+    pixels (inputs as `rasterize`; `rows`: over those rows only; `projected`: the whole image's projection, as
+    `rasterize`'s). The torch path on any device (gsplat's kernels keep no per-pair weights): the same pairs,
+    the same weights."""
     _check_inputs(means, quats, scales, opacities, means[:, :0], viewmat, K, width, height)
-    projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
+    if projected is None:
+        projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
     if rows is not None:
         projected, height = _band(projected, rows, int(height)), rows[1] - rows[0]
     return visibility(projected["means2d"], projected["conics"], opacities, projected["depths"],

@@ -1,5 +1,6 @@
 """Lifting per-pixel values onto a splat's Gaussians (`GaussianField.lift`, `SplatField.splat_back`)."""
 
+import contextlib
 import math
 
 import pytest
@@ -204,3 +205,35 @@ def test_a_large_image_is_composited_in_bands_with_the_same_results(monkeypatch)
     for got, want in zip(field.composite_values(whole_camera, per_gaussian), expected[2]):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
     assert field.render(whole_camera).rgb.requires_grad  # a render that trains keeps the whole image
+
+
+def test_a_banded_view_projects_its_gaussians_once(monkeypatch):
+    # every banded pass (render without gradients, splat_back with and without visibility, visibility,
+    # composite_values) composites all its bands from the one projection that chose them
+    from representations.splat import field as field_module
+    from representations.splat import rasterize as rasterize_module
+
+    field, whole_camera = hand_built_field(), camera(0.1)
+    values, per_gaussian = torch.ones(HEIGHT, WIDTH, DIM), torch.ones(3, 2)
+    monkeypatch.setattr(rasterize_module, "MAX_BAND_PAIRS", 1)  # a band a row
+    assert len(field.bands(whole_camera)) > 2
+    calls = []
+
+    def counted(project):
+        def wrapper(*args, **kwargs):
+            calls.append(project.__module__)
+            return project(*args, **kwargs)
+        return wrapper
+
+    for module in (field_module, rasterize_module):
+        monkeypatch.setattr(module, "project_gaussians", counted(module.project_gaussians))
+    passes = {"render": lambda: field.render(whole_camera),
+              "splat_back": lambda: field.splat_back(whole_camera, values),
+              "splat_back(visibility)": lambda: field.splat_back(whole_camera, values, visibility=True),
+              "visibility": lambda: field.visibility(whole_camera),
+              "composite_values": lambda: field.composite_values(whole_camera, per_gaussian)}
+    for name, run in passes.items():
+        calls.clear()
+        with torch.no_grad() if name == "render" else contextlib.nullcontext():
+            run()
+        assert len(calls) == 1, f"{name} projected {len(calls)} times"

@@ -260,12 +260,12 @@ def test_rows_composite_exactly_those_rows_of_the_whole_image():
 def test_row_bands_cover_the_image_within_the_pair_budget():
     params = random_scene(4, n=60)
     view, K = camera()
-    assert row_bands(*params[:3], view, K, WIDTH, HEIGHT) == [(0, HEIGHT)]  # a small image: one band
-    bands = row_bands(*params[:3], view, K, WIDTH, HEIGHT, max_pairs=300)
+    projected = project_gaussians(*[t.detach() for t in params[:3]], view, K, WIDTH, HEIGHT)
+    assert row_bands(projected, WIDTH, HEIGHT) == [(0, HEIGHT)]  # a small image: one band
+    bands = row_bands(projected, WIDTH, HEIGHT, max_pairs=300)
     assert bands[0][0] == 0 and bands[-1][1] == HEIGHT and len(bands) > 2
     assert all(a[1] == b[0] for a, b in zip(bands, bands[1:]))  # consecutive, no gap
     # each band holds at most the budget of candidate pairs (or is a single row)
-    projected = project_gaussians(*[t.detach() for t in params[:3]], view, K, WIDTH, HEIGHT)
     pairs_of = lambda start, stop: sum(  # noqa: E731
         int(((torch.arange(HEIGHT) + 0.5 - y).abs() <= ry)[start:stop].sum()) * int(
             ((torch.arange(WIDTH) + 0.5 - x).abs() <= rx).sum())
