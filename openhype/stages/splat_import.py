@@ -129,10 +129,13 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     dim = supervision.targets.shape[1]
     splat_config = dataclasses.replace(config.field.of(KIND), sh_degree=gaussians.sh_degree, feature_dim=dim,
                                        densify=False)
-    frozen = dataclasses.replace(gaussians, features=torch.zeros(len(gaussians), dim))
+    count, sh_degree = len(gaussians), gaussians.sh_degree
     scene = store.scene()
     device = resolve_device(config.train.device, "train.device")
-    field = SplatField(splat_config, frozen, scene.scene_init().scene_scale).to(device).eval()
+    # the field adopts the read tensors (the file's features dropped): the Gaussians are held once from here on
+    field = SplatField(splat_config, dataclasses.replace(gaussians, features=torch.zeros(count, dim)),
+                       scene.scene_init().scene_scale, adopt=True).to(device).eval()
+    del gaussians
     field.mark_features_untrained()
     check = frame_check(field, scene)
     if not check["psnr"] > check["flat_psnr"] + MIN_PSNR_GAIN:
@@ -142,7 +145,7 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
         raise InputError(f"{path}: its renders of the train views are no closer to the images than their mean "
                          f"colours (PSNR {check['psnr']:.1f} vs {check['flat_psnr']:.1f} dB): the splat is in another "
                          f"frame or of other images; {fix}")
-    print(f"import: {len(gaussians):,} Gaussians ({file_format}, SH degree {gaussians.sh_degree}); renders of "
+    print(f"import: {count:,} Gaussians ({file_format}, SH degree {sh_degree}); renders of "
           f"{check['views']} train views: PSNR {check['psnr']:.1f} dB (mean colours: {check['flat_psnr']:.1f} dB)",
           file=sys.stderr)
     cameras = {record.name: scene.frame(record.name).camera for record in mask_data.train}
@@ -150,7 +153,7 @@ def import_run_splat(store: RunStore, config: Config, path: Path, transforms: Pa
     summary = {"kind": KIND, "steps": 0, "train_s": time.perf_counter() - started, "device": str(device),
                "rgb_only": True, "imported": {"file": str(path.resolve()), "format": file_format, "digest": digest,
                                                "transforms": None if transforms is None else str(transforms.resolve()),
-                                               "gaussians": len(gaussians), "sh_degree": gaussians.sh_degree,
+                                               "gaussians": count, "sh_degree": sh_degree,
                                                **check},
                "target": config.train.target, "consensus": config.train.consensus,
                "consensus_space": config.train.consensus_space, "consensus_found": found, "lift": lift}

@@ -28,7 +28,9 @@ from representations.splat.strategy import DefaultStrategy
 
 
 class SplatField(GaussianField):
-    def __init__(self, config: SplatConfig, gaussians: Gaussians, scene_scale: float) -> None:
+    def __init__(self, config: SplatConfig, gaussians: Gaussians, scene_scale: float, *, adopt: bool = False) -> None:
+        """`adopt`: the parameters are the tensors of `gaussians` themselves, which the caller hands over (an import of
+        millions holds them once), not copies of them."""
         super().__init__()
         if gaussians.sh_degree != config.sh_degree or gaussians.features.shape[1] != config.feature_dim:
             raise ValueError("Gaussians do not match the config's sh_degree / feature_dim")
@@ -37,8 +39,8 @@ class SplatField(GaussianField):
         self.config = config
         self.feature_dim = config.feature_dim
         self.scene_scale = float(scene_scale)
-        self.gaussians = torch.nn.ParameterDict(
-            {name: torch.nn.Parameter(tensor.clone()) for name, tensor in gaussians.as_dict().items()})
+        self.gaussians = torch.nn.ParameterDict({name: torch.nn.Parameter(tensor if adopt else tensor.clone())
+                                                 for name, tensor in gaussians.as_dict().items()})
         self.strategy = DefaultStrategy.from_config(config.strategy)
         self.strategy_state = self.strategy.initialize_state(len(gaussians), self.scene_scale, config.seed,
                                                              self.gaussians["means"].device)

@@ -210,3 +210,32 @@ def test_clip_targets_are_refused_where_no_features_are_rendered(rgb_only_run, e
                   expected, copy)
     fails_cleanly(["train", str(run_copy), "--field", "splat", "--steps", "2", "--force", "--set",
                    "train.rgb_only=true", "--set", "train.target=clip"], capsys, expected, run_copy)
+
+
+def test_an_import_holds_the_files_gaussians_once(rgb_only_run, exported, tmp_path, monkeypatch):
+    # the field's parameters are the tensors read from the file, and nothing else holds the read Gaussians while
+    # the consensus and the lift run (a 3M-Gaussian file is held once, not twice)
+    import weakref
+
+    from openhype.stages import splat_import
+
+    read, seen = {}, {}
+
+    def reading(path):
+        gaussians, comments, file_format = read_splat_file(path)
+        read["pointers"] = {name: tensor.data_ptr() for name, tensor in gaussians.as_dict().items()}
+        read["gaussians"] = weakref.ref(gaussians)
+        return gaussians, comments, file_format
+
+    def lifting(store, config, field, *args):
+        seen["pointers"] = {name: p.data_ptr() for name, p in field.gaussians.items()}
+        seen["read alive"] = read["gaussians"]() is not None
+        return consensus_and_lift(store, config, field, *args)
+
+    read_splat_file, consensus_and_lift = splat_import.read_splat_file, splat_import.consensus_and_lift
+    monkeypatch.setattr(splat_import, "read_splat_file", reading)
+    monkeypatch.setattr(splat_import, "consensus_and_lift", lifting)
+    assert main(["train", str(fresh(rgb_only_run, tmp_path)), "--from", str(exported["3dgs-ply"]), "--quiet"]) == 0
+    assert not seen["read alive"]
+    shared = [name for name, pointer in seen["pointers"].items() if pointer == read["pointers"][name]]
+    assert shared == [name for name in seen["pointers"] if name != "features"]  # the file's features are dropped
