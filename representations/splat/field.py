@@ -105,15 +105,18 @@ class SplatField(GaussianField):
 
     def bands(self, camera: Camera) -> list[tuple[int, int] | None]:
         """The row ranges the image is composited in (`rasterize.row_bands`: each band's pair list bounded); [None]
-        (the whole image) for a small image or under gsplat. Sums, maxima and rows over the bands are exactly
-        those of the whole image."""
+        (the whole image) for a small image or under gsplat (which tiles; its visibility pass, on the torch path, is
+        banded: `_view`). Sums, maxima and rows over the bands are exactly those of the whole image."""
         return self._view(camera)[1]
 
-    def _view(self, camera: Camera) -> tuple[dict[str, torch.Tensor] | None, list[tuple[int, int] | None]]:
+    def _view(self, camera: Camera, torch_path: bool = False
+              ) -> tuple[dict[str, torch.Tensor] | None, list[tuple[int, int] | None]]:
         """One view's projection (detached; None where gsplat projects it itself) and its bands (`bands`), which all
-        composite from that one projection: a view projects its N Gaussians once."""
+        composite from that one projection: a view projects its N Gaussians once. `torch_path`: the pass runs on the
+        torch path under any backend (the visibility: gsplat keeps no per-pair weights), so it is banded under
+        gsplat too, its pair list on the GPU bounded as on the CPU."""
         device = self.device
-        if uses_gsplat(self.config.backend, device):
+        if not torch_path and uses_gsplat(self.config.backend, device):
             return None, [None]
         with torch.no_grad():
             projected = project_gaussians(*(tensor.detach() for tensor in self._activated()[:3]),
@@ -124,7 +127,7 @@ class SplatField(GaussianField):
 
     @torch.no_grad()
     def visibility(self, camera: Camera) -> torch.Tensor:
-        projected, bands = self._view(camera)
+        projected, bands = self._view(camera, torch_path=True)
         largest = None
         for rows in bands:
             weights = rasterize_visibility(*self._activated(), camera.world_to_camera.to(self.device),

@@ -111,9 +111,9 @@ def _band(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int
             "radii": torch.where(misses[:, None], torch.zeros_like(radii), radii)}
 
 
-# Candidate (pixel, Gaussian) pairs one band of rows may hold (`row_bands`): the CPU compositor holds its image's
-# whole pair list (with the backward's columns), tens of bytes a pair; 3M Gaussians at 960 x 720 hold far more
-# than 24 GB of them in one image.
+# Candidate (pixel, Gaussian) pairs one band of rows may hold (`row_bands`): the torch compositor (the CPU's, and the
+# visibility's on any device) holds its image's whole pair list (with the backward's columns), tens of bytes a pair;
+# 3M Gaussians at 960 x 720 hold far more than 24 GB of them in one image.
 MAX_BAND_PAIRS = 1 << 26
 
 

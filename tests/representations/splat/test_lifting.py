@@ -237,3 +237,26 @@ def test_a_banded_view_projects_its_gaussians_once(monkeypatch):
         with torch.no_grad() if name == "render" else contextlib.nullcontext():
             run()
         assert len(calls) == 1, f"{name} projected {len(calls)} times"
+
+
+def test_under_gsplat_the_visibility_pass_is_banded_as_on_the_cpu(monkeypatch):
+    # gsplat keeps no per-pair weights, so the visibility runs on the torch path on the GPU: banded there too (here
+    # the field is told it renders under gsplat; the torch path runs on the CPU), with the whole image's maxima
+    from representations.splat import field as field_module
+    from representations.splat import rasterize as rasterize_module
+
+    field, whole_camera = hand_built_field(), camera(0.1)
+    whole = field.visibility(whole_camera)
+    monkeypatch.setattr(rasterize_module, "MAX_BAND_PAIRS", 1)  # a band a row
+    monkeypatch.setattr(field_module, "uses_gsplat", lambda backend, device: True)
+    passes = []
+
+    def counted(*args):
+        passes.append(args[8])  # rows
+        return rasterize_visibility(*args)
+
+    rasterize_visibility = field_module.rasterize_visibility
+    monkeypatch.setattr(field_module, "rasterize_visibility", counted)
+    assert field.bands(whole_camera) == [None]  # gsplat tiles the renders
+    torch.testing.assert_close(field.visibility(whole_camera), whole, rtol=0, atol=0)
+    assert len(passes) > 2 and None not in passes
