@@ -251,8 +251,9 @@ class QueryConfig:
     # many centres (k-means of their features; `openhype.query.codebook`), so the cache is codebook x steps x
     # the feature width whatever the Gaussians' count (252 MB at 20 steps, F = 384); 0: every distinct feature
     codebook: int = setting(16384, minimum=0)
-    # the working memory (MB) of the Gaussian path's scoring and compositing: relevancies are spread to the
-    # Gaussians and composited this much at a time, and prompts grouped so a group's maps fit in it
+    # the most working memory (MB) the Gaussian path's scoring and compositing takes: relevancies are spread to
+    # the Gaussians and composited, and prompts grouped, in groups that fit it; a bound, not a requirement
+    # (a scene that needs less asks less; a machine with less left gets smaller groups)
     memory_mb: int = setting(2048, minimum=16)
     device: Device = "auto"  # auto: CUDA when available
 

@@ -132,7 +132,8 @@ class PixelRelevancy:
     def __init__(self, engine: QueryEngine, decoded: DecodedGeodesics):
         self.engine, self.decoded = engine, decoded
 
-    def prompt_group(self) -> int:
+    def prompt_group(self, prompts: int, protocols: dict[str, Protocol]) -> int:
+        """How many prompts are scored at a time: their per-step maps within `_RELEVANCY_BUDGET` values."""
         decoded = self.decoded
         return max(1, _RELEVANCY_BUDGET // max(1, decoded.height * decoded.width * decoded.decoded.shape[1]))
 
@@ -154,20 +155,31 @@ class PixelRelevancy:
 
 def score_view(view: LabelledView, relevancy: Any, protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
     """IoU and localisation hit of every prompt of one view, for each protocol, from the view's maps
-    (`relevancy`: a `PixelRelevancy`, or the Gaussian path's `CameraRelevancy`)."""
-    group = relevancy.prompt_group()
+    (`relevancy`: a `PixelRelevancy`, or the Gaussian path's `CameraRelevancy`), a group of prompts at a time
+    (its `prompt_group`): one group's maps are held at a time."""
+    group = relevancy.prompt_group(len(view.prompts), protocols)
     scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
     for start in range(0, len(view.prompts), group):
         chunk = view.prompts[start:start + group]
         finals = relevancy.maps([p.prompt for p in chunk], protocols)
-        for index, prompt in enumerate(chunk):
-            boxes = boxes_of(prompt)
-            for name, protocol in protocols.items():
-                maps = _at_size(finals[name][index], view.size)
-                score = score_steps if protocol.per_step else score_map
-                value, hit_ = score(maps, prompt.mask, boxes, protocol)
-                scored[name].append({"prompt": prompt.prompt, "kind": prompt.kind, "view": view.frame.name,
-                                     "iou": value, "hit": hit_})
+        for name, rows in _scored_group(view, chunk, finals, protocols).items():
+            scored[name] += rows
+        del finals  # before the next group's maps are made
+    return scored
+
+
+def _scored_group(view: LabelledView, chunk: list, finals: dict[str, np.ndarray],
+                  protocols: dict[str, Protocol]) -> dict[str, list[dict[str, Any]]]:
+    """The rows of one group of a view's prompts, from their maps `finals` (name -> (M, H, W) or (M, H, W, T))."""
+    scored: dict[str, list[dict[str, Any]]] = {name: [] for name in protocols}
+    for index, prompt in enumerate(chunk):
+        boxes = boxes_of(prompt)
+        for name, protocol in protocols.items():
+            maps = _at_size(finals[name][index], view.size)
+            score = score_steps if protocol.per_step else score_map
+            value, hit_ = score(maps, prompt.mask, boxes, protocol)
+            scored[name].append({"prompt": prompt.prompt, "kind": prompt.kind, "view": view.frame.name,
+                                 "iou": value, "hit": hit_})
     return scored
 
 

@@ -11,6 +11,11 @@ of a blend is not the blend of relevancies (the decoder is not linear), so this 
 the exact one (`benchmarks/bench_query.py`, compare's `pixel-path` row); `query.path=auto` takes it for a
 field with Gaussians (within one point of the exact path over 3 seeds on two scenes).
 Maps are (M, H, W) per prompt, or (M, H, W, T) per step, NumPy, as `openhype.outputs.evaluation.score_view` takes.
+Working memory (`GaussianScorer.plan`): a view's prompts are scored a group at a time and their relevancies
+composited a group of channels at a time (a channel: one prompt's relevancy at one step, or aggregated); the
+memory asked is what the groups need, at most `query.memory_mb`, shrunk to what the machine has
+(`openhype.core.memory_limits.granted`) down to one prompt's maps and one channel. The groups change the
+memory, never the maps: each channel is composited alone by the rasteriser's product.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import torch
 
 from openhype.core.config import QueryConfig
 from openhype.core.errors import InputError
-from openhype.core.memory_limits import ensure_available
+from openhype.core.memory_limits import granted
 from openhype.query.engine import QueryEngine
 from openhype.query.gaussians import DecodedGaussians
 from representations.base import Camera, GaussianField, SceneField, has_gaussians
@@ -41,19 +46,20 @@ def takes_gaussian_path(config: QueryConfig, field: SceneField, where: str, lang
     return has_gaussians(field) and not language
 
 
+PROMPTS_AT_ONCE = 64  # at most this many prompts' maps at a time, whatever the memory
+
+
 class GaussianScorer:
     """Per-representative relevancies of prompts (computed once per prompt and setting) and their composites.
 
     Relevancies are kept per decoded representative (K of them: the codebook's centres), not per Gaussian:
     (M, K) aggregated, (M, K, T) per step. They are spread to the N Gaussians only to be composited, a group
-    of channels at a time under `query.memory_mb`."""
+    of channels at a time (`plan`)."""
 
     def __init__(self, engine: QueryEngine, field: GaussianField, gaussians: DecodedGaussians):
         if not has_gaussians(field):
             raise TypeError(f"GaussianScorer needs a field with Gaussians, not {type(field).__name__}")
         self.engine, self.field, self.gaussians = engine, field, gaussians
-        budget = engine.config.memory_mb
-        ensure_available(budget * 2**20, "the Gaussian path's working memory", f"query.memory_mb (now {budget})")
         # the zero vector: what shows where no Gaussian covers a pixel (one decode)
         self.origin = engine.decode_view(torch.zeros(1, 1, field.feature_dim, device=engine.device))
         self._kept: dict[tuple, torch.Tensor] = {}
@@ -96,25 +102,52 @@ class GaussianScorer:
             per, origin = per[..., step - 1], origin[..., step - 1]
         return per[0], origin[0]
 
-    def channels_at_once(self) -> int:
-        """How many channels are spread to the Gaussians and composited at a time: an (N, C) float32 block and the
-        rasteriser's copy of it within `query.memory_mb`."""
-        return max(1, self.engine.config.memory_mb * 2**20 // (8 * max(1, self.gaussians.count)))
+    def plan(self, camera: Camera, prompts: int, channels: int, maps: int) -> tuple[int, int]:
+        """(prompts scored at a time, channels composited at a time) for `prompts` prompts on `camera`, each
+        composited `channels` at once (T per step, 1 aggregated) into `maps` float32 maps in all (every
+        protocol's). A prompt's maps and its relevancies spread as channels: 4 (H W + K) bytes a map; a channel
+        composited: its (N,) float32 spread and the rasteriser's copy, its band images and their concatenation,
+        8 (N + H W) bytes. Asked: the whole group's (at most `PROMPTS_AT_ONCE` prompts), capped by
+        `query.memory_mb`; granted down to one prompt's maps and one channel (module docstring)."""
+        pixels = camera.height * camera.width
+        per_map = 4 * (pixels + self.gaussians.decoded.representatives)
+        per_channel = 8 * (self.gaussians.count + pixels)
+        per_prompt = maps * per_map + channels * per_channel
+        group = max(1, min(prompts, PROMPTS_AT_ONCE))
+        smallest = maps * per_map + per_channel
+        budget = self.engine.config.memory_mb
+        memory = granted(max(smallest, min(group * per_prompt, budget * 2**20)), smallest,
+                         f"the Gaussian path's working memory ({self.gaussians.count:,} Gaussians, "
+                         f"{camera.width}x{camera.height})", f"query.memory_mb (now {budget})")
+        group = max(1, min(group, memory // per_prompt))
+        return group, int(max(1, (memory - group * maps * per_map) // per_channel))
 
-    def composite(self, camera: Camera, per_representative: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
-        """(M, K, ...) relevancies per representative, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`."""
+    def composite(self, camera: Camera, per_representative: torch.Tensor, origin: torch.Tensor,
+                  at_once: int | None = None) -> torch.Tensor:
+        """(M, K, ...) relevancies per representative, (M, ...) at the origin -> (M, H, W, ...) maps of `camera`,
+        composited `at_once` channels at a time (default: `plan`'s for these M prompts)."""
         shape = per_representative.shape
-        channels = per_representative.reshape(shape[0], shape[1], -1).permute(1, 0, 2).reshape(shape[1], -1)  # (K, C)
-        step = self.channels_at_once()
-        images, alpha = [], None
-        for start in range(0, channels.shape[1], step):
-            spread = self.gaussians.spread(channels[:, start:start + step])  # (N, C) of at most `step` channels
+        prompts, steps = shape[0], int(np.prod(shape[2:], dtype=np.int64))  # a prompt's channels: T or 1
+        at_once = at_once or self.plan(camera, prompts, steps, steps)[1]
+        channels = per_representative.reshape(prompts, shape[1], steps).permute(1, 0, 2).reshape(shape[1], -1)  # (K, C)
+        maps, alpha = None, None
+        for start in range(0, channels.shape[1], at_once):
+            stop = min(channels.shape[1], start + at_once)
+            spread = self.gaussians.spread(channels[:, start:stop])  # (N, c) of at most `at_once` channels
             image, alpha = self.field.composite_values(camera, spread)
-            images.append(image)
-        image = images[0] if len(images) == 1 else torch.cat(images, dim=-1)
-        behind = (1.0 - alpha)[..., None] * origin.reshape(1, 1, -1).to(image.device)
-        maps = (image + behind).reshape(camera.height, camera.width, shape[0], -1)
-        return maps.permute(2, 0, 1, 3).reshape(shape[0], camera.height, camera.width, *shape[2:])
+            del spread
+            image = image.reshape(-1, stop - start)  # (H W, c): channel start + j is prompt m's step t
+            if maps is None:
+                maps = torch.empty(prompts, image.shape[0], steps, dtype=image.dtype, device=image.device)
+            for prompt in range(start // steps, (stop - 1) // steps + 1):
+                first, last = max(start, prompt * steps), min(stop, (prompt + 1) * steps)
+                maps[prompt, :, first - prompt * steps:last - prompt * steps] = image[:, first - start:last - start]
+            del image
+        behind = (1.0 - alpha).reshape(-1, 1)  # (H W, 1): the origin shows through what the Gaussians leave
+        origin = origin.reshape(prompts, 1, steps).to(maps.device)
+        for prompt in range(prompts):
+            maps[prompt] += behind * origin[prompt]
+        return maps.reshape(prompts, camera.height, camera.width, *shape[2:])
 
     def view(self, camera: Camera) -> CameraRelevancy:
         return CameraRelevancy(self, camera)
@@ -126,12 +159,14 @@ class CameraRelevancy:
 
     def __init__(self, scorer: GaussianScorer, camera: Camera):
         self.scorer, self.camera, self.seconds = scorer, camera, 0.0
+        self.at_once: int | None = None  # channels composited at a time: the last `prompt_group`'s plan
 
-    def prompt_group(self) -> int:
-        """Prompts scored at a time: their per-step maps (M, H, W, T) float32 take at most half of `query.memory_mb`."""
-        config = self.scorer.engine.config
-        per_prompt = 4 * self.camera.height * self.camera.width * config.steps
-        return int(min(64, max(1, config.memory_mb * 2**20 // (2 * per_prompt))))
+    def prompt_group(self, prompts: int, protocols: dict[str, Any]) -> int:
+        """How many of a view's `prompts` are scored at a time under `protocols` (`GaussianScorer.plan`); `maps`
+        composites their channels as many at a time as that plan gives."""
+        steps = [self.scorer.engine.config.steps if protocol.per_step else 1 for protocol in protocols.values()]
+        group, self.at_once = self.scorer.plan(self.camera, prompts, max(steps), sum(steps))
+        return group
 
     @torch.no_grad()
     def maps(self, texts: list[str], protocols: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -143,7 +178,7 @@ class CameraRelevancy:
                 per, origin = self.scorer.step_relevancies(texts, protocol.negatives)
             else:
                 per, origin = self.scorer.relevancies(texts, protocol.aggregation, protocol.negatives)
-            out[name] = self.scorer.composite(self.camera, per, origin).cpu().numpy()
+            out[name] = self.scorer.composite(self.camera, per, origin, self.at_once).cpu().numpy()
         self.seconds += time.perf_counter() - started
         return out
 

@@ -8,8 +8,11 @@ import pytest
 import torch
 
 from openhype.cli import main
+from openhype.core import memory_limits
 from openhype.core.config_loader import load_config
+from openhype.core.errors import EXIT_OUT_OF_MEMORY
 from openhype.core.run_store import RunStore
+from openhype.query import composited
 from openhype.query.composited import GaussianScorer
 from openhype.query.engine import engine_for
 from openhype.query.gaussians import cached_decoded_gaussians
@@ -63,7 +66,7 @@ def test_a_composite_of_equal_relevancies_is_that_relevancy_everywhere(tiny_run)
     assert float(maps[0, ..., [0, 1, 3]].abs().max()) == 0.0
 
 
-def test_a_composite_in_groups_of_channels_is_the_composite_in_one_pass(tiny_run, monkeypatch):
+def test_a_composite_in_groups_of_channels_is_the_composite_in_one_pass(tiny_run):
     store = RunStore(tiny_run)
     field = store.load_field("splat")
     engine = engine_for(store, load_config().query)
@@ -71,23 +74,103 @@ def test_a_composite_in_groups_of_channels_is_the_composite_in_one_pass(tiny_run
     camera = store.scene().split("test")[1].camera
     per = torch.rand(3, scorer.gaussians.decoded.representatives, 4, generator=torch.Generator().manual_seed(0))
     origin = torch.rand(3, 4)
-    assert scorer.channels_at_once() >= 12  # the tiny run fits in one pass under the default budget
+    assert scorer.plan(camera, 3, 4, 4) == (3, scorer.plan(camera, 3, 4, 4)[1])
+    assert scorer.plan(camera, 3, 4, 4)[1] >= 12  # the tiny run fits in one pass under the default budget
     whole = scorer.composite(camera, per, origin)
-    monkeypatch.setattr(scorer, "channels_at_once", lambda: 5)  # 12 channels: groups of 5, 5 and 2
-    np.testing.assert_allclose(scorer.composite(camera, per, origin).numpy(), whole.numpy(), atol=1e-6)
+    for at_once in (5, 3, 1):  # 12 channels: groups of 5, 5 and 2 (across prompts), of one prompt, one channel
+        assert torch.equal(scorer.composite(camera, per, origin, at_once), whole), at_once
 
 
-def test_the_budget_sets_the_channels_at_once_and_a_budget_beyond_the_machine_is_refused(run_copy, capsys):
+def test_the_working_memory_is_what_the_scene_needs_capped_by_the_budget(run_copy, monkeypatch):
+    # query.memory_mb bounds the Gaussian path's working memory; a small scene asks only for what it needs
     store = RunStore(run_copy)
     field = store.load_field("splat")
-    config = load_config(overrides=["query.memory_mb=64"]).query
-    engine = engine_for(store, config)
+    camera = store.scene().split("test")[0].camera
+    asked = []
+
+    def granted(wanted, smallest, what, bound):
+        asked.append((wanted, smallest))
+        return wanted
+
+    monkeypatch.setattr(composited, "granted", granted)
+    plans = {}
+    for budget in (2048, 100000000):
+        engine = engine_for(store, load_config(overrides=[f"query.memory_mb={budget}"]).query)
+        scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
+        plans[budget] = scorer.plan(camera, 5, 20, 21)
+    pixels, count = camera.height * camera.width, field.num_gaussians
+    per_map, per_channel = 4 * (pixels + scorer.gaussians.decoded.representatives), 8 * (count + pixels)
+    need = 5 * (21 * per_map + 20 * per_channel)  # 5 prompts: 21 maps each (per step and aggregated), 20 at once
+    assert asked == [(need, 21 * per_map + per_channel)] * 2 and need < 2048 * 2**20
+    assert plans[2048] == plans[100000000] == (5, (need - 5 * 21 * per_map) // per_channel)
+    # a budget below the need: groups within it (one prompt at a time here), never under one prompt and one channel
+    asked.clear()
+    engine = engine_for(store, load_config(overrides=["query.memory_mb=16"]).query)
     scorer = GaussianScorer(engine, field, cached_decoded_gaussians(store, "splat", field, engine))
-    assert scorer.channels_at_once() == 64 * 2**20 // (8 * field.num_gaussians)
-    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", "--set", "query.memory_mb=100000000"]) == 3
+    group, at_once = scorer.plan(camera, 200, 20, 21)
+    assert asked[0][0] == 16 * 2**20 and group == 16 * 2**20 // (21 * per_map + 20 * per_channel)
+    assert group * 21 * per_map + at_once * per_channel <= 16 * 2**20
+
+
+def eval_prompts(run) -> list[dict]:
+    assert main(["eval", str(run), "--field", "splat", "--quiet", *GAUSSIAN_PATH]) == 0
+    return json.loads(RunStore(run).results_file("splat").read_text())["prompts"]
+
+
+def test_with_1_gib_available_eval_and_query_run_in_smaller_groups_and_give_the_same_numbers(run_copy, monkeypatch,
+                                                                                          tmp_path):
+    def query(name: str) -> bytes:
+        assert main(["query", str(run_copy), "red chair", "--view", "1", "--field", "splat", "--out",
+                     str(tmp_path / name), *GAUSSIAN_PATH]) == 0
+        return (tmp_path / name).read_bytes()
+
+    asked, plans = [], []
+    ask, plan = composited.granted, GaussianScorer.plan
+
+    def granted(*args):
+        asked.append(args[:2])  # (wanted, smallest)
+        return ask(*args)
+
+    def planned(self, *args):
+        plans.append(plan(self, *args))
+        return plans[-1]
+
+    monkeypatch.setattr(composited, "granted", granted)
+    monkeypatch.setattr(GaussianScorer, "plan", planned)
+    plenty, picture = eval_prompts(run_copy), query("plenty.png")
+    (wanted, smallest), whole = asked[0], plans[0]  # the first view: all its prompts and channels at once
+    assert whole[0] >= 3 and wanted < 2048 * 2**20  # what the scene needs, not the budget
+    # 1 GiB left, less than the budget (2 GiB): the scene's need is asked, the groups stay whole
+    monkeypatch.setattr(memory_limits, "available_bytes", lambda: 2**30)
+    plans.clear()
+    assert eval_prompts(run_copy) == plenty and plans[0] == whole
+    assert query("1gib.png") == picture
+    # a third of the view's need granted: smaller groups of prompts and of channels, the same numbers
+    monkeypatch.setattr(memory_limits, "available_bytes", lambda: 2 * max(smallest, wanted // 3))
+    plans.clear()
+    assert eval_prompts(run_copy) == plenty
+    assert plans[0][0] < whole[0] and plans[0][1] < whole[1]
+    assert query("little.png") == picture
+
+
+def test_below_the_smallest_group_eval_and_query_refuse_in_one_line_exit_3(run_copy, monkeypatch, capsys, tmp_path):
+    eval_prompts(run_copy)  # the decode cached: what refuses is the working memory
+    results = RunStore(run_copy).results_file("splat")
+    before = results.read_bytes()
+    store = RunStore(run_copy)
+    camera = store.scene().split("test")[0].camera
+    channel = 8 * (store.load_field("splat").num_gaussians + camera.height * camera.width)
+    monkeypatch.setattr(memory_limits, "available_bytes", lambda: channel)  # one channel, no room for its maps
+    assert main(["eval", str(run_copy), "--field", "splat", "--quiet", *GAUSSIAN_PATH]) == EXIT_OUT_OF_MEMORY
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "out of memory" in err and "query.memory_mb (now 100000000)" in err
-    assert not (run_copy / "eval" / "splat").exists()
+    assert len(err.splitlines()) == 1 and "out of memory: the Gaussian path's working memory" in err
+    assert "(its smallest group) needs" in err and "query.memory_mb (now 2048)" in err and "Traceback" not in err
+    assert results.read_bytes() == before
+    out = tmp_path / "q.png"
+    assert main(["query", str(run_copy), "red chair", "--view", "1", "--field", "splat", "--out", str(out),
+                 *GAUSSIAN_PATH]) == EXIT_OUT_OF_MEMORY
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "the Gaussian path's working memory" in err and not out.exists()
 
 
 def expected_picture(run, prompt: str, view: int) -> tuple[np.ndarray, np.ndarray]:
