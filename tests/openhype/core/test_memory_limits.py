@@ -111,6 +111,7 @@ def test_a_stage_that_works_in_groups_is_granted_what_it_needs_or_half_of_what_i
     monkeypatch.setattr(memory_limits, "available_bytes", lambda: GIB)
     assert granted(100 * MB, MB, "the groups", "a setting") == 100 * MB  # never more than it needs
     assert granted(2 * GIB, MB, "the groups", "a setting") == GIB // 2  # shrunk, not refused
+    assert granted(700 * MB, MB, "the groups", "a setting") == GIB // 2  # half is left for what is beside them
     assert granted(2 * GIB, 900 * MB, "the groups", "a setting") == 900 * MB  # its smallest group still fits
     with pytest.raises(OutOfMemoryError, match=r"out of memory: the groups \(its smallest group\) needs 1.5 GiB, "
                                                r"1.0 GiB is available; bounded by a setting"):
