@@ -63,4 +63,4 @@ def test_the_results_report_is_pages_a_reader_can_walk():
 
 def test_the_readme_is_a_users_guide_with_its_quick_start():
     text = (ROOT / "README.md").read_text()
-    assert len(text) <= 15_000 and all(command in text for command in QUICK_START)
+    assert len(text.encode()) <= 15_000 and all(command in text for command in QUICK_START)
