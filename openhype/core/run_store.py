@@ -111,16 +111,6 @@ def _torch_bytes(value: Any) -> bytes:
     return buffer.getvalue()
 
 
-def _file_digest_of(path: Path) -> str:
-    """`digest_of` the file's bytes, read in blocks."""
-    digest = hashlib.sha256()
-    with path.open("rb") as stream:
-        for block in iter(lambda: stream.read(1 << 22), b""):
-            digest.update(block)
-    digest.update(b"\0")
-    return digest.hexdigest()
-
-
 def _load_torch(path: Path, what: str, rerun: str) -> Any:
     """torch.load of a run file; a truncated or foreign file is bad input naming the file."""
     import torch
@@ -450,16 +440,11 @@ class RunStore:
         """Write a trained field, its summary (train.json) and its stamp into a new folder that replaces
         field/NAME whole (with the training's checkpoint moved into it), so a finished field is never
         half replaced."""
-        import torch
-
         state = {name_: tensor.detach().cpu() for name_, tensor in field.state_dict().items()}
+        field_bytes = _torch_bytes({"kind": kind, "config": settings, "state_dict": state})
+        stamp = Stamp("field", key, digest_of(field_bytes), inputs, {"kind": kind, "steps": summary.get("steps")})
         with atomic.atomic_dir(self.field_dir(name)) as folder:
-            # serialised straight into the new folder (the bytes `_torch_bytes` would make; the folder is atomic):
-            # a field of millions of Gaussians is not held a second time as its bytes
-            target = folder / self.field_file(name).name
-            with target.open("wb") as stream:
-                torch.save({"kind": kind, "config": settings, "state_dict": state}, stream)
-            stamp = Stamp("field", key, _file_digest_of(target), inputs, {"kind": kind, "steps": summary.get("steps")})
+            atomic.write_bytes(folder / self.field_file(name).name, field_bytes)
             atomic.write_json(folder / self.train_info_file(name).name, summary)
             atomic.write_json(folder / STAMP, stamp.to_json())
             if self.checkpoint_file(name).exists():
