@@ -1,7 +1,7 @@
 """COLMAP model files are checked before pycolmap reads them: truncated or corrupt binaries and text files
 give one message naming the file, exit 2, in bounded memory and time."""
 
-import resource
+import os
 import shutil
 import subprocess
 import sys
@@ -76,10 +76,11 @@ def test_truncated_text_files_name_the_file(tiny_scene, tmp_path, name, cut, mes
 def test_the_cli_answers_in_bounded_memory(binary_scene, tmp_path, capsys):
     copy = copy_with(binary_scene, tmp_path, "points3D.bin", cut=1 / 3)
     command = [sys.executable, "-m", "openhype.cli", "scene-info", str(copy / "sparse" / "0")]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    completed = subprocess.run(command, capture_output=True, text=True, timeout=45)
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    assert completed.returncode == 2 and "points3D.bin" in completed.stderr
-    assert "Traceback" not in completed.stderr and completed.stderr.count("\n") == 1
-    assert max(before, peak_kb) < 3 * 1024 * 1024  # KiB: under 3 GB resident
+    # this child's own peak (wait4), not RUSAGE_CHILDREN's, which is the largest of every child the tests ran
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    stderr = child.stderr.read()
+    _, status, usage = os.wait4(child.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 2 and "points3D.bin" in stderr
+    assert "Traceback" not in stderr and stderr.count("\n") == 1
+    assert usage.ru_maxrss < 3 * 1024 * 1024  # KiB: under 3 GB resident
     assert main(["scene-info", str(copy)]) == 2
