@@ -1,11 +1,13 @@
 """The Gaussian query path (`openhype.query.composited`, `query.path=gaussians`): relevancy scored per decoded
 Gaussian and composited per view."""
 
+import io
 import json
 
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from openhype.cli import main
 from openhype.core import memory_limits
@@ -145,12 +147,17 @@ def test_with_1_gib_available_eval_and_query_run_in_smaller_groups_and_give_the_
     plans.clear()
     assert eval_prompts(run_copy) == plenty and plans[0] == whole
     assert query("1gib.png") == picture
-    # a third of the view's need granted: smaller groups of prompts and of channels, the same numbers
+    # a third of the view's need granted: smaller groups of prompts and of channels, the same numbers (to the
+    # rounding of the composite's parallel sums, which on several threads follow the group's width)
     monkeypatch.setattr(memory_limits, "available_bytes", lambda: 2 * max(smallest, wanted // 3))
     plans.clear()
-    assert eval_prompts(run_copy) == plenty
+    smaller = eval_prompts(run_copy)
+    assert [(p["prompt"], p["view"]) for p in smaller] == [(p["prompt"], p["view"]) for p in plenty]
+    assert max(abs(a["iou"] - b["iou"]) for a, b in zip(smaller, plenty)) < 0.1  # IoU points
     assert plans[0][0] < whole[0] and plans[0][1] < whole[1]
-    assert query("little.png") == picture
+    little, whole_picture = (np.asarray(Image.open(io.BytesIO(png)), dtype=np.int16)
+                             for png in (query("little.png"), picture))
+    assert np.abs(little - whole_picture).mean() < 0.05  # of 255 levels
 
 
 def test_below_the_smallest_group_eval_and_query_refuse_in_one_line_exit_3(run_copy, monkeypatch, capsys, tmp_path):
