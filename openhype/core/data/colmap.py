@@ -20,7 +20,7 @@ import torch
 
 from openhype.core.data.colmap_files import check_model_files
 from openhype.core.data.frame import Frame
-from openhype.core.data.images import check_image
+from openhype.core.data.images import check_image, downscaled_folder
 from openhype.core.data.lens import Lens
 from openhype.core.data.poses import check_rigid
 from openhype.core.errors import InputError
@@ -73,9 +73,9 @@ def load_colmap(model: Path, check_images: bool = True, downscale_factor: int = 
     if not images:
         raise InputError(f"{model}: the COLMAP model has no registered images")
     folder = _image_folder(model)
-    resized = downscale_factor > 1 and not (folder.parent / f"images_{downscale_factor}").is_dir()
-    if downscale_factor > 1 and not resized:
-        folder = folder.parent / f"images_{downscale_factor}"
+    downscaled = downscaled_folder(folder.parent, downscale_factor)
+    resized = downscale_factor > 1 and downscaled is None
+    folder = downscaled or folder
     frames = []
     for index, image in enumerate(images):
         where = f"{model}: image {image.name}"

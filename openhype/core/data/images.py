@@ -58,6 +58,13 @@ def _rgb(image: Image.Image) -> np.ndarray:
     return np.asarray(image.convert("RGB"))
 
 
+def downscaled_folder(parent: Path, factor: int) -> Path | None:
+    """nerfstudio's `parent/images_N` of the images downscaled `factor` times, or None where there is no such
+    folder (factor 1, or the images are resized on read)."""
+    folder = parent / f"images_{factor}"
+    return folder if factor > 1 and folder.is_dir() else None
+
+
 def check_image(path: Path, width: int, height: int) -> None:
     """Check that `path` is a complete image of `width` x `height`: decoded in full, so a truncated
     JPEG is caught when the scene loads, not after minutes of work."""

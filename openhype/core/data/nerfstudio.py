@@ -30,7 +30,7 @@ import torch
 from plyfile import PlyData
 
 from openhype.core.data.frame import Frame
-from openhype.core.data.images import check_image
+from openhype.core.data.images import check_image, downscaled_folder
 from openhype.core.data.lens import Lens
 from openhype.core.data.poses import check_rigid, opengl_to_opencv
 from openhype.core.errors import InputError
@@ -161,16 +161,17 @@ def read_ply_points(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 def image_path_of(path: Path, file_path: str, downscale_factor: int) -> Path:
     """Where the image of `file_path` is read: beside the file, or nerfstudio's `images_N/<name>` when that
     folder exists (without it, the image beside the file is resized on read)."""
-    folder = path.parent / f"images_{downscale_factor}"
-    if downscale_factor == 1 or not folder.is_dir():
-        return path.parent / file_path
-    return folder / Path(file_path).name
+    folder = downscaled_folder(path.parent, downscale_factor)
+    return path.parent / file_path if folder is None else folder / Path(file_path).name
 
 
-def _skip_missing(path: Path, file_paths: list[str], downscale_factor: int, skip: bool) -> list[int]:
-    """Indices of the frames whose image exists; the others are skipped with a note, or refused."""
-    present = [i for i, p in enumerate(file_paths) if image_path_of(path, p, downscale_factor).is_file()]
-    missing = [p for i, p in enumerate(file_paths) if i not in set(present)]
+def _skip_missing(path: Path, file_paths: list[str], downscale_factor: int, skip: bool
+                  ) -> tuple[list[int], list[str]]:
+    """Indices of the frames whose image exists and the file paths of the others, which are skipped with a
+    note, or refused."""
+    exists = [image_path_of(path, p, downscale_factor).is_file() for p in file_paths]
+    present = [i for i, found in enumerate(exists) if found]
+    missing = [p for p, found in zip(file_paths, exists) if not found]
     if missing and (not skip or not present):
         first = image_path_of(path, missing[0], downscale_factor)
         more = f" ({len(missing) - 1} more listed frames have none)" if len(missing) > 1 else ""
@@ -179,7 +180,7 @@ def _skip_missing(path: Path, file_paths: list[str], downscale_factor: int, skip
         named = ", ".join(missing[:MISSING_NAMED]) + (", ..." if len(missing) > MISSING_NAMED else "")
         print(f"note: {path}: {len(missing)} of {len(file_paths)} listed frames have no image and are skipped "
               f"({named})", file=sys.stderr)
-    return present
+    return present, missing
 
 
 def load_transforms(path: Path, check_images: bool = True, downscale_factor: int = 1, skip_missing: bool = True
@@ -194,14 +195,13 @@ def load_transforms(path: Path, check_images: bool = True, downscale_factor: int
     if model not in (*PERSPECTIVE_MODELS, FISHEYE_MODEL):
         raise InputError(f"{path}: camera_model {model!r} is not supported (supported: "
                          f"{', '.join((*PERSPECTIVE_MODELS, FISHEYE_MODEL))})")
-    resized = downscale_factor > 1 and not (path.parent / f"images_{downscale_factor}").is_dir()
+    resized = downscale_factor > 1 and downscaled_folder(path.parent, downscale_factor) is None
     listed = []
     for index, raw in enumerate(raw_frames):
         if not isinstance(raw, dict) or not isinstance(raw.get("file_path"), str):
             raise InputError(f"{path}: frame {index} has no 'file_path'")
         listed.append(raw["file_path"])
-    present = _skip_missing(path, listed, downscale_factor, skip_missing)
-    missing = [p for i, p in enumerate(listed) if i not in set(present)]
+    present, missing = _skip_missing(path, listed, downscale_factor, skip_missing)
     file_paths = [listed[i] for i in present]
     stems = [Path(p).stem for p in file_paths]
     unique_stems = len(set(stems)) == len(stems)
