@@ -15,7 +15,8 @@ Working memory (`GaussianScorer.plan`): a view's prompts are scored a group at a
 composited a group of channels at a time (a channel: one prompt's relevancy at one step, or aggregated); the
 memory asked is what the groups need, at most `query.memory_mb`, shrunk to what the machine has
 (`openhype.core.memory_limits.granted`) down to one prompt's maps and one channel. The groups change the
-memory, never the maps: each channel is composited alone by the rasteriser's product.
+memory, not the maps: each channel is composited alone by the rasteriser's product (identical at one thread;
+on several, the parallel sums round by the group's width: an IoU moved by 0.005 on the test run).
 """
 
 from __future__ import annotations
