@@ -149,8 +149,8 @@ def to_dict(config: Any) -> dict:
 # Settings added after artifacts were keyed by them, each at the value that makes what was made before it
 # existed (the default, except `autoencoder.precision`, whose default changed to float64): at that value
 # a setting is left out of the keys (`keyed_settings`), so those artifacts stay current.
-EARLIER_VALUES = {"preprocess": {"label_model": "iid", "sam_points_per_side": 32, "sam_pred_iou_thresh": 0.88,
-                                 "sam_stability_score_thresh": 0.95},
+EARLIER_VALUES = {"preprocess": {"label_model": "iid", "downscale_factor": 1, "sam_points_per_side": 32,
+                                 "sam_pred_iou_thresh": 0.88, "sam_stability_score_thresh": 0.95},
                   "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "denoised_rank": 0,
                                   "precision": "float32"},
                   "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5, "rgb_only": False}}

@@ -151,9 +151,7 @@ def _file_identity(path: str | None) -> Any:
 def relevant_settings(config: PreprocessConfig) -> dict[str, Any]:
     """The settings that change the outputs: the shared ones plus those of the chosen plug-ins."""
     settings: dict[str, Any] = {"masks": config.masks, "encoder": config.encoder,
-                                "min_mask_pixels": config.min_mask_pixels}
-    if config.downscale_factor != 1:  # other images (keys of runs at full size stay as they were)
-        settings.update(downscale_factor=config.downscale_factor)
+                                "min_mask_pixels": config.min_mask_pixels, "downscale_factor": config.downscale_factor}
     if config.masks == "sam":
         settings.update(sam_checkpoint=_file_identity(config.sam_checkpoint), sam_model_type=config.sam_model_type,
                         sam_points_per_side=config.sam_points_per_side, sam_pred_iou_thresh=config.sam_pred_iou_thresh,
