@@ -98,10 +98,19 @@ class AutoencoderConfig:
     # weight of L_r at the boundary: a leaf mask's extrapolated target decodes to the mask
     # (`autoencoder_training.autoencoder_loss`); 0 is the paper's auto-encoder
     boundary_weight: float = setting(0.0, minimum=0)
+    # which masks the boundary term reconstructs: the leaves (each a pixel's finest mask), or every mask
+    # (every mask's target is what the field renders wherever it is a pixel's smallest mask, the room's
+    # included: docs/results/stability.md)
+    boundary_masks: Literal["leaves", "all"] = "leaves"
     # > 0: train also on every mask's feature projected onto this many leading principal directions of
     # the train features (`autoencoder_training.denoised_copies`), inputs like a region's features averaged
     # over views, which the consensus of features encodes; 0 is the paper's auto-encoder
     denoised_rank: int = setting(0, minimum=0)
+    # train also on every train mask with its feature replaced by its track's mean (the masks matched across
+    # views through the depth of the splat the scene's points initialise, as the consensus of features will
+    # match them through the trained field's): the inputs the consensus encodes (`autoencoder_training.
+    # track_copies`, docs/results/stability.md); false is the paper's auto-encoder
+    track_copies: bool = False
     # the arithmetic training runs in: float32 amplifies the kernels' rounding (AVX2 against AVX-512, a
     # thread count) into another latent layout; float64 trains to nearly the same one on every CPU
     # (docs/results/stability.md); the stored model is float32 either way

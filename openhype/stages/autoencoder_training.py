@@ -18,16 +18,19 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from hyperbolic import lorentz, losses
 from hyperbolic.autoencoder import AutoencoderSpec, HyperbolicAutoencoder
-from openhype.core.config import AutoencoderConfig
+from openhype.core.config import AutoencoderConfig, Config
 from openhype.core.config_loader import keyed_settings, to_dict
 from openhype.core.errors import InputError
 from openhype.core.latents import compute_mask_latents
 from openhype.core.progress import progress_bar
 from openhype.core.run_store import RunStore, stamp_key
+from openhype.stages.mask_matching import track_targets
+from openhype.stages.supervision import initial_tracks
 
 
 @dataclasses.dataclass
@@ -78,7 +81,8 @@ LOSS_TERMS = {"distance_angle": ("distance", "angle"), "distance": ("distance",)
 
 def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, parent_index: torch.Tensor,
                      image_index: torch.Tensor, temperature: float,
-                     loss: str = "distance_angle", boundary_weight: float = 0.0) -> dict[str, torch.Tensor]:
+                     loss: str = "distance_angle", boundary_weight: float = 0.0,
+                     boundary_masks: str = "leaves") -> dict[str, torch.Tensor]:
     """L_r plus the contrastive terms `loss` names (`LOSS_TERMS`: L_d + L_a by default) on one batch, plus
     `boundary_weight` times L_r at the boundary (where it is > 0): each leaf mask's latent pushed along its
     geodesic to the boundary (its extrapolated target, `lorentz.to_boundary`, where a query's walk starts)
@@ -95,7 +99,8 @@ def autoencoder_loss(model: HyperbolicAutoencoder, features: torch.Tensor, paren
     }
     terms["total"] = terms["reconstruction"] + sum(terms[name] for name in LOSS_TERMS[loss])
     if boundary_weight > 0:
-        leaf = losses.leaves(parent_index)
+        leaf = losses.leaves(parent_index) if boundary_masks == "leaves" else \
+            torch.ones(len(parent_index), dtype=torch.bool, device=parent_index.device)
         boundary = lorentz.to_boundary(lorentz.logmap0(latents[leaf], c=model.curvature), c=model.curvature)
         terms["boundary"] = losses.reconstruction_loss(model.decode_tangent(boundary), features[leaf])
         terms["total"] = terms["total"] + boundary_weight * terms["boundary"]
@@ -113,10 +118,20 @@ def denoised_copies(hierarchies: Sequence[ImageHierarchy], rank: int) -> list[Im
     return [ImageHierarchy(piece, h.parent_index) for piece, h in zip(pieces, hierarchies)]
 
 
+def track_copies(hierarchies: Sequence[ImageHierarchy], labels: np.ndarray) -> list[ImageHierarchy]:
+    """Each image's hierarchy again, every feature replaced by the mean unit feature of its track (`labels`
+    (K,), one per mask of `hierarchies` in order, from `supervision.initial_tracks`), normalised: the input
+    the consensus of features gives the auto-encoder for that mask (`mask_matching.track_targets`)."""
+    unit = torch.nn.functional.normalize(torch.cat([h.features for h in hierarchies]), dim=-1)
+    merged = track_targets(unit, labels).float()
+    pieces = merged.split([len(h.features) for h in hierarchies])
+    return [ImageHierarchy(piece, h.parent_index) for piece, h in zip(pieces, hierarchies)]
+
+
 def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: AutoencoderConfig,
-                      progress: bool = True) -> AutoencoderTrainingResult:
-    """Train an auto-encoder on `hierarchies` (input dimension taken from the features), and on their
-    `denoised_copies` when `config.denoised_rank` > 0."""
+                      progress: bool = True, copies: Sequence[ImageHierarchy] = ()) -> AutoencoderTrainingResult:
+    """Train an auto-encoder on `hierarchies` (input dimension taken from the features) and `copies` (more
+    images, e.g. `track_copies`), and on the `denoised_copies` of `hierarchies` when `config.denoised_rank` > 0."""
     import time
 
     if not hierarchies:
@@ -125,7 +140,8 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
     if len(input_dims) != 1:
         raise InputError(f"auto-encoder training: images have different feature dimensions {sorted(input_dims)}")
     if config.denoised_rank > 0:
-        hierarchies = [*hierarchies, *denoised_copies(hierarchies, config.denoised_rank)]
+        copies = [*copies, *denoised_copies(hierarchies, config.denoised_rank)]
+    hierarchies = [*hierarchies, *copies]
     spec = AutoencoderSpec(input_dim=input_dims.pop(), hidden_dims=tuple(config.hidden_dims),
                            latent_dim=config.latent_dim, curvature=config.curvature)
     dtype = PRECISIONS[config.precision]
@@ -154,7 +170,7 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
             features, parent_index, image_index = collate(batch)
             terms = autoencoder_loss(model, features.to(dtype), parent_index, image_index,
                                      temperature=config.temperature, loss=config.loss,
-                                     boundary_weight=config.boundary_weight)
+                                     boundary_weight=config.boundary_weight, boundary_masks=config.boundary_masks)
             optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
             optimizer.step()
@@ -173,14 +189,26 @@ def train_autoencoder(hierarchies: Sequence[ImageHierarchy], config: Autoencoder
     return AutoencoderTrainingResult(model, epoch_losses, best_epoch, seconds_per_epoch)
 
 
-def autoencoder_settings(config: AutoencoderConfig) -> dict[str, Any]:
-    """The settings the auto-encoder's stamp key covers: all of them, those added later (`loss`,
-    `boundary_weight`, `denoised_rank`, `precision`) only away from the values that reproduce the earlier training, so
-    auto-encoders trained before they existed keep their stamps (`config_loader.EARLIER_VALUES`)."""
-    return keyed_settings(to_dict(config), "autoencoder")
+# the train settings `initial_tracks` matches by (keying the auto-encoder when it trains on `track_copies`)
+MATCHING_SETTINGS = ("consensus_match_scale", "consensus_overlap", "consensus_depth_tolerance",
+                     "consensus_neighbours")
 
 
-def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, dict[str, str]]:
+def autoencoder_settings(config: Config) -> dict[str, Any]:
+    """The settings the auto-encoder's stamp key covers: all of `config.autoencoder`, those added later (`loss`,
+    `boundary_weight`, `denoised_rank`, `precision`, `track_copies`) only away from the values that reproduce the
+    earlier training, so auto-encoders trained before they existed keep their stamps
+    (`config_loader.EARLIER_VALUES`); with `track_copies`, also what the tracks are matched by (the splat's
+    settings and `MATCHING_SETTINGS`)."""
+    settings = keyed_settings(to_dict(config.autoencoder), "autoencoder")
+    if config.autoencoder.track_copies:
+        train = to_dict(config.train)
+        settings["matching"] = {"splat": to_dict(config.field.of("splat")),
+                                **{name: train[name] for name in MATCHING_SETTINGS}}
+    return settings
+
+
+def autoencoder_key(store: RunStore, config: Config) -> tuple[str, dict[str, str]]:
     """The stamp key of the run's auto-encoder under `config`, and its inputs (the preprocess digest)."""
     preprocess = store.preprocess_stamp()
     if preprocess is None:
@@ -190,21 +218,28 @@ def autoencoder_key(store: RunStore, config: AutoencoderConfig) -> tuple[str, di
     return stamp_key(autoencoder_settings(config), inputs), inputs
 
 
-def train_run_autoencoder(store: RunStore, config: AutoencoderConfig, progress: bool = True,
+def train_run_autoencoder(store: RunStore, config: Config, progress: bool = True,
                           force: bool = False) -> dict[str, Any]:
-    """Train (or reuse) the run's auto-encoder; returns a summary (images, masks, best loss and epoch,
-    seconds per epoch, reused)."""
+    """Train (or reuse) the run's auto-encoder under `config.autoencoder`; returns a summary (images, masks,
+    best loss and epoch, seconds per epoch, reused, and with `track_copies` the tracks' count and share of
+    masks in a track of two or more)."""
     key, inputs = autoencoder_key(store, config)
     current = store.autoencoder_stamp()
     if not force and current is not None and current.key == key:
         return {**current.info, "reused": True}
     mask_data = store.mask_data(splits=("train",))
     hierarchies = [ImageHierarchy(record.features, record.tree.parent) for record in mask_data.train if len(record)]
-    result = train_autoencoder(hierarchies, config, progress=progress)
+    copies, found = [], {}
+    if config.autoencoder.track_copies:
+        labels = initial_tracks(store.scene(), mask_data, config.field.of("splat"), config.train, progress)
+        sizes = np.bincount(labels)
+        found = {"tracks": int((sizes > 1).sum()), "tracked_share": float((sizes[labels] > 1).mean())}
+        copies = track_copies(hierarchies, labels)
+    result = train_autoencoder(hierarchies, config.autoencoder, progress=progress, copies=copies)
     latents = compute_mask_latents(result.model, [r.name for r in mask_data.train],
                                    [r.features for r in mask_data.train])
     summary = {"images": len(hierarchies), "masks": len(latents.latents), "best_loss": min(result.epoch_losses),
-               "best_epoch": result.best_epoch, "seconds_per_epoch": result.seconds_per_epoch}
+               "best_epoch": result.best_epoch, "seconds_per_epoch": result.seconds_per_epoch, **found}
     metadata = {"encoder": mask_data.encoder_name, "epoch_losses": result.epoch_losses, **summary}
     store.save_autoencoder(result.model, metadata, latents, key, inputs, summary)
     return {**summary, "reused": False}

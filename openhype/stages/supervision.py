@@ -25,6 +25,7 @@ import torch
 
 from hyperbolic import losses
 from openhype.core.config import TrainConfig
+from openhype.core.data import Scene
 from openhype.core.errors import InputError
 from openhype.core.latents import MaskLatents
 from openhype.core.mask_data import MaskData
@@ -125,6 +126,25 @@ def match_geometry(field: SceneField, cameras: list[Camera], mask_data: MaskData
         views.append(ViewGeometry.of(small, depth, masks))
     field.train(was_training)
     return views
+
+
+def initial_tracks(scene: Scene, mask_data: MaskData, field_config, config: TrainConfig,
+                   progress: bool = False) -> np.ndarray:
+    """(K,) the track of each train mask (`mask_matching.tracks`, rows in the train records' order), the
+    masks matched as `matched_targets` matches them but through the depth of the untrained splat the scene's
+    points initialise (`field_config`: the splat's settings; drawn with seed 0, whatever `train.seed`): what
+    the auto-encoder's `track_copies` read before any field is trained. Memory: one view's depth and masks at
+    `train.consensus_match_scale` at a time, plus every view's masks as bits at that scale."""
+    from representations.registry import build_field
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        field = build_field("splat", field_config, scene.scene_init())
+    cameras = [scene.frame(record.name).camera for record in mask_data.train]
+    views = match_geometry(field, cameras, mask_data, config.consensus_match_scale)
+    edges, scores = scored_matches(views, config.consensus_overlap, config.consensus_depth_tolerance,
+                                   config.consensus_neighbours, progress=progress)
+    return tracks(edges, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
 
 
 # The train masks' encoder features (K, F) -> their (K, D) supervision targets (`train.target`), for the

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -76,7 +78,13 @@ QUERY_ABLATIONS = {"pixel-path": {"path": "pixels"},  # every pixel's geodesic d
                    "gaussian-path": {"path": "gaussians"}}  # the Gaussians decoded once, relevancy composited
 GAUSSIAN_ABLATIONS = ("gaussian-anchor", "pixel-path", "gaussian-path")  # rows only fields with Gaussians have
 AGGREGATION_ABLATIONS = {"max": "max", "mean": "mean", "sum": "sum"}
-ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(QUERY_ABLATIONS) + tuple(AGGREGATION_ABLATIONS)
+# ablation name -> the auto-encoder settings it fixes: each field trained again on another auto-encoder, in a
+# run directory of its own (OUT/seed-S/autoencoder-ablations/NAME, the seed's preprocessing hard-linked):
+# the boundary term on every mask, the track copies (docs/results/layouts.md)
+AUTOENCODER_ABLATIONS = {"ae-boundary-all": {"boundary_weight": 1.0, "boundary_masks": "all"},
+                         "ae-track-copies": {"track_copies": True}}
+ABLATIONS = tuple(SUPERVISION_ABLATIONS) + tuple(QUERY_ABLATIONS) + tuple(AGGREGATION_ABLATIONS) + \
+    tuple(AUTOENCODER_ABLATIONS)
 # the rows of the paper's tables (NeRF supervision, path aggregation, 2D vs 3D)
 PAPER_ROWS = {"clip": "CLIP", "hyp-tangent": "Hyp. Tan.", "hyperbolic": "Hyperbolic",
               "extrapolated-geodesic": "+ Extrap.", "max": "Max", "mean": "Mean", "sum": "Sum",
@@ -211,7 +219,7 @@ def prepare_run(scene: Any, store: RunStore, config: Config, progress: bool = Tr
     stamp); writes RUN/config.yaml. The caller holds the store's lock. Returns whether both were reused."""
     preprocessed = preprocess(scene, store, config.preprocess, progress=progress)
     store.save_config(config)
-    autoencoder = train_run_autoencoder(store, config.autoencoder, progress=progress)
+    autoencoder = train_run_autoencoder(store, config, progress=progress)
     return preprocessed.reused and autoencoder["reused"]
 
 
@@ -267,6 +275,8 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
             rows: dict[str, dict] = {}
             for unit in compare_units(seed_config, fields, ablations, baseline, encoder_dim):
                 rows.update(run_unit(store, unit, progress).rows)
+            for ablation in [a for a in ablations if a in AUTOENCODER_ABLATIONS]:
+                rows.update(autoencoder_ablation_rows(scene, store, seed_config, fields, ablation, progress))
         encoder = store.mask_data(splits=()).encoder_name
         for label, metrics in rows.items():
             per_seed.setdefault(label, []).append(metrics)
@@ -277,6 +287,34 @@ def run_compare(scene_path: Path, out: Path, config: Config, fields: list[str], 
     atomic.write_json(out / "compare.json", table)
     atomic.write_text(out / "compare.md", compare_markdown(table))
     return table
+
+
+def autoencoder_ablation_rows(scene: Any, store: RunStore, config: Config, fields: list[str], ablation: str,
+                              progress: bool = True) -> dict[str, dict]:
+    """Each field's row on the auto-encoder `AUTOENCODER_ABLATIONS[ablation]` fixes, in the run directory
+    STORE/autoencoder-ablations/ABLATION: `store`'s preprocessing hard-linked into it (so reused through its
+    stamp, not made again), its own auto-encoder and fields. The caller holds `store`'s lock."""
+    sub = RunStore(store.root / "autoencoder-ablations" / ablation)
+    ablated = dataclasses.replace(config, autoencoder=dataclasses.replace(config.autoencoder,
+                                                                          **AUTOENCODER_ABLATIONS[ablation]))
+    with sub.lock("compare"):
+        current = sub.preprocess_stamp() if sub.preprocess_dir.is_dir() else None
+        if current is None or current.digest != store.preprocess_stamp().digest:
+            with atomic.atomic_dir(sub.preprocess_dir) as staging:
+                shutil.copytree(store.preprocess_dir, staging, copy_function=_linked, dirs_exist_ok=True)
+        prepare_run(scene, sub, ablated, progress)
+        rows: dict[str, dict] = {}
+        for kind in fields:
+            rows.update(run_unit(sub, Unit(kind, ablated, ("softmax",), kind, label=f"{kind} ({ablation})"),
+                                 progress).rows)
+    return rows
+
+
+def _linked(source: str, target: str) -> None:
+    try:
+        os.link(source, target)
+    except OSError:  # another file system, or links refused: a copy
+        shutil.copy2(source, target)
 
 
 def _row_label(base: str, aggregation: str) -> str:

@@ -35,7 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "extrapolated-tangent-mse, matched-consensus, target-consensus, angle-norm, "
                              "geodesic-at-radius, geodesic-loss, area-consensus, full-res-matching, "
                              "all-pairs-matching, "
-                             "gaussian-anchor, pixel-path, gaussian-path, max, mean, sum (default none)")
+                             "gaussian-anchor, pixel-path, gaussian-path, max, mean, sum, "
+                             "ae-boundary-all, ae-track-copies "
+                             "(default none; the ae- rows train an auto-encoder of their own)")
     parser.add_argument("--no-baseline", action="store_true", help="leave out the 2D baseline row")
     parser.add_argument("--seeds", type=int, default=1,
                         help="seeds, each drawing the label noise, the auto-encoder and the field (default 1)")

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> None:
         stage("preprocess", started)
 
         started = time.perf_counter()
-        summary = train_run_autoencoder(store, config.autoencoder, progress=progress)
+        summary = train_run_autoencoder(store, config, progress=progress)
         stage("train-ae", started, " (reused)" if summary["reused"] else "")
 
         kind = config.field.kind

@@ -26,9 +26,11 @@ def run(args: argparse.Namespace) -> None:
     from openhype.stages.autoencoder_training import train_run_autoencoder
 
     with store.lock("train-ae"):
-        summary = train_run_autoencoder(store, config.autoencoder, progress=not args.quiet, force=args.force)
+        summary = train_run_autoencoder(store, config, progress=not args.quiet, force=args.force)
         store.save_config(config)
     state = "reused the trained auto-encoder in" if summary["reused"] else "wrote"
+    tracks = f"; trained also on {summary['tracks']} tracks' mean features ({summary['tracked_share']:.0%} of the " \
+        "masks in a track)" if "tracks" in summary else ""
     print(f"train-ae: {summary['images']} images, {summary['masks']} masks, best loss "
           f"{summary['best_loss']:.3f} at epoch {summary['best_epoch'] + 1}; "
-          f"{summary['seconds_per_epoch']:.2f} s/epoch; {state} {store.autoencoder_dir}")
+          f"{summary['seconds_per_epoch']:.2f} s/epoch{tracks}; {state} {store.autoencoder_dir}")

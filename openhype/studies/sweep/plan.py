@@ -47,7 +47,7 @@ class Chain:
 def upstream_key(config: Config) -> str:
     """What a run directory's shared stages are made under (without the seed, which has its folder)."""
     preprocess = {k: v for k, v in relevant_settings(config.preprocess).items() if k != "label_noise_seed"}
-    return json.dumps({"preprocess": preprocess, "autoencoder": autoencoder_settings(config.autoencoder)},
+    return json.dumps({"preprocess": preprocess, "autoencoder": autoencoder_settings(config)},
                       sort_keys=True, default=str)
 
 

@@ -3,13 +3,14 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from benchmarks.common import AVX2_KERNELS
 from benchmarks.probes.trees import random_tree_hierarchies
 from hyperbolic import lorentz, losses
-from openhype.core.config import AutoencoderConfig
+from openhype.core.config import AutoencoderConfig, Config
 from openhype.core.errors import InputError
 from openhype.stages.autoencoder_training import ImageHierarchy, collate, train_autoencoder
 
@@ -69,14 +70,37 @@ def test_the_settings_added_later_leave_the_autoencoder_key_as_it_was_at_their_d
     from openhype.core.config_loader import to_dict
     from openhype.stages.autoencoder_training import autoencoder_settings
 
+    def settings(**values):
+        return autoencoder_settings(Config(autoencoder=AutoencoderConfig(**values)))
+
     default = AutoencoderConfig()
-    assert autoencoder_settings(default) == {k: v for k, v in to_dict(default).items()
-                                             if k not in ("loss", "boundary_weight", "denoised_rank")}
-    assert autoencoder_settings(AutoencoderConfig(loss="angle"))["loss"] == "angle"
-    assert autoencoder_settings(AutoencoderConfig(boundary_weight=1.0))["boundary_weight"] == 1.0
-    assert autoencoder_settings(AutoencoderConfig(denoised_rank=32))["denoised_rank"] == 32
-    assert autoencoder_settings(default)["precision"] == "float64"  # the new default trains anew
-    assert "precision" not in autoencoder_settings(AutoencoderConfig(precision="float32"))
+    assert settings() == {k: v for k, v in to_dict(default).items()
+                          if k not in ("loss", "boundary_weight", "denoised_rank", "track_copies")}
+    assert settings(loss="angle")["loss"] == "angle"
+    assert settings(boundary_weight=1.0)["boundary_weight"] == 1.0
+    assert settings(denoised_rank=32)["denoised_rank"] == 32
+    assert settings()["precision"] == "float64"  # the new default trains anew
+    assert "precision" not in settings(precision="float32")
+    tracked = settings(track_copies=True)  # keyed by what the tracks are matched by too
+    assert tracked["track_copies"] is True and tracked["matching"]["consensus_overlap"] == 0.5
+
+
+def test_a_track_copy_gives_each_mask_its_tracks_mean_feature():
+    from openhype.stages.autoencoder_training import track_copies
+
+    generator = torch.Generator().manual_seed(0)
+    hierarchies = [ImageHierarchy(torch.randn(3, 8, generator=generator), torch.tensor([-1, 0, 0]))
+                   for _ in range(2)]
+    labels = np.array([0, 1, 2, 0, 1, 5])  # masks 0 and 3 one region, 1 and 4 another; 2 and 5 alone
+    copies = track_copies(hierarchies, labels)
+    unit = torch.nn.functional.normalize(torch.cat([h.features for h in hierarchies]), dim=-1)
+    merged = torch.cat([c.features for c in copies])
+    for first, second in ((0, 3), (1, 4)):
+        expected = torch.nn.functional.normalize(unit[first] + unit[second], dim=0)
+        assert torch.allclose(merged[first], expected, atol=1e-6)
+        assert torch.allclose(merged[second], expected, atol=1e-6)
+    assert torch.allclose(merged[[2, 5]], unit[[2, 5]], atol=1e-6)
+    assert all(torch.equal(c.parent_index, h.parent_index) for c, h in zip(copies, hierarchies))
 
 
 def test_the_boundary_term_is_the_reconstruction_of_the_leaves_extrapolated_targets():
@@ -185,3 +209,4 @@ def test_the_trained_autoencoder_does_not_hang_on_the_cpu_kernels(tiny_run, tmp_
     # the control: in float32 the same training parts beyond the tolerance, so the case is sensitive
     own, none = (_targets_under(kernels, tiny_run, tmp_path, "float32") for kernels in ("own", "none"))
     assert np.abs(own - none).mean() > KERNEL_TOLERANCE
+

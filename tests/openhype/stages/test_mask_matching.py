@@ -212,3 +212,36 @@ def test_the_median_of_identical_targets_is_that_target():
     targets = torch.tensor([[3.0, 4.0], [3.0, 4.0], [6.0, 8.0]], dtype=torch.float64)
     result = consensus_targets(targets, np.array([[0, 1], [1, 2]]), "median")
     torch.testing.assert_close(result, targets)  # coincident directions: finite, unchanged
+
+
+@pytest.fixture(scope="module")
+def dense_run(tmp_path_factory):
+    """`small_run`'s views over a scene of 12,000 surface points (at 1,500 the initial splat covers too little
+    of the views to match by)."""
+    root = tmp_path_factory.mktemp("dense")
+    assert main(["synth", str(root / "scene"), "--train-views", "5", "--test-views", "1", "--width", "96",
+                 "--height", "72", "--set", "synth.surface_points=12000", "--quiet"]) == 0
+    assert main(["preprocess", str(root / "scene"), str(root / "run"), "--quiet"]) == 0
+    return root / "run"
+
+
+def test_the_untrained_splat_of_the_scenes_points_matches_a_regions_masks_across_views(dense_run):
+    from openhype.core.config import Config
+    from openhype.stages.supervision import initial_tracks
+
+    store, config = RunStore(dense_run), Config()
+    mask_data = store.mask_data(splits=("train",))
+    labels = initial_tracks(store.scene(), mask_data, config.field.of("splat"), config.train)
+    views, regions = ground_truth_views(store)
+    edges, scores = scored_matches(views)
+    truth = tracks(edges, scores, np.repeat(np.arange(len(views)), [view.count for view in views]))
+    tracked, truth_tracked = (np.bincount(labels)[labels] > 1).mean(), (np.bincount(truth)[truth] > 1).mean()
+    pairs = [(a, b) for a in range(len(labels)) for b in range(a + 1, len(labels)) if labels[a] == labels[b]]
+    print(f"tracked {tracked:.2f} (ground-truth depth {truth_tracked:.2f}), "
+          f"{np.mean([regions[a] == regions[b] for a, b in pairs]):.3f} of {len(pairs)} pairs one region")
+    # five views of an untrained splat (at 0.1 opacity, depth on 60% of the pixels): half the masks the true
+    # depth tracks, and (the point) no wrong merges; at the demo's 48 views 92% of the masks, 3% wrong pairs
+    assert tracked >= 0.5 * truth_tracked
+    assert np.mean([regions[a] == regions[b] for a, b in pairs]) >= 0.9
+    view_of = np.repeat(np.arange(len(mask_data.train)), [len(record) for record in mask_data.train])
+    assert all(view_of[a] != view_of[b] for a, b in pairs)

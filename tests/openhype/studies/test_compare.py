@@ -144,6 +144,25 @@ def test_the_default_merges_the_views_features_the_ablations_their_targets_or_no
         assert per_view["consensus"] == "none" and per_view["consensus_found"] is None
 
 
+def test_an_autoencoder_row_trains_its_own_autoencoder_on_the_seeds_preprocessing(tmp_path):
+    from openhype.core.run_store import RunStore
+
+    scene, out = tmp_path / "scene", tmp_path / "out"
+    assert main(["synth", str(scene), "--train-views", "3", "--test-views", "1", "--width", "40",
+                 "--height", "30", "--set", "synth.surface_points=800", "--quiet"]) == 0
+    assert main(["compare", str(scene), str(out), "--fields", "splat", "--ablations", "ae-boundary-all",
+                 "--no-baseline", "--quiet", "--set", "train.steps=2", "--set", "autoencoder.epochs=2"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    assert [row["name"] for row in table["rows"]] == ["splat", "splat (ae-boundary-all)"]
+    seed, ablated = RunStore(out / "seed-0"), RunStore(out / "seed-0" / "autoencoder-ablations" / "ae-boundary-all")
+    # one preprocessing (the ablation's files are links to the seed's), two auto-encoders
+    for name in ("manifest.json", "stamp.json"):
+        assert (seed.preprocess_dir / name).stat().st_ino == (ablated.preprocess_dir / name).stat().st_ino
+    assert seed.autoencoder_stamp().key != ablated.autoencoder_stamp().key
+    assert ablated.saved_config()["autoencoder"]["boundary_masks"] == "all"
+    assert (ablated.root / "field" / "splat" / "field.pt").exists()
+
+
 def test_the_compare_verbs_help_lists_every_ablation_once():
     import argparse
 
