@@ -202,6 +202,10 @@ class TrainConfig:
     # minority of noisy views); none: every view keeps its own target (the paper). `consensus_space`: what
     # is averaged: the masks' encoder features, then encoded again (the default: the encoder's noise is
     # independent per view in that space), or the targets themselves.
+    # the target of a view's root (a mask containing every other mask of its view: what every pixel no
+    # object covers renders): its extrapolated latent as every mask's (the paper), or the origin, the
+    # hierarchy's most generic point (docs/results/layouts.md: an extrapolated root answers some prompt)
+    root_target: Literal["extrapolated", "origin"] = "extrapolated"
     consensus: Literal["none", "matched"] = "matched"
     consensus_space: Literal["features", "targets"] = "features"
     consensus_average: Literal["mean", "median"] = "mean"

@@ -153,7 +153,8 @@ EARLIER_VALUES = {"preprocess": {"label_model": "iid", "downscale_factor": 1, "s
                                  "sam_pred_iou_thresh": 0.88, "sam_stability_score_thresh": 0.95},
                   "autoencoder": {"loss": "distance_angle", "boundary_weight": 0.0, "boundary_masks": "leaves",
                                   "denoised_rank": 0, "precision": "float32", "track_copies": False},
-                  "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5, "rgb_only": False}}
+                  "train": {"consensus_weight": "uniform", "consensus_match_scale": 0.5, "rgb_only": False,
+                            "root_target": "extrapolated"}}
 _ABSENT = object()
 
 

@@ -113,6 +113,13 @@ class MaskData:
             return np.zeros((0, self.encoder_dim), dtype=np.float32)
         return np.concatenate([record.features for record in self.train]).astype(np.float32)
 
+    def train_view_roots(self) -> np.ndarray:
+        """(K,) bool: every train mask that contains all the others of its image (`MaskTree.view_roots`), in
+        the order of `train_features`."""
+        if not self.train:
+            return np.zeros(0, dtype=bool)
+        return np.concatenate([record.tree.view_roots() for record in self.train])
+
     def train_mask_pixels(self) -> np.ndarray:
         """(K,) int64: every train mask's pixel count, in the order of `train_features`."""
         if not self.train:

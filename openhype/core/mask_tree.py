@@ -50,6 +50,14 @@ class MaskTree:
         """(K,) int64: the immediate (smallest) parent of each mask, -1 for a root."""
         return np.array([p[0] if p else -1 for p in self.parents], dtype=np.int64)
 
+    def view_roots(self) -> np.ndarray:
+        """(K,) bool: the mask that contains every other mask of the image (the view as a whole, the root
+        of its hierarchy; a ground-truth room), if there is one; a single mask is not one."""
+        roots = np.zeros(len(self), dtype=bool)
+        for k, children in enumerate(self.children):
+            roots[k] = len(self) > 1 and len(children) == len(self) - 1
+        return roots
+
     def as_tree(self) -> dict[int, dict[str, list[int]]]:
         """mask index -> {"parents": [...], "children": [...]}, the release's per-image storage."""
         return {k: {"parents": list(self.parents[k]), "children": list(self.children[k])} for k in range(len(self))}

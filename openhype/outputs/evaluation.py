@@ -320,10 +320,11 @@ def field_megabytes(field: SceneField) -> float:
 
 
 @torch.no_grad()
-def baseline_2d_tangent_map(store: RunStore, record: ImageMasks) -> torch.Tensor:
+def baseline_2d_tangent_map(store: RunStore, record: ImageMasks, root_target: str = "extrapolated") -> torch.Tensor:
     """(H, W, D) tangent map of a test view WITHOUT a 3D field: each pixel takes the extrapolated latent of
-    the smallest test-view mask covering it (the same mask generator, encoder and auto-encoder); pixels no
-    mask covers get the zero vector (the origin). The paper's "2D" row."""
+    the smallest test-view mask covering it (the same mask generator, encoder and auto-encoder), the view's
+    root at the origin under `root_target = origin` as the field's (`train.root_target`); pixels no mask covers
+    get the zero vector (the origin). The paper's "2D" row."""
     model = store.autoencoder()
     height, width = record.mask_shape[1:]
     tangent_map = torch.zeros(height, width, model.spec.latent_dim)
@@ -332,6 +333,8 @@ def baseline_2d_tangent_map(store: RunStore, record: ImageMasks) -> torch.Tensor
     device = next(model.parameters()).device
     _, _, targets = encode_masks(model, torch.from_numpy(record.features).float().to(device))
     targets = targets.cpu()
+    if root_target == "origin":
+        targets[torch.from_numpy(record.tree.view_roots())] = 0
     smallest = torch.from_numpy(record.smallest_covering())
     covered = smallest >= 0
     tangent_map[covered] = targets[smallest[covered]]
@@ -348,7 +351,7 @@ def evaluate_baseline_2d(store: RunStore, config: Config, aggregations: tuple[st
         if frame.name not in records:
             raise InputError(f"{store.preprocess_dir}: no masks for {frame.name}; run preprocess again")
         started = time.perf_counter()
-        tangent_map = baseline_2d_tangent_map(store, records[frame.name])
+        tangent_map = baseline_2d_tangent_map(store, records[frame.name], config.train.root_target)
         return ViewMaps(tangent_map, None, time.perf_counter() - started)
 
     results = evaluate_views(store, config, BASELINE_2D, source, tuple(aggregations or (config.query.aggregation,)),
@@ -358,7 +361,7 @@ def evaluate_baseline_2d(store: RunStore, config: Config, aggregations: tuple[st
         engine = engine_for(store, config.query)
 
         def masks_of(frame: Frame, pixels: torch.Tensor) -> torch.Tensor:
-            tangent_map = baseline_2d_tangent_map(store, records[frame.name])
+            tangent_map = baseline_2d_tangent_map(store, records[frame.name], config.train.root_target)
             return tangent_map.reshape(-1, tangent_map.shape[-1])[pixels]
 
         _add_walks(results, store.scene(), engine, masks_of)

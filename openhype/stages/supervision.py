@@ -81,6 +81,7 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
         table = mask_data.train_features()
     else:
         table = latents.targets if config.target == "extrapolated" else latents.tangents
+        table = with_roots_at_origin(table, mask_data.train_view_roots(), config)
     index_maps = {}
     for image, record in enumerate(mask_data.train):
         smallest = torch.from_numpy(record.smallest_covering()) if len(record) else None
@@ -90,6 +91,16 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
         index_maps[record.name] = torch.where(smallest >= 0, smallest + rows.start, smallest)
     return FeatureSupervision(torch.from_numpy(table).float(), index_maps, pixel_loss(config, latents.curvature),
                               config.feature_loss_weight)
+
+
+def with_roots_at_origin(targets, roots: np.ndarray, config: TrainConfig):
+    """(K, D) targets (array or tensor) with the `roots` (K,) bool rows at the origin (zero) under
+    `train.root_target = origin`; as they were otherwise (a copy where changed)."""
+    if config.root_target != "origin" or not roots.any():
+        return targets
+    targets = targets.clone() if isinstance(targets, torch.Tensor) else targets.copy()
+    targets[torch.from_numpy(roots) if isinstance(targets, torch.Tensor) else roots] = 0
+    return targets
 
 
 def nearest_resized(values: torch.Tensor, camera: Camera) -> torch.Tensor:
@@ -187,6 +198,7 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
         features = torch.from_numpy(mask_data.train_features())
         # unit rows (mask_data) stay unit
         new_targets = encode(merged(features).to(targets.device)).to(targets.dtype)
+        new_targets = with_roots_at_origin(new_targets, mask_data.train_view_roots(), config)
     else:
         new_targets = merged(targets.cpu()).to(targets.device)
     info["seconds"] = time.perf_counter() - started
