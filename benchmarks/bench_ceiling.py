@@ -48,7 +48,7 @@ def main() -> None:
             prepare_run(scene, store, config)
     if store.scene().synthetic is None:
         raise SystemExit(f"{store.scene().root}: the ceiling needs a synthetic scene (its region ids)")
-    targets = region_targets(store)
+    targets = region_targets(store, config.train.root_target)
     rendered = rendered_ceiling(store, config, targets)
     three_d = three_d_ceiling(store, config, targets)
     walks = walk_ceiling(store, config, targets)

@@ -52,8 +52,9 @@ def resample(image: np.ndarray, meta: dict, rays: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 of the source render `image` seen along `rays` (HEIGHT * WIDTH * SAMPLES², 2 normalised)."""
     u = rays[:, 0] * meta["fl_x"] + meta["cx"] - 0.5  # cv2: pixel centres at 0
     v = rays[:, 1] * meta["fl_y"] + meta["cy"] - 0.5
-    values = cv2.remap(image.astype(np.float32), u.reshape(1, -1).astype(np.float32),
-                       v.reshape(1, -1).astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    # one row of the map per image row (cv2 takes maps under 32767 a side)
+    values = cv2.remap(image.astype(np.float32), u.reshape(HEIGHT, -1).astype(np.float32),
+                       v.reshape(HEIGHT, -1).astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     values = values.reshape(HEIGHT, WIDTH, SAMPLES * SAMPLES, 3).mean(2)
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
 

@@ -70,7 +70,7 @@ def unit(scene: Path, out: Path, noise: int, seed: int, sets: list[str]) -> dict
     seconds = time.perf_counter() - started
     store = RunStore(run).require()
     config = config_from_dict(store.saved_config())
-    summary = rendered_ceiling(store, config, region_targets(store))["summary"]
+    summary = rendered_ceiling(store, config, region_targets(store, config.train.root_target))["summary"]
     mask_data = store.mask_data(splits=("train",))
     image_index = np.repeat(np.arange(len(mask_data.train)), [len(record) for record in mask_data.train])
     statistics = layout_statistics(store.autoencoder(), mask_data.train_features(), image_index)
@@ -89,7 +89,7 @@ def diagnosis(store: RunStore, config) -> dict:
     from openhype.query.engine import engine_for
     from openhype.query.gaussians import decode_gaussians, gaussian_relevancies
 
-    targets = region_targets(store)
+    targets = region_targets(store, config.train.root_target)
     results = rendered_ceiling(store, config, targets)
     per_prompt: dict[str, list[float]] = {}
     for entry in results["prompts"]:

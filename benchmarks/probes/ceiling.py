@@ -22,8 +22,9 @@ from openhype.query.engine import engine_for
 from openhype.query.gaussians import decode_gaussians, gaussian_relevancies
 
 
-def region_targets(store: RunStore) -> dict[tuple[str, int], torch.Tensor]:
-    """(level, region id) -> (D,) the target of the region's mean train feature."""
+def region_targets(store: RunStore, root_target: str = "extrapolated") -> dict[tuple[str, int], torch.Tensor]:
+    """(level, region id) -> (D,) the target of the region's mean train feature; under `root_target = origin`
+    (`train.root_target`) a region whose train masks are all their views' roots at the origin."""
     mask_data = store.mask_data(splits=("train",))
     features = torch.from_numpy(mask_data.train_features()).double()
     keys = [(str(level), int(region)) for record in mask_data.train
@@ -37,6 +38,9 @@ def region_targets(store: RunStore) -> dict[tuple[str, int], torch.Tensor]:
     order = sorted(groups)
     means = torch.stack([torch.nn.functional.normalize(features[groups[key]], dim=-1).mean(0) for key in order])
     _, _, targets = encode_masks(store.autoencoder(), means.float())
+    if root_target == "origin":
+        roots = mask_data.train_view_roots()
+        targets[torch.tensor([bool(roots[groups[key]].all()) for key in order])] = 0
     return dict(zip(order, targets))
 
 
