@@ -5,9 +5,11 @@ The synthetic room is rendered once at a wide field of view and 3x the size (`op
 captures are resampled from those renders the same way (3x3 samples a pixel, bilinear): OUT/distorted through
 an OPENCV lens (k1 k2 p1 p2) written as a nerfstudio transforms.json, OUT/pinhole through the pinhole camera
 `Lens.pinhole()` gives that lens (what `load_scene` undistorts it into). Same poses, split and initial points.
-Then the same RGB-only splat training (`train_field`, no feature supervision, seed 0) on each, and
-`evaluate_psnr` on its test views. A correct undistortion leaves the difference at the training's own noise
-(the goal: within 0.5 dB). Name the CPU beside the figures.
+OUT/undistorted is the distorted capture as `load_scene` reads it, written back as a pinhole capture (the same
+pixels and cameras). Then the same RGB-only splat training (`train_field`, no feature supervision, seed 0)
+on each, and `evaluate_psnr` on its test views. The distorted capture must train as its undistorted copy
+does (the intrinsics used everywhere). Against the pinhole capture it also carries a second bilinear
+resampling, a smoother image (the image agreement printed). Name the CPU beside the figures.
 
 Usage: python -m benchmarks.bench_distortion OUT [--steps 1000] [--k1 -0.15]
 """
@@ -85,6 +87,37 @@ def write_capture(source: Path, target: Path, rays: np.ndarray, camera: dict) ->
     partial.rename(target)
 
 
+def write_undistorted(distorted: Path, target: Path) -> None:
+    """The distorted capture as `load_scene` reads it (undistorted on load), written as a pinhole capture: the
+    same pixels and cameras, no lens left to undistort."""
+    if (target / "transforms.json").exists():
+        return
+    scene = load_scene(distorted)
+    meta = json.loads((distorted / "transforms.json").read_text())
+    camera = scene.frames[0].camera
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    (partial / "images").mkdir(parents=True)
+    for frame, listed in zip(scene.frames, meta["frames"]):
+        Image.fromarray(np.asarray(scene.load_image(frame))).save(partial / listed["file_path"])
+    shutil.copy(distorted / meta["ply_file_path"], partial / meta["ply_file_path"])
+    lens_keys = ("camera_model", "fl_x", "fl_y", "cx", "cy", "k1", "k2", "p1", "p2")
+    (partial / "transforms.json").write_text(json.dumps({
+        **{k: v for k, v in meta.items() if k not in lens_keys}, "camera_model": "PINHOLE",
+        "fl_x": camera.fx, "fl_y": camera.fy, "cx": camera.cx, "cy": camera.cy}))
+    partial.rename(target)
+
+
+def image_agreement(first: Path, second: Path) -> float:
+    """Mean PSNR (dB) between the test images of two captures of the same frames."""
+    a, b = load_scene(first), load_scene(second)
+    values = []
+    for one, other in zip(a.split("test"), b.split("test")):
+        error = (np.asarray(a.load_image(one), dtype=np.float64) - np.asarray(b.load_image(other))) / 255.0
+        values.append(-10 * np.log10(np.mean(error ** 2)))
+    return float(np.mean(values))
+
+
 def trained_psnr(scene_path: Path, steps: int) -> tuple[float, float]:
     """Test PSNR of an RGB-only splat trained `steps` steps on the capture, and the seconds it took."""
     scene = load_scene(scene_path)
@@ -115,13 +148,19 @@ def main() -> None:
                    "k1": params[4], "k2": params[5], "p1": params[6], "p2": params[7]})
     write_capture(source, out / "pinhole", pinhole_rays,
                   {"camera_model": "PINHOLE", "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy})
+    write_undistorted(out / "distorted", out / "undistorted")
+    agreement = image_agreement(out / "undistorted", out / "pinhole")
+    print(f"the loader's undistorted images against the pinhole captures: {agreement:.1f} dB (their two "
+          "bilinear resamplings against one)", flush=True)
     figures = {}
-    for name in ("pinhole", "distorted"):
+    for name in ("pinhole", "undistorted", "distorted"):
         figures[name] = trained_psnr(out / name, args.steps)
         print(f"{name}: test PSNR {figures[name][0]:.2f} dB ({args.steps} steps, {figures[name][1]:.0f} s)",
               flush=True)
     print(f"lens OPENCV k1={args.k1} k2=0.02 p1=0.001 p2=-0.001 at {WIDTH}x{HEIGHT} (pinhole f={fx:.1f}, {fy:.1f}); "
-          f"distorted - pinhole: {figures['distorted'][0] - figures['pinhole'][0]:+.2f} dB")
+          f"distorted - undistorted (the same pixels, written as a pinhole capture): "
+          f"{figures['distorted'][0] - figures['undistorted'][0]:+.2f} dB; distorted - pinhole (resampled once): "
+          f"{figures['distorted'][0] - figures['pinhole'][0]:+.2f} dB")
 
 
 if __name__ == "__main__":
