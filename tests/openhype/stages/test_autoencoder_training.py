@@ -75,12 +75,13 @@ def test_the_settings_added_later_leave_the_autoencoder_key_as_it_was_at_their_d
 
     default = AutoencoderConfig()
     assert settings() == {k: v for k, v in to_dict(default).items()
-                          if k not in ("loss", "boundary_weight", "denoised_rank", "track_copies")}
+                          if k not in ("loss", "boundary_weight", "boundary_masks", "denoised_rank", "track_copies")}
     assert settings(loss="angle")["loss"] == "angle"
     assert settings(boundary_weight=1.0)["boundary_weight"] == 1.0
     assert settings(denoised_rank=32)["denoised_rank"] == 32
     assert settings()["precision"] == "float64"  # the new default trains anew
     assert "precision" not in settings(precision="float32")
+    assert settings(boundary_masks="all")["boundary_masks"] == "all"
     tracked = settings(track_copies=True)  # keyed by what the tracks are matched by too
     assert tracked["track_copies"] is True and tracked["matching"]["consensus_overlap"] == 0.5
 
