@@ -97,6 +97,15 @@ def write_bytes(path: str | Path, data: bytes) -> None:
         temporary.write_bytes(data)
 
 
+def link_or_copy(source: str | Path, target: str | Path) -> None:
+    """`source` also at `target` (inside a folder being written, e.g. `atomic_dir`'s): a hard link (the same
+    bytes, no copy), or a copy where links are refused (another file system)."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode())
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import shutil
 import zlib
 from collections.abc import Iterator
@@ -321,14 +320,6 @@ def preprocess(scene: Any, store: RunStore, config: PreprocessConfig, progress: 
     return PreprocessResult(reused=False, cache_key=key, manifest=manifest, resumed=total - len(todo))
 
 
-def _link_or_copy(source: Path, target: Path) -> None:
-    """`source` also at `target`: a hard link (the same bytes, no copy), or a copy where links are refused."""
-    try:
-        os.link(source, target)
-    except OSError:
-        shutil.copyfile(source, target)
-
-
 def _write_outputs(scene: Any, store: RunStore, config: PreprocessConfig, generator: MaskGenerator,
                    encoder: CropEncoder, staged: Path, frames: dict[str, list], key: str) -> dict[str, Any]:
     """RUN/preprocess from the staged images, in image order: the features of `encodes_in_order` encoders,
@@ -355,7 +346,7 @@ def _write_outputs(scene: Any, store: RunStore, config: PreprocessConfig, genera
                 if in_order or record.name in noisy:
                     save_image_masks(folder / relative, record)
                 else:  # the staged file is the final one: linked, so it is kept if the write fails after this
-                    _link_or_copy(source, folder / relative)
+                    atomic.link_or_copy(source, folder / relative)
                 manifest["splits"][split].append({"name": record.name, "file": relative, "num_masks": len(record)})
         atomic.write_json(folder / MANIFEST, manifest)
         store.write_preprocess_stamp(folder, key, manifest)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -301,20 +300,14 @@ def autoencoder_ablation_rows(scene: Any, store: RunStore, config: Config, field
         current = sub.preprocess_stamp() if sub.preprocess_dir.is_dir() else None
         if current is None or current.digest != store.preprocess_stamp().digest:
             with atomic.atomic_dir(sub.preprocess_dir) as staging:
-                shutil.copytree(store.preprocess_dir, staging, copy_function=_linked, dirs_exist_ok=True)
+                shutil.copytree(store.preprocess_dir, staging, copy_function=atomic.link_or_copy,
+                                dirs_exist_ok=True)
         prepare_run(scene, sub, ablated, progress)
         rows: dict[str, dict] = {}
         for kind in fields:
             rows.update(run_unit(sub, Unit(kind, ablated, ("softmax",), kind, label=f"{kind} ({ablation})"),
                                  progress).rows)
     return rows
-
-
-def _linked(source: str, target: str) -> None:
-    try:
-        os.link(source, target)
-    except OSError:  # another file system, or links refused: a copy
-        shutil.copy2(source, target)
 
 
 def _row_label(base: str, aggregation: str) -> str:
