@@ -35,6 +35,7 @@ from openhype.query.composited import GaussianScorer, takes_gaussian_path
 from openhype.query.engine import DecodedGeodesics, QueryEngine, aggregate, engine_for, renders_language
 from openhype.query.gaussians import cached_decoded_gaussians
 from openhype.stages.image_metrics import psnr
+from openhype.stages.supervision import with_roots_at_origin
 from representations.base import SceneField
 
 # prompts scored together are limited so that their (M, H, W, T) relevancies stay near 256 MB
@@ -332,9 +333,7 @@ def baseline_2d_tangent_map(store: RunStore, record: ImageMasks, root_target: st
         return tangent_map
     device = next(model.parameters()).device
     _, _, targets = encode_masks(model, torch.from_numpy(record.features).float().to(device))
-    targets = targets.cpu()
-    if root_target == "origin":
-        targets[torch.from_numpy(record.tree.view_roots())] = 0
+    targets = with_roots_at_origin(targets.cpu(), record.tree.view_roots(), root_target)
     smallest = torch.from_numpy(record.smallest_covering())
     covered = smallest >= 0
     tangent_map[covered] = targets[smallest[covered]]

@@ -78,10 +78,10 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
         raise InputError(f"train.feature_loss: {config.feature_loss} is a loss on hyperbolic features; with "
                          f"train.target=clip use {' or '.join(LANGUAGE_LOSSES)}")
     if config.target == "clip":
-        table = mask_data.train_features()
+        table = torch.from_numpy(mask_data.train_features()).float()
     else:
-        table = latents.targets if config.target == "extrapolated" else latents.tangents
-        table = with_roots_at_origin(table, mask_data.train_view_roots(), config)
+        table = torch.from_numpy(latents.targets if config.target == "extrapolated" else latents.tangents).float()
+        table = with_roots_at_origin(table, mask_data.train_view_roots(), config.root_target)
     index_maps = {}
     for image, record in enumerate(mask_data.train):
         smallest = torch.from_numpy(record.smallest_covering()) if len(record) else None
@@ -89,17 +89,16 @@ def build_supervision(mask_data: MaskData, latents: MaskLatents, config: TrainCo
             continue
         rows = latents.rows(image)
         index_maps[record.name] = torch.where(smallest >= 0, smallest + rows.start, smallest)
-    return FeatureSupervision(torch.from_numpy(table).float(), index_maps, pixel_loss(config, latents.curvature),
-                              config.feature_loss_weight)
+    return FeatureSupervision(table, index_maps, pixel_loss(config, latents.curvature), config.feature_loss_weight)
 
 
-def with_roots_at_origin(targets, roots: np.ndarray, config: TrainConfig):
-    """(K, D) targets (array or tensor) with the `roots` (K,) bool rows at the origin (zero) under
-    `train.root_target = origin`; as they were otherwise (a copy where changed)."""
-    if config.root_target != "origin" or not roots.any():
+def with_roots_at_origin(targets: torch.Tensor, roots: np.ndarray, root_target: str) -> torch.Tensor:
+    """(K, D) targets with the `roots` (K,) bool rows (`MaskTree.view_roots`) at the origin (zero) under
+    `root_target` (`train.root_target`) = origin; `targets` itself otherwise (a copy where changed)."""
+    if root_target != "origin" or not roots.any():
         return targets
-    targets = targets.clone() if isinstance(targets, torch.Tensor) else targets.copy()
-    targets[torch.from_numpy(roots) if isinstance(targets, torch.Tensor) else roots] = 0
+    targets = targets.clone()
+    targets[torch.from_numpy(roots).to(targets.device)] = 0
     return targets
 
 
@@ -198,7 +197,7 @@ def matched_targets(field: SceneField, cameras: list[Camera], mask_data: MaskDat
         features = torch.from_numpy(mask_data.train_features())
         # unit rows (mask_data) stay unit
         new_targets = encode(merged(features).to(targets.device)).to(targets.dtype)
-        new_targets = with_roots_at_origin(new_targets, mask_data.train_view_roots(), config)
+        new_targets = with_roots_at_origin(new_targets, mask_data.train_view_roots(), config.root_target)
     else:
         new_targets = merged(targets.cpu()).to(targets.device)
     info["seconds"] = time.perf_counter() - started

@@ -210,4 +210,3 @@ def test_the_trained_autoencoder_does_not_hang_on_the_cpu_kernels(tiny_run, tmp_
     # the control: in float32 the same training parts beyond the tolerance, so the case is sensitive
     own, none = (_targets_under(kernels, tiny_run, tmp_path, "float32") for kernels in ("own", "none"))
     assert np.abs(own - none).mean() > KERNEL_TOLERANCE
-
