@@ -6,10 +6,13 @@ runs `openhype preprocess` (once per N) and `openhype train-ae` (one process eac
 scores in this process:
 - the rendered ceiling (`bench_ceiling`'s: each test pixel its ground-truth region's mean-feature target),
   object and part mIoU: what a perfect field would score with that auto-encoder (needs region ids);
-- the label-free statistics of `openhype.stages.layout_score` on the train masks only (no region ids);
+- the label-free statistics of `benchmarks.probes.layouts` on the train masks only (no region ids), and on
+  the means of the tracks the untrained splat of the scene's points matches (`supervision.initial_tracks`,
+  once per noise draw);
 - a diagnosis (`diagnosis`): the worst prompts, the prompt the room's target answers most (the root's target,
   which every pixel no object covers renders) and the ceiling with that target moved to the origin.
-A unit whose record OUT/noise-N/ae-A/layout.json holds the same settings is kept (a killed study goes on).
+A unit whose record OUT/noise-N/ae-A/layout.json holds the same settings is kept (a killed study goes on), and
+a kept record that lacks a part of these is completed.
 `--set KEY=VALUE` goes to every `train-ae` (e.g. the method under test). Prints one row per unit and, per
 statistic, how well it ranks the units by ceiling (Spearman's rho). Name the CPU beside the figures.
 
@@ -29,11 +32,12 @@ import torch
 
 from benchmarks.common import openhype
 from benchmarks.probes.ceiling import region_targets, rendered_ceiling
+from benchmarks.probes.layouts import layout_statistics, track_statistics
 from openhype.core import atomic
 from openhype.core.config_loader import config_from_dict
 from openhype.core.errors import InputError, run_script
 from openhype.core.run_store import RunStore
-from openhype.stages.layout_score import layout_statistics
+from openhype.stages.supervision import initial_tracks
 
 
 def _checked(done, what: str) -> None:
@@ -50,40 +54,45 @@ def preprocess_run(scene: Path, out: Path, noise: int) -> Path:
     return base
 
 
-def unit(scene: Path, out: Path, noise: int, seed: int, sets: list[str]) -> dict:
-    """One auto-encoder's record: its ceiling, its label-free statistics, its seconds."""
+def unit(scene: Path, out: Path, noise: int, seed: int, sets: list[str], tracks_of: dict[int, np.ndarray]) -> dict:
+    """One auto-encoder's record: its ceiling and diagnosis, its label-free statistics (`tracks_of`: noise draw
+    -> its tracks, filled here once per draw), its seconds."""
     folder = out / f"noise-{noise}" / f"ae-{seed}"
     spec = {"scene": str(scene.resolve()), "noise": noise, "seed": seed, "sets": sets}
-    record_file = folder / "layout.json"
-    if record_file.exists():
-        record = json.loads(record_file.read_text())
-        if record.get("spec") == spec:
-            return record
-    base = preprocess_run(scene, out, noise)
-    run = folder / "run"
-    if not (run / "preprocess").exists():
-        shutil.rmtree(run, ignore_errors=True)
-        shutil.copytree(base, run, ignore=lambda folder_, names: [n for n in names if n in ("autoencoder", ".lock")])
-    started = time.perf_counter()
-    args = [arg for value in [f"autoencoder.seed={seed}", *sets] for arg in ("--set", value)]
-    _checked(openhype("train-ae", str(run), "--quiet", "--force", *args), f"train-ae of {run}")
-    seconds = time.perf_counter() - started
+    record_file, run = folder / "layout.json", folder / "run"
+    record = json.loads(record_file.read_text()) if record_file.exists() else {}
+    if record.get("spec") != spec:
+        base = preprocess_run(scene, out, noise)
+        if not (run / "preprocess").exists():
+            shutil.rmtree(run, ignore_errors=True)
+            shutil.copytree(base, run, ignore=lambda _, names: [n for n in names if n in ("autoencoder", ".lock")])
+        started = time.perf_counter()
+        args = [arg for value in [f"autoencoder.seed={seed}", *sets] for arg in ("--set", value)]
+        _checked(openhype("train-ae", str(run), "--quiet", "--force", *args), f"train-ae of {run}")
+        record = {"spec": spec, "train_ae_seconds": time.perf_counter() - started,
+                  "loss": json.loads((run / "autoencoder" / "stamp.json").read_text())["info"]["best_loss"]}
+    if all(key in record for key in ("ceiling", "diagnosis", "statistics", "track_statistics")):
+        return record
     store = RunStore(run).require()
     config = config_from_dict(store.saved_config())
-    summary = rendered_ceiling(store, config, region_targets(store, config.train.root_target))["summary"]
+    found = diagnosis(store, config)
+    record.setdefault("ceiling", found.pop("ceiling"))
+    record.setdefault("diagnosis", found)
     mask_data = store.mask_data(splits=("train",))
-    image_index = np.repeat(np.arange(len(mask_data.train)), [len(record) for record in mask_data.train])
-    statistics = layout_statistics(store.autoencoder(), mask_data.train_features(), image_index)
-    record = {"spec": spec, "ceiling": {"object": summary["object"]["miou"], "part": summary["part"]["miou"]},
-              "statistics": statistics, "train_ae_seconds": seconds,
-              "loss": json.loads((run / "autoencoder" / "stamp.json").read_text()).get("info", {}).get("best_loss")}
+    model, features = store.autoencoder(), mask_data.train_features()
+    if "statistics" not in record:
+        image_index = np.repeat(np.arange(len(mask_data.train)), [len(r) for r in mask_data.train])
+        record["statistics"] = layout_statistics(model, features, image_index)
+    if noise not in tracks_of:
+        tracks_of[noise] = initial_tracks(store.scene(), mask_data, config.field.of("splat"), config.train)
+    record["track_statistics"] = track_statistics(model, features, tracks_of[noise])
     atomic.write_json(record_file, record)
     return record
 
 
 def diagnosis(store: RunStore, config) -> dict:
-    """Where the ceiling's answers go wrong (needs region ids and the scene's prompts): the worst prompts, the
-    prompt the room's target (the root: every pixel no object covers) answers most and how much, and the
+    """The ceiling and where its answers go wrong (needs region ids and the scene's prompts): the worst prompts,
+    the prompt the room's target (the root: every pixel no object covers) answers most and how much, and the
     ceiling with the room's target at the origin (where a root belongs; a test of the cause)."""
     from openhype.outputs.evaluation3d import scene_prompts
     from openhype.query.engine import engine_for
@@ -101,10 +110,18 @@ def diagnosis(store: RunStore, config) -> dict:
     relevancy = gaussian_relevancies(engine, decode_gaussians(engine, room[None]), prompts).cpu().numpy()[:, 0]
     at_origin = dict(targets)
     at_origin[("room", 0)] = torch.zeros_like(room)
-    summary = rendered_ceiling(store, config, at_origin)["summary"]
-    return {"worst": [[k, v] for v, k in worst], "room_answers": prompts[int(relevancy.argmax())],
-            "room_relevancy": float(relevancy.max()),
-            "ceiling_room_at_origin": {"object": summary["object"]["miou"], "part": summary["part"]["miou"]}}
+    return {"ceiling": _object_part(results["summary"]), "worst": [[k, v] for v, k in worst],
+            "room_answers": prompts[int(relevancy.argmax())], "room_relevancy": float(relevancy.max()),
+            "ceiling_room_at_origin": _object_part(rendered_ceiling(store, config, at_origin)["summary"])}
+
+
+def _object_part(summary: dict) -> dict[str, float]:
+    return {"object": summary["object"]["miou"], "part": summary["part"]["miou"]}
+
+
+def _spread(values: list[float]) -> str:
+    """mean ± std (population) [min .. max]"""
+    return f"{np.mean(values):.1f} ± {np.std(values):.1f} [{min(values):.1f} .. {max(values):.1f}]"
 
 
 def spearman(x: list[float], y: list[float]) -> float:
@@ -124,39 +141,30 @@ def main() -> None:
     scene, out = Path(args.scene), Path(args.out)
     noises = [int(v) for v in args.noise.split(",")]
     seeds = [int(v) for v in args.seeds.split(",")]
-    records = []
+    records, tracks_of = [], {}
     for noise in noises:
         for seed in seeds:
-            record = unit(scene, out, noise, seed, args.sets)
-            if "diagnosis" not in record:
-                store = RunStore(out / f"noise-{noise}" / f"ae-{seed}" / "run").require()
-                record["diagnosis"] = diagnosis(store, config_from_dict(store.saved_config()))
-                atomic.write_json(out / f"noise-{noise}" / f"ae-{seed}" / "layout.json", record)
+            record = unit(scene, out, noise, seed, args.sets, tracks_of)
             records.append(record)
             found = record["diagnosis"]
             print(f"  worst prompts {', '.join(f'{k} {v:.1f}' for k, v in found['worst'])}; the room's target "
                   f"answers {found['room_answers']!r} at {found['room_relevancy']:.2f}; with the room at the "
                   f"origin {found['ceiling_room_at_origin']['object']:.1f} / "
                   f"{found['ceiling_room_at_origin']['part']:.1f}", flush=True)
-            stats = " ".join(f"{k} {v:.4f}" for k, v in record["statistics"].items())
+            stats = " ".join(f"{k} {v:.4f}" for k, v in {**record["statistics"], **record["track_statistics"]}.items())
             print(f"noise {noise} ae {seed}: ceiling object {record['ceiling']['object']:.1f} part "
                   f"{record['ceiling']['part']:.1f}; {stats}; train-ae {record['train_ae_seconds']:.0f} s",
                   flush=True)
     objects = [r["ceiling"]["object"] for r in records]
     parts = [r["ceiling"]["part"] for r in records]
-    print(f"ceiling over {len(records)} auto-encoders: object {np.mean(objects):.1f} ± {np.std(objects):.1f} "
-          f"[{min(objects):.1f} .. {max(objects):.1f}], part {np.mean(parts):.1f} ± {np.std(parts):.1f} "
-          f"[{min(parts):.1f} .. {max(parts):.1f}]")
-    moved = [r["diagnosis"]["ceiling_room_at_origin"]["object"] for r in records]
-    moved_parts = [r["diagnosis"]["ceiling_room_at_origin"]["part"] for r in records]
-    print(f"  with the room's target at the origin: object {np.mean(moved):.1f} ± {np.std(moved):.1f} "
-          f"[{min(moved):.1f} .. {max(moved):.1f}], part {np.mean(moved_parts):.1f} ± {np.std(moved_parts):.1f} "
-          f"[{min(moved_parts):.1f} .. {max(moved_parts):.1f}]")
-    for name in records[0]["statistics"]:
-        values = [r["statistics"][name] for r in records]
+    print(f"ceiling over {len(records)} auto-encoders: object {_spread(objects)}, part {_spread(parts)}")
+    moved = [r["diagnosis"]["ceiling_room_at_origin"] for r in records]
+    print(f"  with the room's target at the origin: object {_spread([m['object'] for m in moved])}, "
+          f"part {_spread([m['part'] for m in moved])}")
+    for name in [*records[0]["statistics"], *records[0]["track_statistics"]]:
+        values = [{**r["statistics"], **r["track_statistics"]}[name] for r in records]
         print(f"  {name}: Spearman rho with the object ceiling {spearman(values, objects):+.2f}, "
               f"with the part ceiling {spearman(values, parts):+.2f}")
-
 
 if __name__ == "__main__":
     run_script(main)

@@ -1,4 +1,4 @@
-"""Label-free statistics of an auto-encoder's latent layout, from the train masks alone.
+"""Label-free statistics of an auto-encoder's latent layout, from the train masks alone (`benchmarks.bench_layouts`).
 
 The consensus of features encodes a region's features averaged over the views that show it, an input the
 auto-encoder never trained on. Before any field exists the views are not matched, so a region's mean is
@@ -11,6 +11,9 @@ similar), normalised. The statistics (each a mean over the masks, higher is bett
   regions, not all);
 - `neighbour_agreement`: the share of each neighbour mean's 10 nearest neighbour means (by feature) that
   are also among its 10 nearest by latent direction (sibling regions sharing a direction lower it).
+
+`track_statistics` reads the layout on the tracks' means instead (the masks matched across views,
+`openhype.stages.supervision.initial_tracks`), the inputs the consensus encodes.
 
 Features (K, F) float, rows unit or not; image_index (K,) int, each mask's image.
 """
@@ -40,6 +43,11 @@ def neighbour_means(features: torch.Tensor, image_index: torch.Tensor, neighbour
     return torch.nn.functional.normalize(units + units[nearest].sum(1), dim=-1)
 
 
+def _worst_tenth(values: torch.Tensor) -> float:
+    """The mean of the lowest tenth of `values` (N,) (at least one)."""
+    return float(values.sort().values[:max(1, len(values) // 10)].mean())
+
+
 def _agreement(means: torch.Tensor, directions: torch.Tensor) -> float:
     k = min(AGREEMENT_K, len(means) - 1)
     if k < 1:
@@ -66,7 +74,6 @@ def layout_statistics(model: HyperbolicAutoencoder, features: np.ndarray | torch
 
     tangents = model.encode_tangent(means.float())
     boundary = cosine(model.decode_tangent(lorentz.to_boundary(tangents, c=c)), means)
-    worst = boundary.sort().values[:max(1, len(boundary) // 10)]
     directions = torch.nn.functional.normalize(tangents.double(), dim=-1)
     basis = torch.linalg.svd(units, full_matrices=False).Vh[:DENOISED_RANK]
     denoised = torch.nn.functional.normalize(units @ basis.T @ basis, dim=-1)
@@ -74,11 +81,11 @@ def layout_statistics(model: HyperbolicAutoencoder, features: np.ndarray | torch
                                denoised)
     return {
         "boundary_denoised": float(denoised_boundary.mean()),
-        "boundary_denoised_p10": float(denoised_boundary.sort().values[:max(1, len(boundary) // 10)].mean()),
+        "boundary_denoised_p10": _worst_tenth(denoised_boundary),
         "fidelity_masks": float(cosine(model.decode_tangent(model.encode_tangent(units.float())), units).mean()),
         "fidelity_means": float(cosine(model.decode_tangent(tangents), means).mean()),
         "boundary_means": float(boundary.mean()),
-        "boundary_means_p10": float(worst.mean()),
+        "boundary_means_p10": _worst_tenth(boundary),
         "neighbour_agreement": _agreement(means, directions),
     }
 
@@ -103,7 +110,5 @@ def track_statistics(model: HyperbolicAutoencoder, features: np.ndarray | torch.
     decoded = model.decode_tangent(lorentz.to_boundary(model.encode_tangent(means.float()), c=c)).double()
     similarity = decoded @ means.T  # (T, T): row t, the decoded target of track t against every track's mean
     own = similarity.diagonal()
-    worst = own.sort().values[:max(1, len(own) // 10)]
-    return {"boundary_tracks": float(own.mean()), "boundary_tracks_p10": float(worst.mean()),
+    return {"boundary_tracks": float(own.mean()), "boundary_tracks_p10": _worst_tenth(own),
             "track_confusion": float((similarity.argmax(1) != torch.arange(len(means))).double().mean())}
-
