@@ -11,11 +11,13 @@ cgroup-v1 memory group of G GiB (`benchmarks.common.capped`):
   the run's train.json records;
 - eval: `openhype eval COPY --field splat` (with `--eval`, for every splat file; the test views' size is the
   capture's).
+- train: `openhype train COPY --field splat` (with `--train`) in a copy of the run (OUT/VxWxH/trained): the splat
+  trained on the capture under the default schedule, its seconds per step at each render size from train.json.
 The record goes to OUT/capture.json (a command already measured is kept: a run may go on another session) and
 the table, with the growth of each figure between captures (per view and per pixel), to OUT/capture.md.
 
 Usage: python -m benchmarks.bench_capture OUT --splats FILE[,FILE...] [--captures 48x192x144,200x960x720]
-       [--test-views 12] [--eval] [--memory-gb 8]
+       [--test-views 12] [--eval] [--train] [--memory-gb 8]
 """
 
 from __future__ import annotations
@@ -70,6 +72,36 @@ def imported_info(copy: Path) -> dict:
             "matches": found.get("matches"), "lift_s": lift.get("seconds")}
 
 
+def trained_info(copy: Path) -> dict:
+    """What a trained field's train.json says of its schedule: steps, Gaussians, seconds per render size."""
+    try:
+        info = json.loads((copy / "field" / "splat" / "train.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return {"steps": info.get("steps"), "gaussians": info.get("gaussians"), "train_s": info.get("train_s"),
+            "steps_at": info.get("steps_at") or {}, "lift_s": (info.get("lift") or {}).get("seconds"),
+            "consensus_s": (info.get("consensus_found") or {}).get("seconds")}
+
+
+def training_table(record: dict) -> str:
+    """The training rows: the command's seconds and peak, the loop's seconds per step at each render size."""
+    rows = ["| capture | train | steps | Gaussians at the end | seconds per step, by render size | consensus | lift |",
+            "|---|---|---|---|---|---|---|"]
+    for key in sorted(record["captures"], key=parse_capture):
+        entry = record["captures"][key]
+        if "train" not in entry:
+            continue
+        info = entry.get("train_info", {})
+        sizes = sorted(info.get("steps_at", {}).items(), key=lambda item: int(item[0].split("x")[0]))
+        per_step = "; ".join(f"{size}: {at['seconds'] / at['steps']:.2f} s ({at['steps']} steps)"
+                             for size, at in sizes if at["steps"])
+        seconds = lambda name: f"{info[name]:.1f} s" if info.get(name) else ""  # noqa: E731
+        gaussians = f"{info['gaussians']:,}" if info.get("gaussians") else ""
+        rows.append(f"| {key} | {_cell(entry['train'])} | {info.get('steps') or ''} | {gaussians} | {per_step} | "
+                    f"{seconds('consensus_s')} | {seconds('lift_s')} |")
+    return "\n".join(rows) if len(rows) > 2 else ""
+
+
 def _cell(entry: dict | None) -> str:
     if entry is None:
         return ""
@@ -122,10 +154,11 @@ def table(record: dict) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("out", type=Path)
-    parser.add_argument("--splats", required=True, help="comma-separated splat files (3DGS PLY, .splat, ...)")
+    parser.add_argument("--splats", default="", help="comma-separated splat files (3DGS PLY, .splat, ...) to import")
     parser.add_argument("--captures", default="48x192x144,200x960x720")
     parser.add_argument("--test-views", type=int, default=12)
     parser.add_argument("--eval", action="store_true", help="also run eval on every imported splat")
+    parser.add_argument("--train", action="store_true", help="also train a splat on every capture (default schedule)")
     parser.add_argument("--memory-gb", type=float, default=None)
     args = parser.parse_args(argv)
     splats = [Path(path) for path in args.splats.split(",") if path]
@@ -156,6 +189,12 @@ def main(argv: list[str] | None = None) -> None:
         entry = record["captures"].setdefault(key, {})
         for stage in STAGES:
             measure(entry, stage, stage_command(stage, folder, views, width, height, args.test_views))
+        if args.train:
+            trained = fresh_copy(folder / "run", folder / "trained")
+            measure(entry, "train", [sys.executable, "-m", "openhype.cli", "train", str(trained), "--field", "splat",
+                                     "--quiet"])
+            entry["train_info"] = trained_info(trained)
+            atomic.write_json(record_file, record)
         for splat in splats:
             copy = fresh_copy(folder / "run", folder / splat.stem)
             splat_entry = entry.setdefault("splats", {}).setdefault(splat.stem, {})
@@ -165,8 +204,9 @@ def main(argv: list[str] | None = None) -> None:
                 measure(splat_entry, "eval", splat_command("eval", copy, splat))
             atomic.write_json(record_file, record)
     header = f"CPU: {record['cpu']}; torch threads: {record['threads'] or 'default'}; test views {args.test_views}\n\n"
-    atomic.write_text(args.out / "capture.md", header + table(record) + "\n")
-    print(header + table(record))
+    text = header + table(record) + "\n" + (f"\n{training}\n" if (training := training_table(record)) else "")
+    atomic.write_text(args.out / "capture.md", text)
+    print(text)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr
 from openhype.stages.supervision import build_supervision
-from openhype.stages.training import consensus_and_lift, keyed_train_settings, load_images, refuse_clip_target, resized
+from openhype.stages.training import (as_float, consensus_and_lift, keyed_train_settings, load_images,
+                                      refuse_clip_target, resized)
 from representations.splat.field import SplatField
 from representations.splat.formats import read_splat_file
 from representations.splat.gaussians import Gaussians, similarity_transformed
@@ -78,7 +79,7 @@ def frame_check(field: SplatField, scene: Scene) -> dict[str, float]:
         camera = frame.camera
         if camera.width > CHECK_WIDTH:
             camera = camera.scaled(CHECK_WIDTH / camera.width)
-        target = resized(load_images(scene, [frame])[frame.name], camera)
+        target = resized(as_float(load_images(scene, [frame])[frame.name]), camera)
         rendered.append(psnr(field.render_rgb(camera).rgb.cpu(), target))
         flat.append(psnr(target.mean(dim=(0, 1)).expand_as(target), target))
     return {"psnr": float(np.mean(rendered)), "flat_psnr": float(np.mean(flat)), "views": len(picked)}

@@ -66,9 +66,14 @@ RGB_LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {"
 
 
 def load_images(scene: Scene, frames: list[Frame], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Frame name -> (H, W, 3) float32 in [0, 1] on `device`."""
-    return {frame.name: (torch.from_numpy(np.array(scene.load_image(frame))).float() / 255.0).to(device)
-            for frame in frames}
+    """Frame name -> (H, W, 3) uint8 on `device`: a byte a channel, as the file holds it (200 views of 960 x 720
+    hold 0.4 GB, not the 1.7 GB of float32); `as_float` makes one view's float image when a step needs it."""
+    return {frame.name: torch.from_numpy(np.array(scene.load_image(frame))).to(device) for frame in frames}
+
+
+def as_float(image: torch.Tensor) -> torch.Tensor:
+    """(H, W, 3) uint8 -> float32 in [0, 1]."""
+    return image.float() / 255.0
 
 
 def _adam(field: SceneField) -> torch.optim.Adam:
@@ -98,8 +103,8 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
     what it returns before step `retarget_step` (the checkpoint keeps them). `gaussian_anchor` > 0 (a
     `GaussianField` only) adds that multiple of the per-Gaussian anchor (`anchor_loss`) to the feature
     loss. Returns the history: losses
-    every step, seconds, final step, the supervision's `final_targets` (K, D) (and `retarget`: what the
-    retargeter reported)."""
+    every step, seconds, `steps_at` (render size "WxH" -> [steps, seconds]: the schedule's cost per size), final
+    step, the supervision's `final_targets` (K, D) (and `retarget`: what the retargeter reported)."""
     frames = scene.split("train")
     if not frames:
         raise ValueError("the scene has no train frames")
@@ -133,13 +138,14 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
             targets, found = retarget(field)
             supervision = dataclasses.replace(supervision, targets=targets.to(device))
             history["retarget"] = {"step": step, **found}
+        step_started = time.perf_counter()
         frame = frames[int(torch.randint(len(frames), (1,), generator=generator))]
         camera, pixels = field.training_view(frame.camera, step, generator)
         if supervision is None:  # RGB only: a field that can leaves its feature channels out
             out = field.render_rgb(camera, pixels)
         else:
             out = field.render(camera, pixels, feature_energy=True) if anchored else field.render(camera, pixels)
-        target_rgb = _select(resized(images[frame.name], camera), pixels)
+        target_rgb = _select(resized(as_float(images[frame.name]), camera), pixels)
         loss = RGB_LOSSES[field.rgb_loss](out.rgb, target_rgb)
         history["rgb_loss"].append(float(loss.detach()))
         index_map = None if supervision is None else supervision.index_maps.get(frame.name)
@@ -158,7 +164,11 @@ def train_field(field: SceneField, scene: Scene, steps: int, seed: int = 0,
         field.after_backward(step, out, optimizer)
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
-        history["seconds"] = time.perf_counter() - started
+        now = time.perf_counter()
+        size = f"{camera.width}x{camera.height}"  # where a schedule's time goes: steps and seconds per render size
+        steps_at, seconds_at = history.setdefault("steps_at", {}).get(size, (0, 0.0))
+        history["steps_at"][size] = (steps_at + 1, seconds_at + now - step_started)
+        history["seconds"] = now - started
         if progress:
             postfix = {"rgb": f"{history['rgb_loss'][-1]:.4f}"}
             if history["feature_loss"]:
@@ -338,6 +348,9 @@ def train_run_field(store: RunStore, config: Config, kind: str, variant: str | N
         final = dataclasses.replace(supervision, targets=history.pop("final_targets"))
         lift = lift_targets(field, final, cameras)
     summary = {"kind": kind, "steps": steps, "train_s": history["seconds"], "device": str(device),
+               "steps_at": {size: {"steps": count, "seconds": seconds}
+                            for size, (count, seconds) in history.get("steps_at", {}).items()},
+               "gaussians": field.num_gaussians if has_gaussians(field) else None,
                "rgb_only": rgb_only,
                "final_rgb_loss": history["rgb_loss"][-1] if history["rgb_loss"] else None,
                "final_feature_loss": history["feature_loss"][-1] if history["feature_loss"] else None,

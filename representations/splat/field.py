@@ -23,7 +23,7 @@ from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.projection import project_gaussians
-from representations.splat.rasterize import rasterize, rasterize_visibility, row_bands, uses_gsplat
+from representations.splat.rasterize import rasterize, rasterize_bands, rasterize_visibility, row_bands, uses_gsplat
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -208,16 +208,26 @@ class SplatField(GaussianField):
         parts = [rgb] + ([values] if features else []) + (
             [values.pow(2).mean(-1, keepdim=True)] if feature_energy else [])
         channels = torch.cat(parts, dim=-1)
-        # a render that trains needs the whole image's graph (and its meta for densification); one without
-        # gradients is composited band by band from one projection, its pair lists bounded (`bands`)
-        projected, bands = (None, [None]) if torch.is_grad_enabled() else self._view(camera)
-        pieces = [rasterize(*self._activated(), channels, camera.world_to_camera.to(device),
-                            camera.intrinsics.to(device), camera.width, camera.height, backend=self.config.backend,
-                            geometry_channels=None if self.config.features_move_geometry else 3, rows=rows,
-                            projected=projected)
-                  for rows in bands]
-        image, alpha, depth = (torch.cat([piece[k] for piece in pieces]) for k in range(3))
-        meta = pieces[0][3] if len(pieces) == 1 else {"bands": len(pieces)}
+        # every render is composited band by band from one projection, its pair lists bounded (`bands`); one that
+        # trains projects with the geometry's graph and composites its bands again in the backward
+        # (`rasterize_bands`), its meta the whole image's (densification reads it)
+        geometry = None if self.config.features_move_geometry else 3
+        view = (camera.world_to_camera.to(device), camera.intrinsics.to(device), camera.width, camera.height)
+        if torch.is_grad_enabled() and not uses_gsplat(self.config.backend, device):
+            projected = project_gaussians(*self._activated()[:3], *view)
+            bands = row_bands(projected, camera.width, camera.height)
+            if len(bands) > 1:
+                image, alpha, depth, meta = rasterize_bands(*self._activated(), channels, *view, bands, projected,
+                                                            geometry)
+            else:
+                image, alpha, depth, meta = rasterize(*self._activated(), channels, *view, geometry_channels=geometry,
+                                                      projected=projected)
+        else:
+            projected, bands = (None, [None]) if torch.is_grad_enabled() else self._view(camera)
+            pieces = [rasterize(*self._activated(), channels, *view, backend=self.config.backend,
+                                geometry_channels=geometry, rows=rows, projected=projected) for rows in bands]
+            image, alpha, depth = (torch.cat([piece[k] for piece in pieces]) for k in range(3))
+            meta = pieces[0][3] if len(pieces) == 1 else {"bands": len(pieces)}
         background = torch.tensor(self.config.background, dtype=image.dtype, device=device)
         rgb_image = image[..., :3] + (1.0 - alpha)[..., None] * background
         expected_depth = torch.where(alpha > 1e-6, depth / alpha.clamp_min(1e-6), torch.zeros_like(depth))

@@ -86,15 +86,83 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
         projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
     if rows is not None:
         projected, height = _band(projected, rows, height), rows[1] - rows[0]
-    channels = torch.cat([colors, projected["depths"][:, None].to(colors.dtype)], dim=-1)
+    image, alpha, depth, stats = _composite_projected(projected["means2d"], projected["conics"], projected["depths"],
+                                                      opacities, colors, projected["radii"], width, height,
+                                                      geometry_channels, visibility)
+    meta = {**projected, **stats, "width": width, "height": height}
+    return image, alpha, depth, meta
+
+
+def _composite_projected(means2d, conics, depths, opacities, colors, radii, width, height, geometry_channels=None,
+                         visibility=False):
+    """The compositing half of `rasterize` (the torch path), from one projection's tensors: image (H, W, C),
+    alpha (H, W), depth (H, W) and the pair statistics."""
+    channels = torch.cat([colors, depths[:, None].to(colors.dtype)], dim=-1)
     moving = None
     if geometry_channels is not None:  # the first G colours and the depth channel (last)
         moving = torch.cat([torch.arange(geometry_channels, device=colors.device),
                             torch.tensor([channels.shape[1] - 1], device=colors.device)])
-    image, alpha, stats = composite(projected["means2d"], projected["conics"], opacities, channels,
-                                    projected["depths"], projected["radii"], width, height, moving, visibility)
-    meta = {**projected, **stats, "width": width, "height": height}
-    return image[..., :-1], alpha, image[..., -1], meta
+    image, alpha, stats = composite(means2d, conics, opacities, channels, depths, radii, width, height, moving,
+                                    visibility)
+    return image[..., :-1], alpha, image[..., -1], stats
+
+
+class _Bands(torch.autograd.Function):
+    """The whole image composited band by band with gradients, each band's pair list held only while that band is
+    composited: the forward keeps no band's pairs, the backward composites each band again (the same pairs: the
+    same projection and rows) and takes its gradient before the next. Inputs are one projection's tensors (its
+    graph outside, run once) and the opacities and colours; outputs image (H, W, C), alpha (H, W), depth (H, W)."""
+
+    @staticmethod
+    def forward(ctx, bands, width, height, geometry_channels, means2d, conics, depths, opacities, colors, radii):
+        ctx.bands, ctx.size, ctx.geometry_channels = bands, (width, height), geometry_channels
+        ctx.save_for_backward(means2d, conics, depths, opacities, colors, radii)
+        pieces = [_Bands._band(bands_rows, width, height, geometry_channels, means2d, conics, depths, opacities,
+                               colors, radii) for bands_rows in bands]
+        return tuple(torch.cat([piece[k] for piece in pieces]) for k in range(3))
+
+    @staticmethod
+    def _band(rows, width, height, geometry_channels, means2d, conics, depths, opacities, colors, radii):
+        band = _band({"means2d": means2d, "radii": radii}, rows, height)
+        return _composite_projected(band["means2d"], conics, depths, opacities, colors, band["radii"], width,
+                                    rows[1] - rows[0], geometry_channels)[:3]
+
+    @staticmethod
+    def backward(ctx, grad_image, grad_alpha, grad_depth):
+        saved = ctx.saved_tensors
+        inputs = [tensor.detach().requires_grad_(needs) for tensor, needs in zip(saved[:5], ctx.needs_input_grad[4:9])]
+        grads = [torch.zeros_like(tensor) if tensor.requires_grad else None for tensor in inputs]
+        width, height = ctx.size
+        for rows in ctx.bands:
+            with torch.enable_grad():
+                outputs = _Bands._band(rows, width, height, ctx.geometry_channels, *inputs, saved[5])
+            wanted = [tensor for tensor in inputs if tensor.requires_grad]
+            upstream = [grad[rows[0]:rows[1]] for grad in (grad_image, grad_alpha, grad_depth)]
+            for total, part in zip([g for g in grads if g is not None],
+                                   torch.autograd.grad(outputs, wanted, upstream, allow_unused=True)):
+                if part is not None:
+                    total += part
+            del outputs
+        return (None, None, None, None, *grads, None)
+
+
+def rasterize_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
+                    colors: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor, width: int, height: int,
+                    bands: list[tuple[int, int]], projected: dict[str, torch.Tensor],
+                    geometry_channels: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+    """`rasterize` of the whole image (the torch path) for training: the same image, alpha, depth and gradients,
+    composited in `bands` (`row_bands`) from `projected`, the whole image's `project_gaussians` of these means,
+    quats and scales *with* its graph (run once; its means2d's gradient, for densification, is the whole image's).
+    Only one band's pair list is held at a time, in the forward and the backward, for one more compositing pass
+    (each band is composited again in the backward)."""
+    _check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height)
+    width, height = int(width), int(height)
+    if geometry_channels is not None and not 0 <= geometry_channels <= colors.shape[1]:
+        raise ValueError(f"rasterize: geometry_channels must be in 0..{colors.shape[1]}, got {geometry_channels}")
+    image, alpha, depth = _Bands.apply([tuple(rows) for rows in bands], width, height, geometry_channels,
+                                       projected["means2d"], projected["conics"], projected["depths"], opacities,
+                                       colors, projected["radii"])
+    return image, alpha, depth, {**projected, "width": width, "height": height, "bands": len(bands)}
 
 
 def _band(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int) -> dict[str, torch.Tensor]:

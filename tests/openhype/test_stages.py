@@ -127,6 +127,9 @@ def test_resume_continues_from_the_checkpoint(tiny_run):
     straight = train_field(new_field(store, config, "splat"), store.scene(), 4, progress=False)
     assert straight["rgb_loss"][:2] == first["rgb_loss"]
     assert resumed["rgb_loss"][2:] == pytest.approx(straight["rgb_loss"][2:], rel=1e-4)
+    # the schedule's cost by render size counts every step once, across the resumption too
+    assert sum(count for count, _ in resumed["steps_at"].values()) == 4
+    assert sum(seconds for _, seconds in resumed["steps_at"].values()) <= resumed["seconds"]
 
 
 def test_consensus_targets_replace_the_targets_once_and_a_resumed_run_keeps_them(tiny_run):

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from representations.base import Camera, has_gaussians
+from representations.base import Camera, RenderOutput, has_gaussians
 from representations.registry import build_field, field_config_class, kind_has_gaussians, registered_fields
 from representations.splat.config import SplatConfig
 from representations.splat.field import SplatField
@@ -204,7 +204,33 @@ def test_a_large_image_is_composited_in_bands_with_the_same_results(monkeypatch)
     torch.testing.assert_close(field.visibility(whole_camera), expected[1], rtol=0, atol=0)
     for got, want in zip(field.composite_values(whole_camera, per_gaussian), expected[2]):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
-    assert field.render(whole_camera).rgb.requires_grad  # a render that trains keeps the whole image
+
+
+def test_a_large_image_trains_in_bands_with_the_same_gradients(monkeypatch):
+    # a render with gradients composites its bands again in the backward: the whole image's loss, every
+    # parameter's gradient and the projected means' gradient densification reads
+    from representations.splat import rasterize as rasterize_module
+
+    whole_camera = camera(0.1)
+    target = torch.rand(HEIGHT, WIDTH, 3 + DIM + 2, generator=torch.Generator().manual_seed(2))
+
+    def step() -> tuple[RenderOutput, list[torch.Tensor]]:
+        field = hand_built_field()
+        out = field.render(whole_camera, feature_energy=True)
+        out.extras["means2d"].retain_grad()  # as densification does (`DefaultStrategy.step_pre_backward`)
+        rendered = torch.cat([out.rgb, out.feature, out.depth[..., None], out.opacity[..., None]], -1)
+        ((rendered - target).abs().mean() + out.extras["feature_energy"].mean()).backward()
+        return out, [parameter.grad for parameter in field.gaussians.values()] + [out.extras["means2d"].grad]
+
+    whole, whole_grads = step()
+    monkeypatch.setattr(rasterize_module, "MAX_BAND_PAIRS", 1)  # a band a row
+    banded, banded_grads = step()
+    assert banded.extras["meta"]["bands"] > 2 and "bands" not in whole.extras["meta"]
+    for name in ("rgb", "feature", "depth", "opacity"):
+        torch.testing.assert_close(getattr(banded, name), getattr(whole, name), rtol=0, atol=1e-6)
+    for a, b in zip(banded_grads, whole_grads):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert sum(float(grad.abs().sum()) for grad in whole_grads) > 0
 
 
 def test_a_banded_view_projects_its_gaussians_once(monkeypatch):

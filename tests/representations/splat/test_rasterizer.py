@@ -8,7 +8,7 @@ from representations.splat import composite as composite_module
 from representations.splat.composite import build_pair_list, pixel_box
 from representations.splat.dense_reference import dense_rasterize
 from representations.splat.projection import project_gaussians
-from representations.splat.rasterize import rasterize, row_bands
+from representations.splat.rasterize import rasterize, rasterize_bands, row_bands
 
 WIDTH, HEIGHT = 20, 16
 
@@ -255,6 +255,36 @@ def test_rows_composite_exactly_those_rows_of_the_whole_image():
         torch.testing.assert_close(band_depth, depth[rows[0]:rows[1]], rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="rows must satisfy"):
         rasterize(*params, view, K, WIDTH, HEIGHT, rows=(4, 4))
+
+
+@pytest.mark.parametrize("geometry_channels", [None, 3])
+@pytest.mark.usefixtures("compositor")
+def test_a_banded_render_trains_as_the_whole_image(geometry_channels):
+    # rasterize_bands: the whole image's image, alpha, depth and every parameter's gradient (and the projected
+    # means' gradient that densification reads), each band composited again in the backward
+    view, K = camera(torch.float64)
+    weights = [torch.randn(*shape, dtype=torch.float64, generator=torch.Generator().manual_seed(i))
+               for i, shape in enumerate([(HEIGHT, WIDTH, 6), (HEIGHT, WIDTH), (HEIGHT, WIDTH)])]
+
+    def trained(banded):
+        params = random_scene(6, n=60, dtype=torch.float64)
+        projected = project_gaussians(*params[:3], view, K, WIDTH, HEIGHT)
+        projected["means2d"].retain_grad()
+        bands = row_bands(projected, WIDTH, HEIGHT, max_pairs=300)
+        assert len(bands) > 2
+        render = rasterize_bands if banded else rasterize
+        extra = (bands, projected, geometry_channels) if banded else ()
+        outputs = render(*params, view, K, WIDTH, HEIGHT, *extra, **(
+            {} if banded else {"projected": projected, "geometry_channels": geometry_channels}))
+        sum((output * weight).sum() for output, weight in zip(outputs[:3], weights)).backward()
+        return outputs[:3], [p.grad for p in params] + [outputs[3]["means2d"].grad]
+
+    (whole, whole_grads), (banded, banded_grads) = trained(False), trained(True)
+    for a, b in zip(banded, whole):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-9)
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "colors", "means2d"), banded_grads, whole_grads):
+        assert b.abs().max() > 0, name
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9, msg=name)
 
 
 def test_row_bands_cover_the_image_within_the_pair_budget():
