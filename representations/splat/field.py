@@ -23,7 +23,8 @@ from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.projection import project_gaussians
-from representations.splat.rasterize import rasterize, rasterize_bands, rasterize_visibility, row_bands, uses_gsplat
+from representations.splat.rasterize import (band_projection, rasterize, rasterize_bands, rasterize_visibility,
+                                             row_bands, uses_gsplat)
 from representations.splat.strategy import DefaultStrategy
 
 
@@ -168,20 +169,30 @@ class SplatField(GaussianField):
         geometry = [tensor.detach() for tensor in self._activated()]
         # gsplat keeps no per-pair weights: under it the visibility is a pass of its own
         together = visibility and not uses_gsplat(self.config.backend, device)
-        weighted, most = None, None
+        weighted = torch.zeros(self.num_gaussians, values.shape[-1], device=device)
+        most = torch.zeros(self.num_gaussians, device=device) if together else None
         projected, bands = self._view(camera)
         for rows in bands:
             start, stop = rows or (0, camera.height)
+            # a band composites its own Gaussians only (`band_projection`): its colours, gradient and visibility
+            # are (M, ...), added into the N at their indices
+            band, kept = (projected, None) if rows is None else band_projection(projected, rows, camera.height)
+            own = geometry if kept is None else [tensor.index_select(0, kept) for tensor in geometry]
             with torch.enable_grad():
-                colours = torch.zeros(self.num_gaussians, values.shape[-1], device=device, requires_grad=True)
-                image, _, _, meta = rasterize(*geometry, colours, camera.world_to_camera.to(device),
-                                              camera.intrinsics.to(device), camera.width, camera.height,
-                                              backend=self.config.backend, rows=rows, visibility=together,
-                                              projected=projected)
+                colours = torch.zeros(own[0].shape[0], values.shape[-1], device=device, requires_grad=True)
+                image, _, _, meta = rasterize(*own, colours, camera.world_to_camera.to(device),
+                                              camera.intrinsics.to(device), camera.width, stop - start,
+                                              backend=self.config.backend, visibility=together, projected=band)
                 (part,) = torch.autograd.grad(image, colours, values[start:stop].to(device, image.dtype))
-            weighted = part if weighted is None else weighted + part
-            if together:
-                most = meta["visibility"] if most is None else torch.maximum(most, meta["visibility"])
+            if kept is None:
+                weighted += part
+                if together:
+                    most = meta["visibility"]
+            else:
+                weighted.index_add_(0, kept, part)
+                if together:
+                    most.index_copy_(0, kept, torch.maximum(most.index_select(0, kept),
+                                                            meta["visibility"].to(most.dtype)))
         if not visibility:
             return weighted
         return weighted, (most if together else self.visibility(camera))

@@ -70,7 +70,8 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
     = G, only the first G colour channels (and depth) move the geometry; the others (features) are
     composited with the geometry detached, as the paper's language field detaches positions. With `rows` =
     (start, stop) only those rows of the image are composited (H = stop - start; the torch path): exactly those
-    rows of the whole image, for a bounded pair list (`row_bands`). With `visibility` (the torch path), meta
+    rows of the whole image, for a bounded pair list (`row_bands`), from the band's M Gaussians only (meta's projection
+    is theirs, "kept" (M,) their indices: `band_projection`). With `visibility` (the torch path), meta
     also holds "visibility" (N,): `rasterize_visibility` of the same pass. `projected` (the torch path): the whole
     image's `project_gaussians` of these means, quats and scales, taken instead of projecting them again (the bands
     of one view share one projection; a detached one moves no geometry).
@@ -84,13 +85,22 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
                                  geometry_channels)
     if projected is None:
         projected = project_gaussians(means, quats, scales, viewmat, K, width, height)
-    if rows is not None:
-        projected, height = _band(projected, rows, height), rows[1] - rows[0]
+    kept = None
+    if rows is not None:  # only the band's Gaussians are composited: its work and memory are the band's
+        (projected, kept), height = band_projection(projected, rows, height), rows[1] - rows[0]
+        opacities, colors = opacities.index_select(0, kept), colors.index_select(0, kept)
     image, alpha, depth, stats = _composite_projected(projected["means2d"], projected["conics"], projected["depths"],
                                                       opacities, colors, projected["radii"], width, height,
                                                       geometry_channels, visibility)
-    meta = {**projected, **stats, "width": width, "height": height}
+    if kept is not None and visibility:
+        stats["visibility"] = _spread(stats["visibility"], kept, means.shape[0])
+    meta = {**projected, **stats, "width": width, "height": height, **({} if kept is None else {"kept": kept})}
     return image, alpha, depth, meta
+
+
+def _spread(values: torch.Tensor, kept: torch.Tensor, count: int) -> torch.Tensor:
+    """(M,) values of the band's Gaussians -> (count,), zero for the others."""
+    return torch.zeros(count, dtype=values.dtype, device=values.device).index_copy_(0, kept, values)
 
 
 def _composite_projected(means2d, conics, depths, opacities, colors, radii, width, height, geometry_channels=None,
@@ -123,9 +133,11 @@ class _Bands(torch.autograd.Function):
 
     @staticmethod
     def _band(rows, width, height, geometry_channels, means2d, conics, depths, opacities, colors, radii):
-        band = _band({"means2d": means2d, "radii": radii}, rows, height)
-        return _composite_projected(band["means2d"], conics, depths, opacities, colors, band["radii"], width,
-                                    rows[1] - rows[0], geometry_channels)[:3]
+        band, kept = band_projection({"means2d": means2d, "conics": conics, "depths": depths, "radii": radii}, rows,
+                                     height)
+        return _composite_projected(band["means2d"], band["conics"], band["depths"], opacities.index_select(0, kept),
+                                    colors.index_select(0, kept), band["radii"], width, rows[1] - rows[0],
+                                    geometry_channels)[:3]
 
     @staticmethod
     def backward(ctx, grad_image, grad_alpha, grad_depth):
@@ -165,24 +177,31 @@ def rasterize_bands(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tens
     return image, alpha, depth, {**projected, "width": width, "height": height, "bands": len(bands)}
 
 
-def _band(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int) -> dict[str, torch.Tensor]:
+def band_projection(projected: dict[str, torch.Tensor], rows: tuple[int, int], height: int
+                    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """The projection of the whole image (its frustum clamp, boxes and culling) seen from rows start..stop-1:
-    means shifted up by `start`, Gaussians whose box misses those rows culled."""
+    the M Gaussians whose box meets those rows, `kept` (M,) their indices among the N (in order, so the depth
+    order and the pairs are those of the whole image), with their means shifted up by `start`. Returns the band's
+    projection (every tensor (M, ...)) and `kept`."""
     start, stop = int(rows[0]), int(rows[1])
     if not 0 <= start < stop <= height:
         raise ValueError(f"rasterize: rows must satisfy 0 <= start < stop <= {height}, got {rows}")
     means2d, radii = projected["means2d"], projected["radii"]
     y, ry = means2d[:, 1].detach(), radii[:, 1].to(means2d.dtype)
-    misses = (y + ry <= start) | (y - ry >= stop)
-    shift = torch.tensor([0.0, float(start)], dtype=means2d.dtype, device=means2d.device)
-    return {**projected, "means2d": means2d - shift,
-            "radii": torch.where(misses[:, None], torch.zeros_like(radii), radii)}
+    meets = (radii > 0).all(-1) & (y + ry > start) & (y - ry < stop)
+    kept = torch.nonzero(meets)[:, 0]
+    band = {key: value.index_select(0, kept) for key, value in projected.items()}
+    band["means2d"] = band["means2d"] - torch.tensor([0.0, float(start)], dtype=means2d.dtype, device=means2d.device)
+    return band, kept
 
 
 # Candidate (pixel, Gaussian) pairs one band of rows may hold (`row_bands`): the torch compositor (the CPU's, and the
 # visibility's on any device) holds its image's whole pair list (with the backward's columns), tens of bytes a pair;
-# 3M Gaussians at 960 x 720 hold far more than 24 GB of them in one image.
-MAX_BAND_PAIRS = 1 << 26
+# 3M Gaussians at 960 x 720 hold far more than 24 GB of them in one image. A band composites only its own Gaussians,
+# so smaller bands cost little: one lift view of a 3M-Gaussian splat at 960 x 720 peaked 3.6 GiB above the
+# process at 2^26 (6 bands), 1.8 at 2^24 (21), 0.9 at 2^23, no slower (docs/results/hundreds-of-views.md); the
+# demo's largest image (4.8M candidates) stays one band.
+MAX_BAND_PAIRS = 1 << 24
 
 
 def row_bands(projected: dict[str, torch.Tensor], width: int, height: int, max_pairs: int | None = None
@@ -222,10 +241,12 @@ def rasterize_visibility(means: torch.Tensor, quats: torch.Tensor, scales: torch
     _check_inputs(means, quats, scales, opacities, means[:, :0], viewmat, K, width, height)
     if projected is None:
         projected = project_gaussians(means, quats, scales, viewmat, K, int(width), int(height))
-    if rows is not None:
-        projected, height = _band(projected, rows, int(height)), rows[1] - rows[0]
-    return visibility(projected["means2d"], projected["conics"], opacities, projected["depths"],
-                      projected["radii"], int(width), int(height))
+    if rows is None:
+        return visibility(projected["means2d"], projected["conics"], opacities, projected["depths"],
+                          projected["radii"], int(width), int(height))
+    band, kept = band_projection(projected, rows, int(height))
+    return _spread(visibility(band["means2d"], band["conics"], opacities.index_select(0, kept), band["depths"],
+                              band["radii"], int(width), rows[1] - rows[0]), kept, means.shape[0])
 
 
 def _rasterize_gsplat(means, quats, scales, opacities, colors, viewmat, K, width, height, geometry_channels=None):
