@@ -55,7 +55,7 @@ def background(run: str, views: int) -> str:
         object_norms.append(norm[(smallest >= 0) & ~room])
         agreement.append(direction_agreement(feature[torch.from_numpy(room)]))
         relevancy = engine.relevancies(engine.view(feature), prompts).numpy()  # (P, H, W)
-        answered.append(float((relevancy[:, room] > BAR).any(0).mean()))
+        answered.append(relevancy[:, room])
         # the Gaussians that composite most into the background (their largest weight there above 0.5)
         weights = torch.zeros(*room.shape, 1)
         weights[torch.from_numpy(room)] = 1.0
@@ -66,9 +66,20 @@ def background(run: str, views: int) -> str:
     scores = gaussian_relevancies(engine, decode_gaussians(engine, lifted), prompts)  # (P, G)
     return (f"{run}: background feature norm median {np.median(np.concatenate(norms)):.2f} (objects "
             f"{np.median(np.concatenate(object_norms)):.2f}); directions' agreement {np.mean(agreement):.2f}; "
-            f"pixels answering a prompt > {BAR}: {np.mean(answered):.2f}; of the {len(gaussians):,} background "
-            f"Gaussians, lifted norm median {float(lifted.norm(dim=-1).median()):.2f}, answering a prompt > {BAR}: "
-            f"{float((scores > BAR).any(0).float().mean()):.2f}")
+            f"pixels: {answers(np.concatenate(answered, axis=1), prompts)}; its {len(gaussians):,} Gaussians (the "
+            f"Gaussian path): lifted norm median {float(lifted.norm(dim=-1).median()):.2f}, "
+            f"{answers(scores.cpu().numpy(), prompts)}")
+
+
+def answers(relevancy: np.ndarray, prompts: list[str]) -> str:
+    """(P, X) relevancies of X pixels or Gaussians -> the share answering some prompt above `BAR`, how many
+    prompts they answer, and the three they answer most (each's share of all X): one prompt for a background
+    that shares one direction, many for one whose directions are noise."""
+    above = relevancy > BAR
+    share = above.mean(1)
+    top = np.argsort(-share)[:3]
+    return (f"{above.any(0).mean():.2f} answer a prompt > {BAR}, {int((share > 0.01).sum())} prompts each answered "
+            f"by over 1% (" + ", ".join(f"{prompts[i]} {share[i]:.2f}" for i in top) + ")")
 
 
 def main(argv: list[str] | None = None) -> None:
