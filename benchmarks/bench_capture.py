@@ -95,10 +95,10 @@ def training_table(record: dict) -> str:
         sizes = sorted(info.get("steps_at", {}).items(), key=lambda item: int(item[0].split("x")[0]))
         per_step = "; ".join(f"{size}: {at['seconds'] / at['steps']:.2f} s ({at['steps']} steps)"
                              for size, at in sizes if at["steps"])
-        seconds = lambda name: f"{info[name]:.1f} s" if info.get(name) else ""  # noqa: E731
+        consensus, lift = (f"{info[name]:.1f} s" if info.get(name) else "" for name in ("consensus_s", "lift_s"))
         gaussians = f"{info['gaussians']:,}" if info.get("gaussians") else ""
         rows.append(f"| {key} | {_cell(entry['train'])} | {info.get('steps') or ''} | {gaussians} | {per_step} | "
-                    f"{seconds('consensus_s')} | {seconds('lift_s')} |")
+                    f"{consensus} | {lift} |")
     return "\n".join(rows) if len(rows) > 2 else ""
 
 

@@ -33,8 +33,14 @@ from openhype.core.errors import InputError
 from openhype.core.run_store import RunStore, stamp_key
 from openhype.stages.image_metrics import psnr
 from openhype.stages.supervision import build_supervision
-from openhype.stages.training import (as_float, consensus_and_lift, keyed_train_settings, load_images,
-                                      refuse_clip_target, resized)
+from openhype.stages.training import (
+    as_float,
+    consensus_and_lift,
+    keyed_train_settings,
+    load_images,
+    refuse_clip_target,
+    resized,
+)
 from representations.splat.field import SplatField
 from representations.splat.formats import read_splat_file
 from representations.splat.gaussians import Gaussians, similarity_transformed

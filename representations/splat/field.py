@@ -23,8 +23,14 @@ from representations.sh import sh_to_rgb
 from representations.splat.config import SplatConfig
 from representations.splat.gaussians import PARAMETER_NAMES, Gaussians, gaussians_from_points, random_points
 from representations.splat.projection import project_gaussians
-from representations.splat.rasterize import (band_projection, rasterize, rasterize_bands, rasterize_visibility,
-                                             row_bands, uses_gsplat)
+from representations.splat.rasterize import (
+    band_projection,
+    rasterize,
+    rasterize_bands,
+    rasterize_visibility,
+    row_bands,
+    uses_gsplat,
+)
 from representations.splat.strategy import DefaultStrategy
 
 
