@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -146,6 +147,7 @@ class Viewer:
         self.encoder = PromptEncoder(engine)
         self.timings: list[tuple[str, float, float]] = []
         self.typing_waits: list[float] = []  # per recolour, the seconds it waited for typing to pause (0: none)
+        self._submitted_at = -math.inf  # when Query was last clicked (Enter in Prompt clicks it), time.monotonic()
         self._coloured_for: Selection | None = None  # the selection the Gaussians' colours show now
         self.last_hierarchy: list | None = None
         self.last_segment: tuple[int, int] | None = None
@@ -262,12 +264,20 @@ class Viewer:
             if event.target is self.aggregate:  # a GUI property set re-renders the panel: only on a change
                 self.granularity.disabled = self.aggregate.value
                 self.granularity_note.visible = self.aggregate.value
-            self.refresh(typed=event.target is self.prompt)
+            # a keystroke's update that reaches the server just after Enter's click (a busy browser or its
+            # message throttle can hold it back longer than the click's delay) belongs to the submitted prompt:
+            # it is scored at once too, not after a typing pause
+            submitted = time.monotonic() - self._submitted_at < TYPING_PAUSE_S
+            self.refresh(typed=event.target is self.prompt and not submitted)
+
+        def submit(_event: Any) -> None:
+            self._submitted_at = time.monotonic()
+            self.refresh()  # a job that does not wait replaces the typed one
 
         for handle in (self.prompt, self.granularity, self.aggregate, self.show, self.segment_mode):
             if handle is not None:
                 handle.on_update(changed)
-        self.query_now.on_click(lambda _event: self.refresh())  # a job that does not wait replaces the typed one
+        self.query_now.on_click(submit)
         gui.add_html(f'<img alt="" width="1" height="1" src="{PIXEL}" onload="{html.escape(PAGE_SCRIPT)}">')
 
         @self.cameras.on_update
