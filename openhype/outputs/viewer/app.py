@@ -267,7 +267,7 @@ class Viewer:
             # a keystroke's update that reaches the server just after Enter's click (a busy browser or its
             # message throttle can hold it back longer than the click's delay) belongs to the submitted prompt:
             # it is scored at once too, not after a typing pause
-            submitted = time.monotonic() - self._submitted_at < TYPING_PAUSE_S
+            submitted = time.monotonic() - self._submitted_at < 5 * TYPING_PAUSE_S
             self.refresh(typed=event.target is self.prompt and not submitted)
 
         def submit(_event: Any) -> None:
